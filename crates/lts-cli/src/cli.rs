@@ -1,0 +1,141 @@
+//! The command line, as `clap` derive structs (the contract is `shared/CLI.md`).
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+/// Long-term stability of LiDAR archives: which points of a site's map stay put over months.
+#[derive(Debug, Parser)]
+#[command(name = "lts", version, about, long_about = None)]
+pub struct Cli {
+    /// The lake (a folder or file:// URL); created when missing.
+    #[arg(long, global = true, env = "LTS_LAKE", default_value = "./lake")]
+    pub lake: String,
+    /// Worker threads for parallel work (default: all cores).
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
+    /// Print only warnings and errors, no progress bars.
+    #[arg(long, global = true)]
+    pub quiet: bool,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Write a synthetic site recorded several times, with per-point truth.
+    Simulate(SimulateArgs),
+    /// Store a recording (MCAP, PCD, PLY, KITTI .bin) as a session of a site.
+    Ingest(IngestArgs),
+    /// List sites and sessions with date, point count and stages done.
+    Sessions(SessionsArgs),
+    /// List, and remove, data files that no table version references.
+    Vacuum(VacuumArgs),
+    /// Run the method end to end on a simulated site.
+    Demo(DemoArgs),
+}
+
+/// Output formats of `simulate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SimFormat {
+    /// ROS 2 MCAP with PointCloud2 and PoseStamped.
+    Mcap,
+    /// Accumulated map as PLY.
+    Ply,
+    /// Accumulated map as PCD.
+    Pcd,
+}
+
+/// `lts simulate`.
+#[derive(Debug, clap::Args)]
+pub struct SimulateArgs {
+    /// Output folder (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of sessions.
+    #[arg(long, default_value_t = 5)]
+    pub sessions: usize,
+    /// Seed of the scene (two seeds give two different areas).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Recording format.
+    #[arg(long, value_enum, default_value_t = SimFormat::Mcap)]
+    pub format: SimFormat,
+    /// Use the small area (40 x 30 m) instead of the large one (70 x 90 m).
+    #[arg(long)]
+    pub small: bool,
+    /// A JSON file with a full simulator configuration (overrides --small; --seed and
+    /// --sessions still apply).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Also write top-down pictures (site.png, sessions_0_1.png).
+    #[arg(long)]
+    pub render: bool,
+}
+
+/// `lts ingest`.
+#[derive(Debug, clap::Args)]
+pub struct IngestArgs {
+    /// Site id (letters, digits, '.', '_', '-').
+    #[arg(long)]
+    pub site: String,
+    /// Session id (letters, digits, '.', '_', '-').
+    #[arg(long)]
+    pub session: String,
+    /// Recording time (RFC 3339, e.g. 2024-05-01T10:00:00Z); default: the first scan's stamp.
+    #[arg(long)]
+    pub recorded_at: Option<String>,
+    /// MCAP: the sensor_msgs/msg/PointCloud2 topic, when the file has several.
+    #[arg(long)]
+    pub cloud_topic: Option<String>,
+    /// MCAP: the pose topic (PoseStamped, Odometry, or /tf), when the file has several.
+    #[arg(long)]
+    pub pose_topic: Option<String>,
+    /// KITTI pose file (one 3x4 row-major pose a line, one per scan file, in order).
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// Voxel size (metres) to downsample the session map; default: keep every point.
+    #[arg(long)]
+    pub voxel: Option<f64>,
+    /// Replace the session if it exists (one commit; older versions keep the old data).
+    #[arg(long)]
+    pub replace: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Recording files: .mcap, .pcd, .ply, or KITTI .bin scans.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+}
+
+/// `lts sessions`.
+#[derive(Debug, clap::Args)]
+pub struct SessionsArgs {
+    /// Only this site.
+    #[arg(long)]
+    pub site: Option<String>,
+    /// JSON output (one array of session objects).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `lts vacuum`.
+#[derive(Debug, clap::Args)]
+pub struct VacuumArgs {
+    /// Only list the files.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+/// `lts demo`.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Output folder for recordings, lake and report.
+    #[arg(long, default_value = "demo-out")]
+    pub out: PathBuf,
+    /// A smaller site that finishes quickly.
+    #[arg(long)]
+    pub quick: bool,
+}

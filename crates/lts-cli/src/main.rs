@@ -1,0 +1,64 @@
+//! `lts`: long-term stability of LiDAR archives. See `lts --help`.
+
+mod cli;
+mod commands;
+mod progress;
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    let args = cli::Cli::parse();
+    // Our crates at info (warn with --quiet); dependencies only when they warn.
+    let filter = if args.quiet {
+        "warn".to_owned()
+    } else {
+        ["lts_cli", "lts_core", "lts_formats", "lts_lake", "lts_ingest", "lts_sim"]
+            .iter()
+            .fold("warn".to_owned(), |acc, c| format!("{acc},{c}=info"))
+    };
+    let env = tracing_subscriber::EnvFilter::try_from_env("LTS_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&filter));
+    tracing_subscriber::fmt()
+        .with_env_filter(env)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .without_time()
+        .init();
+    if let Some(n) = args.threads
+        && let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .thread_name(|i| format!("lts-worker-{i}"))
+            .build_global()
+    {
+        eprintln!("error: --threads: {e}");
+        return ExitCode::from(2);
+    }
+    match commands::run(args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            if is_broken_pipe(&e) {
+                return ExitCode::SUCCESS;
+            }
+            // One line: the chain of causes joined, the outermost first.
+            let mut msg = e.to_string();
+            for cause in e.chain().skip(1) {
+                let c = cause.to_string();
+                if !msg.contains(&c) {
+                    msg.push_str(": ");
+                    msg.push_str(&c);
+                }
+            }
+            eprintln!("error: {}", msg.replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}

@@ -1,0 +1,158 @@
+//! Point sets as files hold them, and sensor scans as recordings hold them.
+
+/// The storage type of a scalar field in a file; values are always handed out as `f64`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ScalarKind {
+    /// Signed 8-bit integer.
+    I8,
+    /// Unsigned 8-bit integer.
+    U8,
+    /// Signed 16-bit integer.
+    I16,
+    /// Unsigned 16-bit integer.
+    U16,
+    /// Signed 32-bit integer.
+    I32,
+    /// Unsigned 32-bit integer.
+    U32,
+    /// 32-bit float.
+    F32,
+    /// 64-bit float.
+    F64,
+}
+
+impl ScalarKind {
+    /// Size of one value in bytes.
+    pub fn size(self) -> usize {
+        match self {
+            ScalarKind::I8 | ScalarKind::U8 => 1,
+            ScalarKind::I16 | ScalarKind::U16 => 2,
+            ScalarKind::I32 | ScalarKind::U32 | ScalarKind::F32 => 4,
+            ScalarKind::F64 => 8,
+        }
+    }
+}
+
+/// One named per-point scalar (intensity, class, ring, stability...).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScalarField {
+    /// Field name as in the file (`intensity`, `class`, `scalar_stability`).
+    pub name: String,
+    /// How the file stores it (and how a writer should store it).
+    pub kind: ScalarKind,
+    /// One value per point.
+    pub values: Vec<f64>,
+}
+
+/// Points with named scalar fields, in the coordinates of the file they came from.
+///
+/// Coordinates are `f64` so that maps in UTM-sized coordinates keep their precision.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointSet {
+    /// x, y, z per point.
+    pub xyz: Vec<[f64; 3]>,
+    /// Other per-point fields, each as long as `xyz`.
+    pub scalars: Vec<ScalarField>,
+}
+
+impl PointSet {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+
+    /// True when there is no point.
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+
+    /// The field called `name`, if any.
+    pub fn scalar(&self, name: &str) -> Option<&ScalarField> {
+        self.scalars.iter().find(|f| f.name == name)
+    }
+
+    /// Adds (or replaces) a field; `values` must have one entry per point.
+    pub fn set_scalar(&mut self, name: &str, kind: ScalarKind, values: Vec<f64>) {
+        debug_assert_eq!(values.len(), self.xyz.len());
+        let field = ScalarField {
+            name: name.to_owned(),
+            kind,
+            values,
+        };
+        match self.scalars.iter_mut().find(|f| f.name == name) {
+            Some(f) => *f = field,
+            None => self.scalars.push(field),
+        }
+    }
+
+    /// Intensity values, from a field named `intensity` (or `i`, `reflectivity`, `remission`).
+    pub fn intensity(&self) -> Option<&[f64]> {
+        ["intensity", "i", "reflectivity", "remission"]
+            .iter()
+            .find_map(|n| self.scalar(n))
+            .map(|f| f.values.as_slice())
+    }
+}
+
+/// One sensor sweep: points in the sensor frame at one time.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Scan {
+    /// Acquisition time, nanoseconds (ROS header stamp, or a synthetic index-based time).
+    pub stamp_ns: i64,
+    /// The frame the points are expressed in (`velodyne`, `os_sensor`...); empty when unknown.
+    pub frame_id: String,
+    /// Finite points only (NaN points of organised clouds are dropped by the readers).
+    pub points: Vec<[f64; 3]>,
+    /// Intensity per point, when the source has it.
+    pub intensity: Option<Vec<f32>>,
+}
+
+impl Scan {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// True when the scan holds no point.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+}
+
+/// The points of one session as the lake stores them: f32 in the site's local frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SessionMap {
+    /// x, y, z per point (local frame: world minus the site origin).
+    pub xyz: Vec<[f32; 3]>,
+    /// Intensity per point, when the source had it.
+    pub intensity: Option<Vec<f32>>,
+    /// Index of the scan each point came from.
+    pub scan: Vec<u32>,
+}
+
+impl SessionMap {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+
+    /// True when there is no point.
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+
+    /// Appends all points of `other` (intensity is kept only when both have it).
+    pub fn extend(&mut self, other: &SessionMap) {
+        let had_points = !self.xyz.is_empty();
+        self.xyz.extend_from_slice(&other.xyz);
+        self.scan.extend_from_slice(&other.scan);
+        self.intensity = match (self.intensity.take(), &other.intensity) {
+            (Some(mut a), Some(b)) => {
+                a.extend_from_slice(b);
+                Some(a)
+            }
+            (None, Some(b)) if !had_points => Some(b.clone()),
+            _ => None,
+        };
+    }
+}

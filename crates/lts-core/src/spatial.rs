@@ -1,0 +1,171 @@
+//! Bounding boxes, Morton order, and the local frame that keeps f32 coordinates precise.
+
+/// An axis-aligned bounding box in f64.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Aabb {
+    /// Smallest x, y, z.
+    pub min: [f64; 3],
+    /// Largest x, y, z.
+    pub max: [f64; 3],
+}
+
+impl Aabb {
+    /// The empty box (min = +inf, max = -inf); growing it by a point gives that point's box.
+    pub fn empty() -> Self {
+        Self {
+            min: [f64::INFINITY; 3],
+            max: [f64::NEG_INFINITY; 3],
+        }
+    }
+
+    /// True when no point was added.
+    pub fn is_empty(&self) -> bool {
+        self.min[0] > self.max[0]
+    }
+
+    /// Grows the box to hold `p`.
+    pub fn grow(&mut self, p: [f64; 3]) {
+        for k in 0..3 {
+            self.min[k] = self.min[k].min(p[k]);
+            self.max[k] = self.max[k].max(p[k]);
+        }
+    }
+
+    /// Grows the box to hold `other`.
+    pub fn union(&mut self, other: &Aabb) {
+        if !other.is_empty() {
+            self.grow(other.min);
+            self.grow(other.max);
+        }
+    }
+
+    /// The box of a set of points.
+    pub fn of(points: impl IntoIterator<Item = [f64; 3]>) -> Self {
+        let mut b = Self::empty();
+        points.into_iter().for_each(|p| b.grow(p));
+        b
+    }
+}
+
+/// A local frame: world coordinates minus an origin, so that f32 keeps millimetres.
+///
+/// f32 has 24 bits of mantissa: at 5 km from the origin its step is 0.5 mm, at 500 km (UTM
+/// northings) 3 cm. Points are stored as `world - origin` in f32, with the origin (f64) kept
+/// in the catalog; the origin is a multiple of [`LocalFrame::GRID_M`] so that every session of a
+/// site can share it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalFrame {
+    /// World coordinates of the local origin.
+    pub origin: [f64; 3],
+}
+
+impl LocalFrame {
+    /// Origins are rounded to this many metres.
+    pub const GRID_M: f64 = 1000.0;
+
+    /// A local frame whose origin is `p` rounded to the grid (z is kept at 0).
+    pub fn around(p: [f64; 3]) -> Self {
+        let r = |v: f64| (v / Self::GRID_M).round() * Self::GRID_M;
+        Self {
+            origin: [r(p[0]), r(p[1]), 0.0],
+        }
+    }
+
+    /// The identity frame (origin at zero).
+    pub fn identity() -> Self {
+        Self { origin: [0.0; 3] }
+    }
+
+    /// World to local, in f32.
+    pub fn to_local(&self, p: [f64; 3]) -> [f32; 3] {
+        [
+            (p[0] - self.origin[0]) as f32,
+            (p[1] - self.origin[1]) as f32,
+            (p[2] - self.origin[2]) as f32,
+        ]
+    }
+
+    /// Local (f32) back to world (f64).
+    pub fn to_world(&self, p: [f32; 3]) -> [f64; 3] {
+        [
+            p[0] as f64 + self.origin[0],
+            p[1] as f64 + self.origin[1],
+            p[2] as f64 + self.origin[2],
+        ]
+    }
+}
+
+/// Spreads the low 21 bits of `v` so that two zero bits separate each (for 3-D Morton codes).
+fn spread3(v: u64) -> u64 {
+    let mut x = v & 0x1f_ffff;
+    x = (x | (x << 32)) & 0x1f00000000ffff;
+    x = (x | (x << 16)) & 0x1f0000ff0000ff;
+    x = (x | (x << 8)) & 0x100f00f00f00f00f;
+    x = (x | (x << 4)) & 0x10c30c30c30c30c3;
+    x = (x | (x << 2)) & 0x1249249249249249;
+    x
+}
+
+/// The 2-D Morton (Z-order) code of a cell; 32 bits of each coordinate.
+pub fn morton2(ix: u32, iy: u32) -> u64 {
+    let spread = |v: u32| {
+        let mut x = v as u64;
+        x = (x | (x << 16)) & 0x0000_ffff_0000_ffff;
+        x = (x | (x << 8)) & 0x00ff_00ff_00ff_00ff;
+        x = (x | (x << 4)) & 0x0f0f_0f0f_0f0f_0f0f;
+        x = (x | (x << 2)) & 0x3333_3333_3333_3333;
+        x = (x | (x << 1)) & 0x5555_5555_5555_5555;
+        x
+    };
+    spread(ix) | (spread(iy) << 1)
+}
+
+/// The 3-D Morton code of a cell; the low 21 bits of each coordinate.
+pub fn morton3(ix: u32, iy: u32, iz: u32) -> u64 {
+    spread3(ix as u64) | (spread3(iy as u64) << 1) | (spread3(iz as u64) << 2)
+}
+
+/// The cell index of a coordinate on a grid of `cell` metres that starts at `min` (clamped to 0).
+pub fn cell_index(v: f64, min: f64, cell: f64) -> u32 {
+    let i = ((v - min) / cell).floor();
+    if i <= 0.0 {
+        0
+    } else if i >= u32::MAX as f64 {
+        u32::MAX
+    } else {
+        i as u32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn morton_interleaves_bits() {
+        assert_eq!(morton2(0b11, 0b00), 0b0101);
+        assert_eq!(morton2(0b00, 0b11), 0b1010);
+        assert_eq!(morton3(1, 0, 0), 1);
+        assert_eq!(morton3(0, 1, 0), 2);
+        assert_eq!(morton3(0, 0, 1), 4);
+        assert_eq!(morton3(3, 0, 0), 0b1001);
+    }
+
+    #[test]
+    fn local_frame_keeps_millimetres_far_away() {
+        let p = [589_123.4567, 4_478_901.2345, 271.125];
+        let f = LocalFrame::around(p);
+        let back = f.to_world(f.to_local(p));
+        for k in 0..3 {
+            assert!((back[k] - p[k]).abs() < 1e-4, "{back:?} vs {p:?}");
+        }
+    }
+
+    #[test]
+    fn aabb_grows() {
+        let b = Aabb::of([[1.0, 2.0, 3.0], [-1.0, 5.0, 0.0]]);
+        assert_eq!(b.min, [-1.0, 2.0, 0.0]);
+        assert_eq!(b.max, [1.0, 5.0, 3.0]);
+        assert!(Aabb::empty().is_empty());
+    }
+}

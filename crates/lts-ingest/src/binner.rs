@@ -1,0 +1,372 @@
+//! Accumulating a session map in bounded memory, in spatial order.
+//!
+//! Points arrive scan by scan in the local frame. They are binned into square tiles of
+//! [`TILE_M`]; when more than `budget` points are buffered, every tile's buffer is appended to a
+//! spill file of its own. At the end the tiles are visited in Morton order, each is loaded whole
+//! (spill plus buffer), optionally voxel-downsampled, sorted in Morton order of small cells, and
+//! handed out in chunks. Peak memory is the budget plus the largest tile, whatever the size of
+//! the recording.
+
+use std::collections::HashMap;
+use std::fs::{File, OpenOptions};
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+
+use lts_core::SessionMap;
+use lts_core::spatial::morton2;
+
+/// Side of a spill tile, metres.
+pub const TILE_M: f64 = 32.0;
+/// Side of the cells whose Morton order sorts points inside a tile, metres.
+pub const CELL_M: f64 = 0.25;
+/// Points handed out per chunk (one Parquet file each).
+pub const CHUNK_POINTS: usize = 1 << 20;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rec {
+    xyz: [f32; 3],
+    intensity: f32,
+    scan: u32,
+}
+
+const REC_BYTES: usize = 20;
+
+impl Rec {
+    fn to_bytes(self) -> [u8; REC_BYTES] {
+        let mut b = [0u8; REC_BYTES];
+        b[0..4].copy_from_slice(&self.xyz[0].to_le_bytes());
+        b[4..8].copy_from_slice(&self.xyz[1].to_le_bytes());
+        b[8..12].copy_from_slice(&self.xyz[2].to_le_bytes());
+        b[12..16].copy_from_slice(&self.intensity.to_le_bytes());
+        b[16..20].copy_from_slice(&self.scan.to_le_bytes());
+        b
+    }
+
+    fn from_bytes(b: &[u8]) -> Self {
+        let f = |i: usize| f32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        Rec {
+            xyz: [f(0), f(4), f(8)],
+            intensity: f(12),
+            scan: u32::from_le_bytes([b[16], b[17], b[18], b[19]]),
+        }
+    }
+}
+
+/// Spatial accumulator with spill files (see the module docs).
+pub struct Binner {
+    voxel_m: Option<f64>,
+    budget: usize,
+    buffered: usize,
+    tiles: HashMap<(i32, i32), Vec<Rec>>,
+    spilled: HashMap<(i32, i32), PathBuf>,
+    spill_dir: PathBuf,
+    has_intensity: Option<bool>,
+    /// Points added.
+    pub added: u64,
+    /// Bytes written to spill files.
+    pub spilled_bytes: u64,
+}
+
+fn tile_of(x: f64, y: f64) -> (i32, i32) {
+    let c = |v: f64| (v / TILE_M).floor().clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+    (c(x), c(y))
+}
+
+impl Binner {
+    /// A binner spilling into `spill_dir` once more than `budget` points are buffered.
+    pub fn new(spill_dir: &Path, budget: usize, voxel_m: Option<f64>) -> Self {
+        Self {
+            voxel_m,
+            budget: budget.max(1),
+            buffered: 0,
+            tiles: HashMap::new(),
+            spilled: HashMap::new(),
+            spill_dir: spill_dir.to_path_buf(),
+            has_intensity: None,
+            added: 0,
+            spilled_bytes: 0,
+        }
+    }
+
+    /// The tile a point belongs to: with voxels, that of its voxel's centre, so that a voxel
+    /// never straddles two tiles.
+    fn tile_for(&self, p: [f32; 3]) -> (i32, i32) {
+        match self.voxel_m {
+            Some(v) => {
+                let centre = |c: f32| ((c as f64 / v).floor() + 0.5) * v;
+                tile_of(centre(p[0]), centre(p[1]))
+            }
+            None => tile_of(p[0] as f64, p[1] as f64),
+        }
+    }
+
+    /// Adds the points of one scan (local frame).
+    pub fn add_scan(
+        &mut self,
+        scan: u32,
+        xyz: &[[f32; 3]],
+        intensity: Option<&[f32]>,
+    ) -> std::io::Result<()> {
+        let with_i = intensity.is_some();
+        self.has_intensity = Some(self.has_intensity.unwrap_or(with_i) && with_i);
+        for (k, p) in xyz.iter().enumerate() {
+            let rec = Rec {
+                xyz: *p,
+                intensity: intensity.and_then(|i| i.get(k).copied()).unwrap_or(0.0),
+                scan,
+            };
+            let key = self.tile_for(*p);
+            self.tiles.entry(key).or_default().push(rec);
+        }
+        self.buffered += xyz.len();
+        self.added += xyz.len() as u64;
+        if self.buffered > self.budget {
+            self.spill()?;
+        }
+        Ok(())
+    }
+
+    fn spill(&mut self) -> std::io::Result<()> {
+        let mut keys: Vec<_> = self.tiles.keys().copied().collect();
+        keys.sort_unstable();
+        for key in keys {
+            let Some(recs) = self.tiles.remove(&key) else {
+                continue;
+            };
+            let path = self
+                .spilled
+                .entry(key)
+                .or_insert_with(|| self.spill_dir.join(format!("tile_{}_{}.bin", key.0, key.1)))
+                .clone();
+            let file = OpenOptions::new().create(true).append(true).open(&path)?;
+            let mut w = BufWriter::with_capacity(1 << 20, file);
+            for r in &recs {
+                w.write_all(&r.to_bytes())?;
+            }
+            w.flush()?;
+            self.spilled_bytes += (recs.len() * REC_BYTES) as u64;
+        }
+        self.buffered = 0;
+        Ok(())
+    }
+
+    /// Whether every scan had intensity.
+    pub fn has_intensity(&self) -> bool {
+        self.has_intensity.unwrap_or(false)
+    }
+
+    /// Visits the tiles in Morton order and hands out sorted chunks of about [`CHUNK_POINTS`].
+    pub fn drain<E>(
+        mut self,
+        mut emit: impl FnMut(SessionMap) -> Result<(), E>,
+    ) -> Result<u64, E>
+    where
+        E: From<std::io::Error>,
+    {
+        let mut keys: Vec<(i32, i32)> = self
+            .tiles
+            .keys()
+            .chain(self.spilled.keys())
+            .copied()
+            .collect();
+        keys.sort_unstable();
+        keys.dedup();
+        let bias = |v: i32| (v as i64 - i32::MIN as i64) as u32;
+        keys.sort_by_key(|k| morton2(bias(k.0), bias(k.1)));
+        let with_i = self.has_intensity();
+        let mut chunk = SessionMap {
+            intensity: with_i.then(Vec::new),
+            ..Default::default()
+        };
+        let mut total = 0u64;
+        for key in keys {
+            let mut recs = match self.spilled.get(&key) {
+                Some(p) => read_spill(p)?,
+                None => Vec::new(),
+            };
+            if let Some(mut b) = self.tiles.remove(&key) {
+                recs.append(&mut b);
+            }
+            if let Some(v) = self.voxel_m {
+                recs = voxelize(recs, v);
+            }
+            sort_tile(&mut recs, key);
+            for r in recs {
+                chunk.xyz.push(r.xyz);
+                chunk.scan.push(r.scan);
+                if let Some(i) = chunk.intensity.as_mut() {
+                    i.push(r.intensity);
+                }
+            }
+            if chunk.len() >= CHUNK_POINTS {
+                total += chunk.len() as u64;
+                let next = SessionMap {
+                    intensity: with_i.then(Vec::new),
+                    ..Default::default()
+                };
+                emit(std::mem::replace(&mut chunk, next))?;
+            }
+        }
+        if !chunk.is_empty() {
+            total += chunk.len() as u64;
+            emit(chunk)?;
+        }
+        Ok(total)
+    }
+}
+
+fn read_spill(path: &Path) -> std::io::Result<Vec<Rec>> {
+    let len = std::fs::metadata(path)?.len() as usize;
+    let mut r = BufReader::with_capacity(1 << 20, File::open(path)?);
+    let mut bytes = Vec::with_capacity(len);
+    r.read_to_end(&mut bytes)?;
+    Ok(bytes.chunks_exact(REC_BYTES).map(Rec::from_bytes).collect())
+}
+
+/// One point per occupied voxel: the centroid, the mean intensity, the first scan.
+fn voxelize(recs: Vec<Rec>, v: f64) -> Vec<Rec> {
+    #[derive(Default)]
+    struct Acc {
+        sum: [f64; 3],
+        i: f64,
+        n: u32,
+        scan: u32,
+        order: usize,
+    }
+    let mut cells: HashMap<(i64, i64, i64), Acc> = HashMap::new();
+    for (k, r) in recs.iter().enumerate() {
+        let c = |x: f32| (x as f64 / v).floor() as i64;
+        let a = cells.entry((c(r.xyz[0]), c(r.xyz[1]), c(r.xyz[2]))).or_insert(Acc {
+            scan: r.scan,
+            order: k,
+            ..Default::default()
+        });
+        for d in 0..3 {
+            a.sum[d] += r.xyz[d] as f64;
+        }
+        a.i += r.intensity as f64;
+        a.n += 1;
+        a.scan = a.scan.min(r.scan);
+    }
+    let mut out: Vec<(usize, Rec)> = cells
+        .into_values()
+        .map(|a| {
+            let n = a.n as f64;
+            (
+                a.order,
+                Rec {
+                    xyz: [
+                        (a.sum[0] / n) as f32,
+                        (a.sum[1] / n) as f32,
+                        (a.sum[2] / n) as f32,
+                    ],
+                    intensity: (a.i / n) as f32,
+                    scan: a.scan,
+                },
+            )
+        })
+        .collect();
+    out.sort_unstable_by_key(|(o, _)| *o);
+    out.into_iter().map(|(_, r)| r).collect()
+}
+
+/// Sorts a tile's points in Morton order of [`CELL_M`] cells; stable, so ties keep arrival order.
+fn sort_tile(recs: &mut [Rec], key: (i32, i32)) {
+    let (x0, y0) = (key.0 as f64 * TILE_M, key.1 as f64 * TILE_M);
+    let cells = (TILE_M / CELL_M) as i64;
+    let cell = |v: f32, o: f64| (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, cells - 1) as u32;
+    recs.sort_by_key(|r| morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn collect(b: Binner) -> SessionMap {
+        let mut all = SessionMap::default();
+        b.drain::<std::io::Error>(|c| {
+            all.extend(&c);
+            Ok(())
+        })
+        .unwrap();
+        all
+    }
+
+    fn pseudo_points(n: usize, seed: u64) -> Vec<[f32; 3]> {
+        let mut s = seed;
+        let mut next = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 33) as f64 / (1u64 << 31) as f64) as f32
+        };
+        (0..n)
+            .map(|_| [next() * 200.0 - 100.0, next() * 150.0 - 20.0, next() * 10.0])
+            .collect()
+    }
+
+    #[test]
+    fn spilling_does_not_change_the_result() {
+        let dir = tempfile::tempdir().unwrap();
+        let pts = pseudo_points(20_000, 7);
+        let run = |budget: usize, sub: &str| {
+            let d = dir.path().join(sub);
+            std::fs::create_dir_all(&d).unwrap();
+            let mut b = Binner::new(&d, budget, None);
+            for (s, chunk) in pts.chunks(1000).enumerate() {
+                let i: Vec<f32> = chunk.iter().map(|p| p[2]).collect();
+                b.add_scan(s as u32, chunk, Some(&i)).unwrap();
+            }
+            let spilled = b.spilled_bytes;
+            (collect(b), spilled)
+        };
+        let (a, sa) = run(1 << 30, "a");
+        let (b, sb) = run(1500, "b");
+        assert_eq!(sa, 0);
+        assert!(sb > 0);
+        assert_eq!(a, b);
+        assert_eq!(a.len(), pts.len());
+        // Same multiset of points as the input.
+        let key = |p: &[f32; 3]| (p[0].to_bits(), p[1].to_bits(), p[2].to_bits());
+        let mut x: Vec<_> = a.xyz.iter().map(key).collect();
+        let mut y: Vec<_> = pts.iter().map(key).collect();
+        x.sort_unstable();
+        y.sort_unstable();
+        assert_eq!(x, y);
+    }
+
+    #[test]
+    fn voxels_average_their_points() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut b = Binner::new(dir.path(), 100, Some(1.0));
+        let pts = [[0.1, 0.1, 0.1], [0.3, 0.5, 0.9], [5.5, 5.5, 5.5]];
+        b.add_scan(3, &pts, Some(&[1.0, 3.0, 7.0])).unwrap();
+        b.add_scan(1, &[[0.2, 0.3, 0.2]], Some(&[2.0])).unwrap();
+        let m = collect(b);
+        assert_eq!(m.len(), 2);
+        let k = m.xyz.iter().position(|p| p[0] < 1.0).unwrap();
+        assert!((m.xyz[k][0] - 0.2).abs() < 1e-6);
+        assert!((m.xyz[k][1] - 0.3).abs() < 1e-6);
+        assert!((m.xyz[k][2] - 0.4).abs() < 1e-6);
+        assert_eq!(m.scan[k], 1);
+        assert!((m.intensity.as_ref().unwrap()[k] - 2.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn output_is_spatially_ordered_by_tiles() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut b = Binner::new(dir.path(), 1 << 20, None);
+        let pts = pseudo_points(5000, 3);
+        b.add_scan(0, &pts, None).unwrap();
+        let m = collect(b);
+        assert!(m.intensity.is_none());
+        // Tiles appear as contiguous runs.
+        let tiles: Vec<_> = m.xyz.iter().map(|p| tile_of(p[0] as f64, p[1] as f64)).collect();
+        let mut seen = std::collections::HashSet::new();
+        let mut prev = None;
+        for t in tiles {
+            if prev != Some(t) {
+                assert!(seen.insert(t), "tile {t:?} appears twice");
+                prev = Some(t);
+            }
+        }
+    }
+}

@@ -1,0 +1,459 @@
+//! Ingest: recordings in, session maps in the lake out.
+//!
+//! [`ingest`] reads the files of one session ([`source`]: MCAP with poses from a topic or TF,
+//! PCD / PLY maps or scans, KITTI scans with a pose file), puts every scan in the world frame,
+//! accumulates them in bounded memory and spatial order ([`binner`]), writes the points as data
+//! files and commits the session ([`lts_lake::Lake::commit_session`]). Nothing is committed
+//! until every input has been read; bad input leaves the lake as it was.
+
+pub mod binner;
+pub mod hash;
+pub mod source;
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use chrono::{DateTime, Utc};
+use lts_core::{Aabb, LocalFrame, Pose, SessionId, SiteId};
+use lts_lake::{CommitReport, Lake, PoseRow, SessionRecord, SkippedScan, SourceFile};
+use rayon::prelude::*;
+
+use crate::binner::Binner;
+use crate::source::{McapSource, ScanSink, SourceKind, Unplaced, WorldScan};
+
+/// Why an ingest failed.
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    /// A file could not be read or decoded.
+    #[error(transparent)]
+    Format(#[from] lts_formats::FormatError),
+    /// The lake refused.
+    #[error(transparent)]
+    Lake(#[from] lts_lake::LakeError),
+    /// The input is not usable as asked.
+    #[error("{}: {message}", path.display())]
+    Input {
+        /// The file (or argument) at fault.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// Spill files or similar could not be written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+impl IngestError {
+    /// An [`IngestError::Input`].
+    pub fn input(path: &Path, message: impl Into<String>) -> Self {
+        IngestError::Input {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
+    }
+}
+
+impl From<std::io::Error> for IngestError {
+    fn from(source: std::io::Error) -> Self {
+        IngestError::Io {
+            path: PathBuf::from("spill"),
+            source,
+        }
+    }
+}
+
+/// Result of this crate.
+pub type Result<T, E = IngestError> = std::result::Result<T, E>;
+
+/// What to ingest and how.
+#[derive(Debug, Clone)]
+pub struct IngestOptions {
+    /// Site of the session.
+    pub site: SiteId,
+    /// Session id.
+    pub session: SessionId,
+    /// Recording time; default: the first scan's stamp (or the first file's modification time).
+    pub recorded_at: Option<DateTime<Utc>>,
+    /// MCAP: the PointCloud2 topic, when there are several.
+    pub cloud_topic: Option<String>,
+    /// MCAP: the pose topic (PoseStamped, Odometry or `/tf`), when there are several.
+    pub pose_topic: Option<String>,
+    /// KITTI / PCD / PLY scans: a KITTI pose file, one 3x4 pose per scan file, in order.
+    pub poses_file: Option<PathBuf>,
+    /// Voxel size for downsampling the session map; `None` keeps every point.
+    pub voxel_m: Option<f64>,
+    /// Replace the session if it exists.
+    pub replace: bool,
+    /// Points buffered in memory before the map spills to disk.
+    pub memory_budget_points: usize,
+}
+
+impl IngestOptions {
+    /// Options with the defaults for everything but the ids.
+    pub fn new(site: SiteId, session: SessionId) -> Self {
+        Self {
+            site,
+            session,
+            recorded_at: None,
+            cloud_topic: None,
+            pose_topic: None,
+            poses_file: None,
+            voxel_m: None,
+            replace: false,
+            memory_budget_points: 4 << 20,
+        }
+    }
+}
+
+/// Progress reports of a long ingest.
+pub trait IngestProgress {
+    /// Work is known: bytes of all inputs, clouds when known.
+    fn start(&self, total_bytes: u64, total_scans: Option<u64>);
+    /// One more scan read, accounting for `bytes` of input.
+    fn scan(&self, bytes: u64, points: u64);
+    /// A phase change (hashing, writing, committing).
+    fn phase(&self, name: &str);
+}
+
+/// A progress sink that reports nothing.
+pub struct NoProgress;
+
+impl IngestProgress for NoProgress {
+    fn start(&self, _: u64, _: Option<u64>) {}
+    fn scan(&self, _: u64, _: u64) {}
+    fn phase(&self, _: &str) {}
+}
+
+/// What an ingest did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct IngestSummary {
+    /// Site.
+    pub site: SiteId,
+    /// Session.
+    pub session: SessionId,
+    /// Points stored.
+    pub points: u64,
+    /// Finite points read.
+    pub input_points: u64,
+    /// Scans stored.
+    pub scans: u32,
+    /// Clouds not ingested.
+    pub skipped: Vec<SkippedScan>,
+    /// Seconds from start to commit.
+    pub seconds: f64,
+    /// Bytes read.
+    pub input_bytes: u64,
+    /// Bytes spilled to disk while accumulating.
+    pub spilled_bytes: u64,
+    /// What the commit did.
+    pub commit: CommitReport,
+}
+
+struct Accumulator<'p> {
+    frame: Option<LocalFrame>,
+    binner: Binner,
+    poses: Vec<PoseRow>,
+    skipped: Vec<SkippedScan>,
+    bbox: Aabb,
+    first_stamp: Option<i64>,
+    sensor_frame: Option<String>,
+    progress: &'p dyn IngestProgress,
+    next_skip_index: u64,
+}
+
+impl ScanSink for Accumulator<'_> {
+    fn scan(&mut self, s: WorldScan) -> Result<()> {
+        let t = s.world_from_points;
+        let frame = *self
+            .frame
+            .get_or_insert_with(|| LocalFrame::around(t.translation.vector.into()));
+        let scan_index = self.poses.len() as u32;
+        let mut local = Vec::with_capacity(s.scan.points.len());
+        for p in &s.scan.points {
+            let w = t * nalgebra::Point3::new(p[0], p[1], p[2]);
+            let w = [w.x, w.y, w.z];
+            self.bbox.grow(w);
+            local.push(frame.to_local(w));
+        }
+        self.binner
+            .add_scan(scan_index, &local, s.scan.intensity.as_deref())?;
+        let origin = nalgebra::Translation3::new(-frame.origin[0], -frame.origin[1], -frame.origin[2]);
+        self.poses.push(PoseRow {
+            scan: scan_index,
+            stamp_ns: s.scan.stamp_ns,
+            local_from_sensor: origin * s.world_from_sensor,
+            points: local.len() as u64,
+        });
+        self.first_stamp.get_or_insert(s.scan.stamp_ns);
+        if self.sensor_frame.is_none() {
+            self.sensor_frame = Some(s.scan.frame_id.clone());
+        }
+        self.progress.scan(s.bytes, local.len() as u64);
+        Ok(())
+    }
+
+    fn unplaced(&mut self, u: Unplaced) -> Result<()> {
+        tracing::warn!(
+            "{}: cloud {} (stamp {} ns) skipped: {}",
+            u.file.display(),
+            u.index,
+            u.stamp_ns,
+            u.reason
+        );
+        self.skipped.push(SkippedScan {
+            index: u.index,
+            stamp_ns: u.stamp_ns,
+            reason: format!("{}: {}", u.file.display(), u.reason),
+        });
+        self.next_skip_index += 1;
+        self.progress.scan(0, 0);
+        Ok(())
+    }
+}
+
+fn absolute(p: &Path) -> PathBuf {
+    std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf())
+}
+
+/// Checks the inputs before any work: they exist, are files, have known formats, agree on kind.
+fn check_inputs(files: &[PathBuf], opts: &IngestOptions) -> Result<Vec<SourceKind>> {
+    if files.is_empty() {
+        return Err(IngestError::input(Path::new("<files>"), "no input file given"));
+    }
+    let mut kinds = Vec::with_capacity(files.len());
+    for f in files {
+        let meta = std::fs::metadata(f).map_err(|e| IngestError::Io {
+            path: f.clone(),
+            source: e,
+        })?;
+        if !meta.is_file() {
+            return Err(IngestError::input(f, "not a file"));
+        }
+        if meta.len() == 0 {
+            return Err(IngestError::input(f, "empty file"));
+        }
+        kinds.push(SourceKind::of(f)?);
+    }
+    let mcap = kinds.iter().filter(|k| **k == SourceKind::Mcap).count();
+    if mcap > 0 && mcap != kinds.len() {
+        return Err(IngestError::input(
+            &files[0],
+            "MCAP recordings cannot be mixed with PCD/PLY/KITTI files in one session",
+        ));
+    }
+    if kinds.contains(&SourceKind::KittiBin) && opts.poses_file.is_none() {
+        return Err(IngestError::input(
+            &files[0],
+            "KITTI .bin scans need a pose file (--poses FILE, one 3x4 pose a line)",
+        ));
+    }
+    if let Some(v) = opts.voxel_m
+        && !(v.is_finite() && v > 0.0)
+    {
+        return Err(IngestError::input(Path::new("--voxel"), format!("voxel size {v} must be > 0")));
+    }
+    Ok(kinds)
+}
+
+/// Ingests `files` as one session of the lake.
+pub fn ingest(
+    lake: &Lake,
+    files: &[PathBuf],
+    opts: &IngestOptions,
+    progress: &dyn IngestProgress,
+) -> Result<IngestSummary> {
+    let start = Instant::now();
+    let kinds = check_inputs(files, opts)?;
+    if !opts.replace && lake.session(&opts.site, &opts.session)?.is_some() {
+        return Err(lts_lake::LakeError::SessionExists {
+            site: opts.site.clone(),
+            session: opts.session.clone(),
+        }
+        .into());
+    }
+    let site_frame = lake.site_frame(&opts.site)?;
+    let total_bytes: u64 = files
+        .iter()
+        .map(|f| std::fs::metadata(f).map(|m| m.len()).unwrap_or(0))
+        .sum();
+
+    let spill_root = match lake.local_root() {
+        Some(r) => r.join("_lts").join("tmp"),
+        None => std::env::temp_dir(),
+    };
+    std::fs::create_dir_all(&spill_root).map_err(|e| IngestError::Io {
+        path: spill_root.clone(),
+        source: e,
+    })?;
+    let spill = tempfile::Builder::new()
+        .prefix("ingest-")
+        .tempdir_in(&spill_root)
+        .map_err(|e| IngestError::Io {
+            path: spill_root.clone(),
+            source: e,
+        })?;
+    let mut acc = Accumulator {
+        frame: site_frame,
+        binner: Binner::new(spill.path(), opts.memory_budget_points, opts.voxel_m),
+        poses: Vec::new(),
+        skipped: Vec::new(),
+        bbox: Aabb::empty(),
+        first_stamp: None,
+        sensor_frame: None,
+        progress,
+        next_skip_index: 0,
+    };
+
+    let mut frame_id = String::from("map");
+    if kinds[0] == SourceKind::Mcap {
+        let mut total_clouds = 0;
+        let mut sources = Vec::new();
+        for f in files {
+            let (src, plan) = McapSource::open(f, opts)?;
+            total_clouds += plan.clouds.unwrap_or(0);
+            if acc.frame.is_none()
+                && let Some(p) = plan.first_pose
+            {
+                acc.frame = Some(LocalFrame::around(p.translation.vector.into()));
+            }
+            sources.push(src);
+        }
+        progress.start(total_bytes, Some(total_clouds));
+        for src in &sources {
+            let f = src.run(&mut acc)?;
+            if !f.is_empty() {
+                frame_id = f;
+            }
+        }
+    } else {
+        let poses = match &opts.poses_file {
+            Some(p) => {
+                let poses = lts_formats::kitti::read_kitti_poses(p)?;
+                if poses.len() != files.len() {
+                    return Err(IngestError::input(
+                        p,
+                        format!("{} poses for {} scan files: need one pose per file", poses.len(), files.len()),
+                    ));
+                }
+                Some(poses)
+            }
+            None => None,
+        };
+        progress.start(total_bytes, Some(files.len() as u64));
+        for (k, (f, kind)) in files.iter().zip(&kinds).enumerate() {
+            let bytes = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
+            let (mut scan, viewpoint) = match kind {
+                SourceKind::KittiBin => (lts_formats::kitti::read_kitti_bin(f)?, Pose::identity()),
+                other => source::read_point_file(f, *other)?,
+            };
+            scan.stamp_ns = k as i64 * 100_000_000;
+            let (world_from_points, world_from_sensor) = match &poses {
+                Some(p) => (p[k], p[k]),
+                None => (Pose::identity(), viewpoint),
+            };
+            acc.scan(WorldScan {
+                scan,
+                world_from_points,
+                world_from_sensor,
+                bytes,
+            })?;
+        }
+    }
+
+    if acc.poses.is_empty() {
+        let why = acc
+            .skipped
+            .first()
+            .map(|s| format!(": {}", s.reason))
+            .unwrap_or_default();
+        return Err(IngestError::input(
+            &files[0],
+            format!("no cloud could be ingested ({} skipped){why}", acc.skipped.len()),
+        ));
+    }
+    let input_points = acc.binner.added;
+    if input_points == 0 {
+        return Err(IngestError::input(&files[0], "no finite point in the input"));
+    }
+
+    progress.phase("hashing sources");
+    let sources: Vec<SourceFile> = files
+        .par_iter()
+        .zip(kinds.par_iter())
+        .map(|(f, k)| {
+            Ok(SourceFile {
+                path: absolute(f).display().to_string(),
+                size_bytes: std::fs::metadata(f).map(|m| m.len()).unwrap_or(0),
+                sha256: hash::sha256_file(f).map_err(|e| IngestError::Io {
+                    path: f.clone(),
+                    source: e,
+                })?,
+                format: k.name().to_owned(),
+            })
+        })
+        .collect::<Result<_>>()?;
+
+    progress.phase("writing points");
+    let frame = acc.frame.unwrap_or_else(LocalFrame::identity);
+    let spilled_bytes = acc.binner.spilled_bytes;
+    let mut writer = lake.points_writer(&opts.site, &opts.session)?;
+    acc.binner
+        .drain::<IngestError>(|chunk| Ok(writer.write_chunk(&chunk)?))?;
+    let pending = writer.finish();
+
+    let recorded_at = match opts.recorded_at {
+        Some(t) => t,
+        None => recorded_at_default(acc.first_stamp, &files[0]),
+    };
+    let record = SessionRecord {
+        site: opts.site.clone(),
+        session: opts.session.clone(),
+        recorded_at,
+        ingested_at: Utc::now(),
+        origin: frame.origin,
+        frame_id,
+        sensor_frame_id: acc.sensor_frame.clone().unwrap_or_default(),
+        num_points: pending.rows,
+        num_scans: acc.poses.len() as u32,
+        num_input_points: input_points,
+        voxel_m: opts.voxel_m,
+        has_intensity: pending.has_intensity,
+        bbox: acc.bbox,
+        sources,
+        skipped: acc.skipped.clone(),
+        stages: Default::default(),
+        points_version: -1,
+    };
+    progress.phase("committing");
+    let commit = lake.commit_session(record, pending.clone(), &acc.poses, opts.replace)?;
+    drop(spill);
+    Ok(IngestSummary {
+        site: opts.site.clone(),
+        session: opts.session.clone(),
+        points: pending.rows,
+        input_points,
+        scans: acc.poses.len() as u32,
+        skipped: acc.skipped,
+        seconds: start.elapsed().as_secs_f64(),
+        input_bytes: total_bytes,
+        spilled_bytes,
+        commit,
+    })
+}
+
+/// The first scan's stamp when it is a plausible date (after 2000), else the file's mtime.
+fn recorded_at_default(first_stamp: Option<i64>, file: &Path) -> DateTime<Utc> {
+    const Y2000_NS: i64 = 946_684_800_000_000_000;
+    if let Some(ns) = first_stamp.filter(|ns| *ns > Y2000_NS) {
+        return DateTime::<Utc>::from_timestamp_nanos(ns);
+    }
+    std::fs::metadata(file)
+        .and_then(|m| m.modified())
+        .map(DateTime::<Utc>::from)
+        .unwrap_or_else(|_| Utc::now())
+}

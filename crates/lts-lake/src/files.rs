@@ -1,0 +1,132 @@
+//! Listing a table's data files and reading them back as Arrow batches.
+
+use std::collections::BTreeMap;
+
+use arrow::array::RecordBatch;
+use bytes::Bytes;
+use deltalake::{DeltaTable, PartitionFilter};
+use futures::TryStreamExt;
+use object_store::ObjectStoreExt;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use rayon::prelude::*;
+
+use crate::error::{LakeError, Result};
+
+/// One active data file of a table version.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct DataFile {
+    /// Path relative to the table root (`site=a/session=b/part-...parquet`).
+    pub path: String,
+    /// Size in bytes, as the log records it.
+    pub size: i64,
+    /// Rows, as the log's statistics record them.
+    pub num_records: Option<usize>,
+    /// Partition values parsed from the path.
+    pub partition: BTreeMap<String, String>,
+    /// The file as a Delta `remove` action, should a commit drop it.
+    pub remove: deltalake::kernel::Remove,
+}
+
+/// Parses `a=1/b=2/file` into `{a: 1, b: 2}`.
+pub(crate) fn partition_of(path: &str) -> BTreeMap<String, String> {
+    path.split('/')
+        .filter_map(|seg| seg.split_once('='))
+        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+        .collect()
+}
+
+/// Active files of the loaded version of `table`, restricted to `filters` (key = value).
+pub(crate) async fn list_files(
+    name: &str,
+    table: &DeltaTable,
+    filters: &[(&str, &str)],
+) -> Result<Vec<DataFile>> {
+    if table.version().is_none() {
+        return Ok(Vec::new());
+    }
+    let filters = filters
+        .iter()
+        .map(|(k, v)| PartitionFilter::try_from((*k, "=", *v)))
+        .collect::<std::result::Result<Vec<_>, _>>()
+        .map_err(|e| LakeError::delta(name, e))?;
+    let views: Vec<_> = table
+        .get_active_add_actions_by_partitions(&filters)
+        .try_collect()
+        .await
+        .map_err(|e| LakeError::delta(name, e))?;
+    Ok(views
+        .into_iter()
+        .map(|v| {
+            let path = v.path().to_string();
+            DataFile {
+                partition: partition_of(&path),
+                size: v.size(),
+                num_records: v.num_records(),
+                remove: v.remove_action(true),
+                path,
+            }
+        })
+        .collect())
+}
+
+/// Fetches the bytes of `files` from the table's object store.
+pub(crate) async fn fetch(
+    name: &str,
+    table: &DeltaTable,
+    files: &[DataFile],
+) -> Result<Vec<(DataFile, Bytes)>> {
+    let store = table.object_store();
+    let mut out = Vec::with_capacity(files.len());
+    for f in files {
+        let path = deltalake::Path::parse(&f.path).map_err(|e| LakeError::DataFile {
+            table: name.to_owned(),
+            file: f.path.clone(),
+            message: e.to_string(),
+        })?;
+        let bytes = async { store.get(&path).await?.bytes().await }
+            .await
+            .map_err(|e| LakeError::DataFile {
+                table: name.to_owned(),
+                file: f.path.clone(),
+                message: e.to_string(),
+            })?;
+        out.push((f.clone(), bytes));
+    }
+    Ok(out)
+}
+
+/// Decodes Parquet files (in parallel), returning their batches file by file.
+pub(crate) fn decode(name: &str, files: Vec<(DataFile, Bytes)>) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
+    files
+        .into_par_iter()
+        .map(|(f, bytes)| {
+            let err = |message: String| LakeError::DataFile {
+                table: name.to_owned(),
+                file: f.path.clone(),
+                message,
+            };
+            let reader = ParquetRecordBatchReaderBuilder::try_new(bytes)
+                .map_err(|e| err(e.to_string()))?
+                .with_batch_size(64 * 1024)
+                .build()
+                .map_err(|e| err(e.to_string()))?;
+            let batches = reader
+                .collect::<std::result::Result<Vec<_>, _>>()
+                .map_err(|e| err(e.to_string()))?;
+            Ok((f, batches))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn partitions_from_hive_paths() {
+        let p = partition_of("site=a/session=s-1/part-0001.parquet");
+        assert_eq!(p.get("site").map(String::as_str), Some("a"));
+        assert_eq!(p.get("session").map(String::as_str), Some("s-1"));
+        assert_eq!(p.len(), 2);
+    }
+}

@@ -1,0 +1,361 @@
+//! [`Lake`]: opening the tables, committing with retries, and the session-level operations.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use deltalake::kernel::transaction::CommitBuilder;
+use deltalake::kernel::{Action, Add};
+use deltalake::protocol::{DeltaOperation, SaveMode};
+use deltalake::{DeltaTable, DeltaTableBuilder, DeltaTableError};
+use lts_core::{SessionId, SiteId};
+use serde_json::Value;
+use url::Url;
+
+use crate::error::{LakeError, Result};
+use crate::files::{self, DataFile};
+use crate::schema::{self, TableSpec};
+
+/// How often a commit is rebuilt on a newer snapshot after losing a race.
+const MAX_COMMIT_ATTEMPTS: usize = 20;
+
+/// A lake of Delta tables under one root.
+pub struct Lake {
+    root: Url,
+    local_root: Option<PathBuf>,
+    rt: tokio::runtime::Runtime,
+}
+
+/// The version of each table after a commit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct TableVersions {
+    /// Points table version.
+    pub points: i64,
+    /// Poses table version.
+    pub poses: i64,
+    /// Sessions table version.
+    pub sessions: i64,
+}
+
+/// What [`Lake::commit_session`] did.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct CommitReport {
+    /// Table versions that hold the session.
+    pub versions: TableVersions,
+    /// Old data files the commit removed (replaced session, or left by an interrupted ingest).
+    pub removed_files: usize,
+    /// Data files added.
+    pub added_files: usize,
+}
+
+impl std::fmt::Debug for Lake {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Lake").field("root", &self.root.as_str()).finish()
+    }
+}
+
+/// Parses a lake location: a path (relative or absolute) or a `file://` URL.
+fn parse_location(location: &str) -> Result<(Url, Option<PathBuf>)> {
+    let bad = |message: String| LakeError::Location {
+        location: location.to_owned(),
+        message,
+    };
+    if location.is_empty() {
+        return Err(bad("empty".into()));
+    }
+    if let Ok(url) = Url::parse(location)
+        && url.scheme().len() > 1
+    {
+        return match url.scheme() {
+            "file" => {
+                let path = url
+                    .to_file_path()
+                    .map_err(|_| bad("not a local file URL".into()))?;
+                Ok((url, Some(path)))
+            }
+            other => Err(bad(format!(
+                "storage scheme {other}:// is not supported by this build (local paths and file:// are)"
+            ))),
+        };
+    }
+    let path = Path::new(location);
+    let abs = if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        std::env::current_dir()
+            .map_err(|e| bad(e.to_string()))?
+            .join(path)
+    };
+    if abs.exists() && !abs.is_dir() {
+        return Err(bad("exists and is not a folder".into()));
+    }
+    std::fs::create_dir_all(&abs).map_err(|e| LakeError::Io {
+        path: abs.display().to_string(),
+        source: e,
+    })?;
+    let abs = abs.canonicalize().map_err(|e| LakeError::Io {
+        path: abs.display().to_string(),
+        source: e,
+    })?;
+    let url = Url::from_directory_path(&abs).map_err(|_| bad("not an absolute path".into()))?;
+    Ok((url, Some(abs)))
+}
+
+/// True for the errors that mean "another writer committed first": rebuild and retry.
+fn is_conflict(e: &DeltaTableError) -> bool {
+    use deltalake::kernel::transaction::TransactionError as T;
+    match e {
+        DeltaTableError::VersionAlreadyExists(_) => true,
+        DeltaTableError::Transaction { source } => {
+            matches!(source, T::VersionAlreadyExists(_) | T::MaxCommitAttempts(_) | T::CommitConflict(_))
+        }
+        _ => false,
+    }
+}
+
+impl Lake {
+    /// Opens (and creates where missing) the lake at `location`: a folder path or `file://` URL.
+    pub fn open(location: &str) -> Result<Lake> {
+        let (root, local_root) = parse_location(location)?;
+        // delta-rs' kernel runs blocking work on its own executor from inside async calls; a
+        // multi-threaded runtime keeps that from stalling the caller's thread.
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .thread_name("lts-lake")
+            .build()
+            .map_err(|e| LakeError::Io {
+                path: location.to_owned(),
+                source: e,
+            })?;
+        let lake = Lake {
+            root,
+            local_root,
+            rt,
+        };
+        for spec in schema::ALL_TABLES {
+            lake.rt.block_on(lake.ensure_table(spec))?;
+        }
+        Ok(lake)
+    }
+
+    /// The lake's root URL.
+    pub fn root(&self) -> &Url {
+        &self.root
+    }
+
+    /// The lake's root folder, for a local lake.
+    pub fn local_root(&self) -> Option<&Path> {
+        self.local_root.as_deref()
+    }
+
+    /// The URL of a table's root.
+    pub fn table_url(&self, spec: &TableSpec) -> Result<Url> {
+        self.root
+            .join(&format!("{}/", spec.name))
+            .map_err(|e| LakeError::Location {
+                location: self.root.to_string(),
+                message: e.to_string(),
+            })
+    }
+
+    pub(crate) fn block_on<F: std::future::Future>(&self, f: F) -> F::Output {
+        self.rt.block_on(f)
+    }
+
+    /// Loads a table at its latest version (or at `version`).
+    pub(crate) async fn load(&self, spec: &TableSpec, version: Option<i64>) -> Result<DeltaTable> {
+        let url = self.table_url(spec)?;
+        let mut builder =
+            DeltaTableBuilder::from_url(url).map_err(|e| LakeError::delta(spec.name, e))?;
+        if let Some(v) = version {
+            builder = builder.with_version(v.max(0) as u64);
+        }
+        builder
+            .load()
+            .await
+            .map_err(|e| LakeError::delta(spec.name, e))
+    }
+
+    async fn ensure_table(&self, spec: &TableSpec) -> Result<()> {
+        let url = self.table_url(spec)?;
+        let table = match &self.local_root {
+            Some(root) => {
+                let log = root.join(spec.name).join("_delta_log");
+                let has_commit = std::fs::read_dir(&log)
+                    .map(|mut d| d.any(|e| e.is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json"))))
+                    .unwrap_or(false);
+                if has_commit {
+                    return Ok(());
+                }
+                let dir = root.join(spec.name);
+                std::fs::create_dir_all(&dir).map_err(|e| LakeError::Io {
+                    path: dir.display().to_string(),
+                    source: e,
+                })?;
+                DeltaTableBuilder::from_url(url)
+                    .and_then(|b| b.build())
+                    .map_err(|e| LakeError::delta(spec.name, e))?
+            }
+            None => {
+                let table = DeltaTable::try_from_url(url)
+                    .await
+                    .map_err(|e| LakeError::delta(spec.name, e))?;
+                if table.version().is_some() {
+                    return Ok(());
+                }
+                table
+            }
+        };
+        let created = table
+            .create()
+            .with_table_name(spec.name)
+            .with_comment(spec.doc)
+            .with_columns(spec.delta_fields())
+            .with_partition_columns(spec.partition_by.iter().copied())
+            .with_save_mode(SaveMode::Ignore)
+            .await;
+        match created {
+            Ok(_) => Ok(()),
+            // Another process created it between our check and our commit.
+            Err(e) if is_conflict(&e) => Ok(()),
+            Err(e) => Err(LakeError::delta(spec.name, e)),
+        }
+    }
+
+    /// The latest version of a table.
+    pub fn table_version(&self, spec: &TableSpec) -> Result<i64> {
+        self.block_on(async {
+            let t = self.load(spec, None).await?;
+            t.version()
+                .map(|v| v as i64)
+                .ok_or_else(|| LakeError::corrupt(spec.name, "table has no version"))
+        })
+    }
+
+    /// Commits the actions that `build` derives from the latest snapshot, rebuilding them on the
+    /// new snapshot when another writer committed first. `build` may refuse (return an error),
+    /// which ends the attempt without a commit.
+    pub(crate) async fn commit<F>(
+        &self,
+        spec: &TableSpec,
+        operation: &str,
+        mut build: F,
+    ) -> Result<i64>
+    where
+        F: FnMut(&[DataFile]) -> Result<(Vec<Action>, SaveMode, Option<String>)>,
+    {
+        let mut last = String::new();
+        for attempt in 0..MAX_COMMIT_ATTEMPTS {
+            let table = self.load(spec, None).await?;
+            let current = files::list_files(spec.name, &table, &[]).await?;
+            let (actions, mode, predicate) = build(&current)?;
+            let mut meta: HashMap<String, Value> = HashMap::new();
+            meta.insert("lts.operation".into(), Value::from(operation));
+            meta.insert("lts.version".into(), Value::from(env!("CARGO_PKG_VERSION")));
+            let snapshot = table
+                .snapshot()
+                .map_err(|e| LakeError::delta(spec.name, e))?;
+            let op = DeltaOperation::Write {
+                mode,
+                partition_by: Some(spec.partition_by.iter().map(|s| s.to_string()).collect()),
+                predicate,
+            };
+            let result = CommitBuilder::default()
+                .with_actions(actions)
+                .with_app_metadata(meta)
+                .with_max_retries(0)
+                .build(Some(snapshot), table.log_store(), op)
+                .await;
+            match result {
+                Ok(done) => return Ok(done.version() as i64),
+                Err(e) if is_conflict(&e) => {
+                    tracing::debug!(table = spec.name, attempt, "commit lost a race, retrying: {e}");
+                    last = e.to_string();
+                    // Spread competing writers apart a little.
+                    tokio::time::sleep(std::time::Duration::from_millis(
+                        5 + (attempt as u64 * 17 + u64::from(std::process::id() % 13)) % 50,
+                    ))
+                    .await;
+                }
+                Err(e) => return Err(LakeError::delta(spec.name, e)),
+            }
+        }
+        Err(LakeError::Conflict {
+            table: spec.name.to_owned(),
+            attempts: MAX_COMMIT_ATTEMPTS,
+            message: last,
+        })
+    }
+
+    /// Replaces the data files of one partition by `adds` in one commit: files of that partition
+    /// present at commit time are removed. Returns the new version and how many were removed.
+    pub(crate) async fn replace_partition(
+        &self,
+        spec: &TableSpec,
+        operation: &str,
+        partition: &[(&str, &str)],
+        adds: &[Add],
+    ) -> Result<(i64, usize)> {
+        let mut removed = 0;
+        let predicate = partition
+            .iter()
+            .map(|(k, v)| format!("{k} = '{v}'"))
+            .collect::<Vec<_>>()
+            .join(" AND ");
+        let version = self
+            .commit(spec, operation, |current| {
+                let old: Vec<&DataFile> = current
+                    .iter()
+                    .filter(|f| {
+                        partition
+                            .iter()
+                            .all(|(k, v)| f.partition.get(*k).map(String::as_str) == Some(*v))
+                    })
+                    .collect();
+                removed = old.len();
+                let mut actions: Vec<Action> =
+                    old.iter().map(|f| Action::Remove(f.remove.clone())).collect();
+                actions.extend(adds.iter().cloned().map(Action::Add));
+                let mode = if removed > 0 {
+                    SaveMode::Overwrite
+                } else {
+                    SaveMode::Append
+                };
+                Ok((actions, mode, Some(predicate.clone())))
+            })
+            .await?;
+        Ok((version, removed))
+    }
+
+    /// Lists sites and their sessions from the catalog, in (site, recorded_at, session) order.
+    pub fn sessions(&self, site: Option<&SiteId>) -> Result<Vec<crate::SessionRecord>> {
+        self.block_on(self.sessions_at(site, None))
+    }
+
+    /// The catalog row of one session, if it exists.
+    pub fn session(&self, site: &SiteId, session: &SessionId) -> Result<Option<crate::SessionRecord>> {
+        Ok(self
+            .sessions(Some(site))?
+            .into_iter()
+            .find(|r| &r.session == session))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn locations() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("lake");
+        let (url, local) = parse_location(p.to_str().unwrap()).unwrap();
+        assert_eq!(url.scheme(), "file");
+        assert!(local.unwrap().is_dir());
+        assert!(parse_location("s3://bucket/x").is_err());
+        assert!(parse_location("").is_err());
+        let f = dir.path().join("file");
+        std::fs::write(&f, b"x").unwrap();
+        assert!(parse_location(f.to_str().unwrap()).is_err());
+    }
+}

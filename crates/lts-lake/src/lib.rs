@@ -1,0 +1,36 @@
+//! The lts lake: Delta Lake tables addressed by one URL.
+//!
+//! A lake is a folder (or, later, an object-store prefix) holding one Delta table per kind of
+//! data, each partitioned by site and session in hive-style folders:
+//!
+//! ```text
+//! LAKE/points/site=S/session=ID/part-*.zstd.parquet   raw points, never rewritten
+//! LAKE/poses/site=S/session=ID/part-*.parquet        one pose per scan
+//! LAKE/sessions/site=S/part-*.parquet                 the catalog, one row per session
+//! ```
+//!
+//! [`Lake`] is the only entry point. Its API is synchronous: the async delta-rs calls run on one
+//! small tokio runtime owned by the lake, so the stages stay plain rayon code. Every change is a
+//! Delta commit; an ingest commits the points, then the poses, then the catalog row, so a session
+//! exists only once all its data is in (see [`Lake::commit_session`]). Commits that lose a race
+//! against another writer are rebuilt on the new snapshot and retried; writers of one site are
+//! serialised by a lock the kernel releases when its holder dies ([`lock`]).
+//!
+//! The schemas are in [`schema`] and, for people, in `schemas/*.json`.
+
+mod error;
+mod files;
+mod lake;
+pub mod lock;
+mod poses;
+pub mod schema;
+mod sessions;
+mod points;
+mod vacuum;
+
+pub use error::{LakeError, Result};
+pub use lake::{CommitReport, Lake, TableVersions};
+pub use points::{PendingPoints, PointsWriter};
+pub use poses::PoseRow;
+pub use sessions::{SessionRecord, SkippedScan, SourceFile};
+pub use vacuum::VacuumReport;

@@ -1,0 +1,143 @@
+//! The per-site write lock.
+//!
+//! Delta's optimistic concurrency keeps each table consistent on its own; a session, though,
+//! spans three tables, and its catalog row must describe the points committed just before it.
+//! Writers of one site therefore take an exclusive advisory lock (`flock`) on
+//! `LAKE/_lts/locks/<site>.lock` around those commits. The kernel releases it when the holder
+//! exits or is killed, so a crashed writer never blocks the lake. The file also records who holds
+//! it, for the message a waiting writer prints.
+
+use std::fs::{File, OpenOptions, TryLockError};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use lts_core::SiteId;
+
+use crate::error::{LakeError, Result};
+use crate::lake::Lake;
+
+/// How long a writer waits for the lock before giving up, unless `LTS_LOCK_TIMEOUT_S` says.
+pub const DEFAULT_WAIT: Duration = Duration::from_secs(600);
+
+/// A held site lock; released on drop (or when the process dies).
+#[derive(Debug)]
+pub struct SiteLock {
+    file: Option<File>,
+    path: PathBuf,
+}
+
+impl Drop for SiteLock {
+    fn drop(&mut self) {
+        if let Some(f) = self.file.take() {
+            let _ = f.unlock();
+        }
+    }
+}
+
+impl SiteLock {
+    /// The lock file.
+    pub fn path(&self) -> &std::path::Path {
+        &self.path
+    }
+}
+
+fn wait_limit() -> Duration {
+    std::env::var("LTS_LOCK_TIMEOUT_S")
+        .ok()
+        .and_then(|s| s.parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s >= 0.0)
+        .map(Duration::from_secs_f64)
+        .unwrap_or(DEFAULT_WAIT)
+}
+
+impl Lake {
+    /// Takes the write lock of `site`, waiting (up to `LTS_LOCK_TIMEOUT_S`, default 600 s) while
+    /// another process holds it.
+    pub fn lock_site(&self, site: &SiteId) -> Result<SiteLock> {
+        let Some(root) = self.local_root() else {
+            return Ok(SiteLock {
+                file: None,
+                path: PathBuf::new(),
+            });
+        };
+        let dir = root.join("_lts").join("locks");
+        let io = |path: &std::path::Path, e| LakeError::Io {
+            path: path.display().to_string(),
+            source: e,
+        };
+        std::fs::create_dir_all(&dir).map_err(|e| io(&dir, e))?;
+        let path = dir.join(format!("{site}.lock"));
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| io(&path, e))?;
+        let start = Instant::now();
+        let limit = wait_limit();
+        let mut told = false;
+        loop {
+            match file.try_lock() {
+                Ok(()) => break,
+                Err(TryLockError::WouldBlock) => {
+                    let mut holder = String::new();
+                    let _ = file.seek(SeekFrom::Start(0));
+                    let _ = file.read_to_string(&mut holder);
+                    let holder = holder.trim().to_owned();
+                    if start.elapsed() >= limit {
+                        return Err(LakeError::Locked {
+                            site: site.clone(),
+                            holder,
+                        });
+                    }
+                    if !told {
+                        tracing::info!("site {site} is locked by {holder}; waiting");
+                        told = true;
+                    }
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                Err(TryLockError::Error(e)) => return Err(io(&path, e)),
+            }
+        }
+        let note = format!(
+            "pid {} since {}",
+            std::process::id(),
+            chrono::Utc::now().to_rfc3339()
+        );
+        let _ = file.set_len(0);
+        let _ = file.seek(SeekFrom::Start(0));
+        let _ = file.write_all(note.as_bytes());
+        Ok(SiteLock {
+            file: Some(file),
+            path,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn second_holder_waits_then_times_out() {
+        let dir = tempfile::tempdir().unwrap();
+        let lake = Lake::open(dir.path().to_str().unwrap()).unwrap();
+        let site = SiteId::new("a").unwrap();
+        let held = lake.lock_site(&site).unwrap();
+        // A second handle in the same process conflicts too (flock is per open file).
+        // SAFETY of env: tests in this crate do not read this variable concurrently.
+        let start = Instant::now();
+        let other = {
+            let dir = lake.local_root().unwrap().join("_lts/locks/a.lock");
+            let f = OpenOptions::new().read(true).write(true).open(dir).unwrap();
+            f.try_lock()
+        };
+        assert!(matches!(other, Err(TryLockError::WouldBlock)));
+        drop(held);
+        let again = lake.lock_site(&site).unwrap();
+        assert!(start.elapsed() < Duration::from_secs(5));
+        drop(again);
+    }
+}

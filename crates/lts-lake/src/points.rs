@@ -1,0 +1,200 @@
+//! Writing and reading the raw points of a session.
+
+use std::sync::Arc;
+
+use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, RecordBatch, StringArray};
+use deltalake::DeltaTable;
+use deltalake::kernel::Add;
+use deltalake::writer::{DeltaWriter, RecordBatchWriter};
+use lts_core::{SessionId, SessionMap, SiteId};
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+
+use crate::error::{LakeError, Result};
+use crate::files;
+use crate::lake::Lake;
+use crate::schema::POINTS;
+
+/// Rows per Parquet row group: small enough that row-group statistics prune area queries.
+pub const ROW_GROUP_ROWS: usize = 64 * 1024;
+
+pub(crate) fn writer_properties() -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap_or_default()))
+        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+        .set_statistics_enabled(EnabledStatistics::Chunk)
+        .set_created_by(format!("lts {}", env!("CARGO_PKG_VERSION")))
+        .build()
+}
+
+/// Writes the points of one session as data files that no commit references yet.
+///
+/// Call [`PointsWriter::write_chunk`] with spatially sorted chunks (each becomes one Parquet
+/// file of row groups of [`ROW_GROUP_ROWS`]), then [`PointsWriter::finish`]; the files become
+/// part of the lake only through [`Lake::commit_session`].
+pub struct PointsWriter<'a> {
+    lake: &'a Lake,
+    site: SiteId,
+    session: SessionId,
+    writer: RecordBatchWriter,
+    pending: PendingPoints,
+}
+
+/// Data files written for a session and not yet committed.
+#[derive(Debug, Clone, Default)]
+pub struct PendingPoints {
+    pub(crate) adds: Vec<Add>,
+    /// Rows written.
+    pub rows: u64,
+    /// Bytes written.
+    pub bytes: u64,
+    /// Whether the points carry intensity.
+    pub has_intensity: bool,
+}
+
+impl PendingPoints {
+    /// Number of files written.
+    pub fn files(&self) -> usize {
+        self.adds.len()
+    }
+}
+
+impl<'a> PointsWriter<'a> {
+    pub(crate) fn new(lake: &'a Lake, site: &SiteId, session: &SessionId) -> Result<Self> {
+        let table: DeltaTable = lake.block_on(lake.load(&POINTS, None))?;
+        let writer = RecordBatchWriter::for_table(&table)
+            .map_err(|e| LakeError::delta(POINTS.name, e))?
+            .with_writer_properties(writer_properties());
+        Ok(Self {
+            lake,
+            site: site.clone(),
+            session: session.clone(),
+            writer,
+            pending: PendingPoints::default(),
+        })
+    }
+
+    /// Writes one chunk of points as one data file.
+    pub fn write_chunk(&mut self, chunk: &SessionMap) -> Result<()> {
+        if chunk.is_empty() {
+            return Ok(());
+        }
+        let batch = points_batch(&self.site, &self.session, chunk)?;
+        self.pending.has_intensity |= chunk.intensity.is_some();
+        let adds = self.lake.block_on(async {
+            self.writer.write(batch).await?;
+            self.writer.flush().await
+        });
+        let adds = adds.map_err(|e| LakeError::delta(POINTS.name, e))?;
+        self.pending.rows += chunk.len() as u64;
+        self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();
+        self.pending.adds.extend(adds);
+        Ok(())
+    }
+
+    /// The files written so far, to hand to [`Lake::commit_session`].
+    pub fn finish(self) -> PendingPoints {
+        self.pending
+    }
+}
+
+fn points_batch(site: &SiteId, session: &SessionId, chunk: &SessionMap) -> Result<RecordBatch> {
+    let n = chunk.len();
+    let col = |k: usize| -> ArrayRef {
+        Arc::new(Float32Array::from_iter_values(chunk.xyz.iter().map(|p| p[k])))
+    };
+    let intensity: ArrayRef = match &chunk.intensity {
+        Some(v) => Arc::new(Float32Array::from(v.clone())),
+        None => Arc::new(Float32Array::new_null(n)),
+    };
+    let scan: ArrayRef = Arc::new(Int32Array::from_iter_values(
+        chunk.scan.iter().map(|s| *s as i32),
+    ));
+    RecordBatch::try_new(
+        POINTS.arrow_schema(),
+        vec![
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(site.as_str(), n))),
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(session.as_str(), n))),
+            col(0),
+            col(1),
+            col(2),
+            intensity,
+            scan,
+        ],
+    )
+    .map_err(|e| LakeError::arrow(POINTS.name, e))
+}
+
+fn f32_column<'b>(batch: &'b RecordBatch, name: &str, file: &str) -> Result<&'b Float32Array> {
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<Float32Array>())
+        .ok_or_else(|| LakeError::DataFile {
+            table: POINTS.name.into(),
+            file: file.into(),
+            message: format!("column {name} missing or not float"),
+        })
+}
+
+impl Lake {
+    /// Starts writing the points of a session (see [`PointsWriter`]).
+    pub fn points_writer(&self, site: &SiteId, session: &SessionId) -> Result<PointsWriter<'_>> {
+        PointsWriter::new(self, site, session)
+    }
+
+    /// Reads back the points of a session, in stored (spatial) order, at the latest points
+    /// version or at `version`.
+    pub fn read_points(
+        &self,
+        site: &SiteId,
+        session: &SessionId,
+        version: Option<i64>,
+    ) -> Result<SessionMap> {
+        let fetched = self.block_on(async {
+            let table = self.load(&POINTS, version).await?;
+            let list = files::list_files(
+                POINTS.name,
+                &table,
+                &[("site", site.as_str()), ("session", session.as_str())],
+            )
+            .await?;
+            files::fetch(POINTS.name, &table, &list).await
+        })?;
+        let mut decoded = files::decode(POINTS.name, fetched)?;
+        decoded.sort_by(|a, b| a.0.path.cmp(&b.0.path));
+        let mut out = SessionMap::default();
+        let mut all_intensity = true;
+        let mut intensity = Vec::new();
+        for (file, batches) in &decoded {
+            for b in batches {
+                let (x, y, z) = (
+                    f32_column(b, "x", &file.path)?,
+                    f32_column(b, "y", &file.path)?,
+                    f32_column(b, "z", &file.path)?,
+                );
+                let i = f32_column(b, "intensity", &file.path)?;
+                let scan = b
+                    .column_by_name("scan")
+                    .and_then(|c| c.as_any().downcast_ref::<Int32Array>())
+                    .ok_or_else(|| LakeError::DataFile {
+                        table: POINTS.name.into(),
+                        file: file.path.clone(),
+                        message: "column scan missing or not int".into(),
+                    })?;
+                for r in 0..b.num_rows() {
+                    out.xyz.push([x.value(r), y.value(r), z.value(r)]);
+                    out.scan.push(scan.value(r).max(0) as u32);
+                }
+                if i.null_count() > 0 {
+                    all_intensity = false;
+                } else if all_intensity {
+                    intensity.extend_from_slice(i.values());
+                }
+            }
+        }
+        if all_intensity && !out.is_empty() {
+            out.intensity = Some(intensity);
+        }
+        Ok(out)
+    }
+}

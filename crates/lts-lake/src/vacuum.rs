@@ -1,0 +1,119 @@
+//! Finding and removing data files that no table version needs.
+//!
+//! A data file is needed when the latest snapshot references it or when any commit still in the
+//! log added it (time travel to that version reads it). Files that no commit ever added were left
+//! by interrupted jobs (or commits that lost a race) and are invisible to every reader: those are
+//! what vacuum removes.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use crate::error::{LakeError, Result};
+use crate::files;
+use crate::lake::Lake;
+use crate::schema::ALL_TABLES;
+
+/// What [`Lake::vacuum`] found (and removed unless it was a dry run).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct VacuumReport {
+    /// Files no commit references, as paths on disk.
+    pub unreferenced: Vec<PathBuf>,
+    /// Their total size in bytes.
+    pub bytes: u64,
+    /// Whether they were removed.
+    pub removed: bool,
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
+    for entry in std::fs::read_dir(dir)? {
+        let entry = entry?;
+        let p = entry.path();
+        let name = entry.file_name();
+        if name == "_delta_log" {
+            continue;
+        }
+        if entry.file_type()?.is_dir() {
+            walk(&p, out)?;
+        } else {
+            out.push(p);
+        }
+    }
+    Ok(())
+}
+
+/// Paths of data files added by any commit JSON in `log_dir`.
+fn added_in_log(log_dir: &Path) -> std::io::Result<BTreeSet<String>> {
+    let mut out = BTreeSet::new();
+    for entry in std::fs::read_dir(log_dir)? {
+        let p = entry?.path();
+        if p.extension().and_then(|e| e.to_str()) != Some("json") {
+            continue;
+        }
+        let text = std::fs::read_to_string(&p)?;
+        for line in text.lines() {
+            let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+                continue;
+            };
+            for key in ["add", "remove"] {
+                if let Some(path) = v.get(key).and_then(|a| a.get("path")).and_then(|p| p.as_str()) {
+                    out.insert(percent_decode(path));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+fn percent_decode(s: &str) -> String {
+    url::form_urlencoded::parse(format!("x={}", s.replace('+', "%2B")).as_bytes())
+        .next()
+        .map(|(_, v)| v.into_owned())
+        .unwrap_or_else(|| s.to_owned())
+}
+
+impl Lake {
+    /// Lists (and unless `dry_run`, deletes) data files that no commit references.
+    pub fn vacuum(&self, dry_run: bool) -> Result<VacuumReport> {
+        let Some(root) = self.local_root() else {
+            return Ok(VacuumReport::default());
+        };
+        let mut report = VacuumReport {
+            removed: !dry_run,
+            ..Default::default()
+        };
+        for spec in ALL_TABLES {
+            let dir = root.join(spec.name);
+            let io = |e| LakeError::Io {
+                path: dir.display().to_string(),
+                source: e,
+            };
+            let mut referenced = added_in_log(&dir.join("_delta_log")).map_err(io)?;
+            let active = self.block_on(async {
+                let t = self.load(spec, None).await?;
+                files::list_files(spec.name, &t, &[]).await
+            })?;
+            referenced.extend(active.into_iter().map(|f| f.path));
+            let mut on_disk = Vec::new();
+            walk(&dir, &mut on_disk).map_err(io)?;
+            for p in on_disk {
+                let rel = p
+                    .strip_prefix(&dir)
+                    .map(|r| r.to_string_lossy().replace('\\', "/"))
+                    .unwrap_or_default();
+                if referenced.contains(&rel) {
+                    continue;
+                }
+                report.bytes += std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
+                if !dry_run {
+                    std::fs::remove_file(&p).map_err(|e| LakeError::Io {
+                        path: p.display().to_string(),
+                        source: e,
+                    })?;
+                }
+                report.unreferenced.push(p);
+            }
+        }
+        report.unreferenced.sort();
+        Ok(report)
+    }
+}

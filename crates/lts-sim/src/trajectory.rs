@@ -1,0 +1,82 @@
+//! The drive: a serpentine through the aisles, one scan every `scan_spacing_m`.
+
+use lts_core::Pose;
+use nalgebra::{Isometry3, Vector3};
+
+use crate::config::SimConfig;
+use crate::rng::Rng;
+use crate::site::Site;
+
+/// The sensor poses of a session, in the site frame (`site_from_sensor`), one per scan.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Trajectory {
+    /// One pose per scan, in driving order.
+    pub site_from_sensor: Vec<Pose>,
+    /// The polyline driven (x, y), in the site frame.
+    pub waypoints: Vec<[f64; 2]>,
+}
+
+impl Trajectory {
+    /// Number of scans.
+    pub fn len(&self) -> usize {
+        self.site_from_sensor.len()
+    }
+
+    /// True when there is no scan.
+    pub fn is_empty(&self) -> bool {
+        self.site_from_sensor.is_empty()
+    }
+}
+
+/// The aisles the drive follows: every `stride`-th one, and always the last.
+pub fn driven_aisles(n_aisles: usize, stride: usize) -> Vec<usize> {
+    let stride = stride.max(1);
+    let mut v: Vec<usize> = (0..n_aisles).step_by(stride).collect();
+    if n_aisles > 0 && v.last() != Some(&(n_aisles - 1)) {
+        v.push(n_aisles - 1);
+    }
+    v
+}
+
+/// Plans the drive of one session: the serpentine through the driven aisles, shifted sideways by
+/// up to 0.4 m and started up to one spacing later (drawn from `rng`), with a little heading noise.
+pub fn plan_trajectory(site: &Site, config: &SimConfig, rng: &mut Rng) -> Trajectory {
+    let lay = &site.layout;
+    let [xw, xe] = lay.cross_aisles_x;
+    let lateral = rng.range(-0.4, 0.4);
+    let start = rng.range(0.0, config.scan_spacing_m);
+    let mut waypoints = Vec::new();
+    for (k, a) in driven_aisles(lay.aisles_y.len(), config.aisle_stride)
+        .into_iter()
+        .enumerate()
+    {
+        let y = lay.aisles_y[a] + lateral;
+        let (x0, x1) = if k % 2 == 0 { (xw, xe) } else { (xe, xw) };
+        waypoints.push([x0 + lateral, y]);
+        waypoints.push([x1 + lateral, y]);
+    }
+    let h = config.lidar.sensor_height_m;
+    let mut poses = Vec::new();
+    let mut s_next = start;
+    let mut s_at = 0.0;
+    for seg in waypoints.windows(2) {
+        let (a, b) = (seg[0], seg[1]);
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        if len <= 0.0 {
+            continue;
+        }
+        let heading = (b[1] - a[1]).atan2(b[0] - a[0]);
+        while s_next <= s_at + len {
+            let u = (s_next - s_at) / len;
+            let p = Vector3::new(a[0] + (b[0] - a[0]) * u, a[1] + (b[1] - a[1]) * u, h);
+            let yaw = heading + rng.gauss(0.0, 0.01);
+            poses.push(Isometry3::new(p, Vector3::z() * yaw));
+            s_next += config.scan_spacing_m;
+        }
+        s_at += len;
+    }
+    Trajectory {
+        site_from_sensor: poses,
+        waypoints,
+    }
+}

@@ -1,0 +1,77 @@
+//! Helpers shared by the end-to-end tests: a temporary workspace and the `lts` binary.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// A temporary folder with a lake in it, and a way to run `lts` against that lake.
+pub struct Env {
+    pub dir: tempfile::TempDir,
+}
+
+impl Env {
+    pub fn new() -> Self {
+        Self {
+            dir: tempfile::tempdir().expect("temp dir"),
+        }
+    }
+
+    pub fn lake(&self) -> PathBuf {
+        self.dir.path().join("lake")
+    }
+
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+
+    /// Runs `lts --quiet --lake LAKE args...`.
+    pub fn lts(&self, args: &[&str]) -> Output {
+        Command::new(env!("CARGO_BIN_EXE_lts"))
+            .arg("--quiet")
+            .arg("--lake")
+            .arg(self.lake())
+            .args(args)
+            .env_remove("LTS_LAKE")
+            .output()
+            .expect("run lts")
+    }
+
+    /// Runs lts and asserts success; returns stdout.
+    pub fn ok(&self, args: &[&str]) -> String {
+        let out = self.lts(args);
+        assert!(
+            out.status.success(),
+            "lts {args:?} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+
+    /// Runs lts and asserts failure with a one-line error; returns that line.
+    pub fn fails(&self, args: &[&str]) -> String {
+        let out = self.lts(args);
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success(), "lts {args:?} should fail; stderr: {err}");
+        let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+        assert_eq!(lines.len(), 1, "want one error line, got: {err}");
+        assert!(lines[0].starts_with("error: "), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        lines[0].to_owned()
+    }
+
+    pub fn open_lake(&self) -> lts_lake::Lake {
+        lts_lake::Lake::open(self.lake().to_str().expect("utf8 path")).expect("open lake")
+    }
+}
+
+/// Versions of every lake table (to check that a failed command changed nothing).
+pub fn versions(lake: &lts_lake::Lake) -> Vec<i64> {
+    lts_lake::schema::ALL_TABLES
+        .iter()
+        .map(|t| lake.table_version(t).expect("version"))
+        .collect()
+}
+
+pub fn s(p: &Path) -> &str {
+    p.to_str().expect("utf8 path")
+}
