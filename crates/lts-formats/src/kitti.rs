@@ -114,7 +114,9 @@ pub fn read_kitti_poses(path: &Path) -> Result<Vec<Pose>> {
         let pose = pose_from_3x4(&m).ok_or_else(|| {
             FormatError::invalid(
                 path,
-                format!("line {line_no}: the 3x3 part is not a rotation (or a value is not finite)"),
+                format!(
+                    "line {line_no}: the 3x3 part is not a rotation (or a value is not finite)"
+                ),
             )
         })?;
         poses.push(pose);
@@ -177,7 +179,12 @@ mod tests {
             intensity: Some(vec![1.0]),
             ..scan
         };
-        assert!(write_kitti_bin(&f, &bad).unwrap_err().to_string().contains("000000.bin"));
+        assert!(
+            write_kitti_bin(&f, &bad)
+                .unwrap_err()
+                .to_string()
+                .contains("000000.bin")
+        );
     }
 
     #[test]
@@ -185,7 +192,20 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let f = dir.path().join("odd.bin");
         let mut b = Vec::new();
-        for v in [1.0f32, 2.0, 3.0, 0.5, f32::NAN, 0.0, 0.0, 0.1, 4.0, 5.0, 6.0, 0.25] {
+        for v in [
+            1.0f32,
+            2.0,
+            3.0,
+            0.5,
+            f32::NAN,
+            0.0,
+            0.0,
+            0.1,
+            4.0,
+            5.0,
+            6.0,
+            0.25,
+        ] {
             b.extend_from_slice(&v.to_le_bytes());
         }
         std::fs::write(&f, &b).unwrap();
@@ -194,8 +214,13 @@ mod tests {
         assert_eq!(r.intensity, Some(vec![0.5, 0.25]));
         std::fs::write(&f, &b[..47]).unwrap();
         let e = read_kitti_bin(&f).unwrap_err().to_string();
-        assert!(e.contains("odd.bin") && e.contains("47 bytes") && e.contains("multiple of 16"), "{e}");
-        let e = read_kitti_bin(&dir.path().join("missing.bin")).unwrap_err().to_string();
+        assert!(
+            e.contains("odd.bin") && e.contains("47 bytes") && e.contains("multiple of 16"),
+            "{e}"
+        );
+        let e = read_kitti_bin(&dir.path().join("missing.bin"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing.bin"), "{e}");
     }
 
@@ -217,8 +242,18 @@ mod tests {
         assert_eq!(back.len(), poses.len());
         for (a, b) in poses.iter().zip(&back) {
             assert_eq!(a.translation, b.translation, "translations are exact");
-            let d = (a.to_homogeneous() - b.to_homogeneous()).norm();
-            eprintln!("{} {d:e}", a.rotation.angle());
+            // The reader re-orthonormalises the rotation (to about 1e-12).
+            assert!((a.to_homogeneous() - b.to_homogeneous()).norm() < 1e-11);
+        }
+        // The text itself is exact: every number parses back to the same bits.
+        let text = std::fs::read_to_string(&f).unwrap();
+        for (line, p) in text.lines().zip(&poses) {
+            let nums: Vec<f64> = line.split(' ').map(|t| t.parse().unwrap()).collect();
+            let want = pose_to_3x4(p);
+            assert_eq!(
+                nums.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                want.map(f64::to_bits)
+            );
         }
         write_kitti_poses(&f, &[]).unwrap();
         assert!(read_kitti_poses(&f).unwrap().is_empty());
@@ -237,14 +272,25 @@ mod tests {
                 assert!(e.contains(w), "{e} lacks {w}");
             }
         };
-        check(&format!("{id}\n\n1 0 0 0 0 1 0 0 0 0 1\n"), &["line 3", "11 numbers"]);
+        check(
+            &format!("{id}\n\n1 0 0 0 0 1 0 0 0 0 1\n"),
+            &["line 3", "11 numbers"],
+        );
         check(&format!("{id} 5\n"), &["line 1", "13 numbers"]);
-        check(&format!("{id}\n1 0 0 0 0 1 0 0 0 0 one 0\n"), &["line 2", "\"one\""]);
+        check(
+            &format!("{id}\n1 0 0 0 0 1 0 0 0 0 one 0\n"),
+            &["line 2", "\"one\""],
+        );
         check("2 0 0 0 0 2 0 0 0 0 2 0\n", &["line 1", "not a rotation"]);
         check("1 0 0 nan 0 1 0 0 0 0 1 0\n", &["line 1"]);
         check("\u{feff}\u{0}\u{1}", &["line 1"]);
         std::fs::write(&f, [0xff, 0xfe, 0x00]).unwrap();
-        assert!(read_kitti_poses(&f).unwrap_err().to_string().contains("not text"));
+        assert!(
+            read_kitti_poses(&f)
+                .unwrap_err()
+                .to_string()
+                .contains("not text")
+        );
         // Blank lines, comments and CRLF are fine.
         std::fs::write(&f, format!("# header\r\n{id}\r\n\r\n  {id}  \r\n")).unwrap();
         assert_eq!(read_kitti_poses(&f).unwrap(), vec![Pose::identity(); 2]);
@@ -267,7 +313,12 @@ mod tests {
                 })
                 .count();
             let s = read_kitti_bin(&path).unwrap();
-            eprintln!("{}: {} points ({} bytes)", path.display(), s.len(), bytes.len());
+            eprintln!(
+                "{}: {} points ({} bytes)",
+                path.display(),
+                s.len(),
+                bytes.len()
+            );
             assert_eq!(s.len(), bytes.len() / 16 - non_finite);
             assert_eq!(s.frame_id, "velodyne");
             let first: Vec<f32> = bytes[..16]
@@ -287,6 +338,11 @@ mod tests {
         assert!((ouster[1].translation.x - 0.245_410_509).abs() < 1e-12);
         let av2 = read_kitti_poses(&dir.join("av2_sweep_pair/poses_city_from_ego.txt")).unwrap();
         assert_eq!(av2.len(), 2);
-        assert!((av2[0].translation.vector - Vector3::new(5223.813_757_441, 2385.373_059_188, 69.069_734_104)).norm() < 1e-9);
+        assert!(
+            (av2[0].translation.vector
+                - Vector3::new(5_223.813_757_441, 2_385.373_059_188, 69.069_734_104))
+            .norm()
+                < 1e-9
+        );
     }
 }

@@ -84,13 +84,11 @@ pub fn decompress(input: &[u8], expected_len: usize) -> Result<Vec<u8>, LzfError
         if ctrl < 32 {
             let len = ctrl + 1;
             let left = input.len() - ip;
-            let lit = input
-                .get(ip..ip + len)
-                .ok_or(LzfError::TruncatedLiteral {
-                    at,
-                    needed: len,
-                    left,
-                })?;
+            let lit = input.get(ip..ip + len).ok_or(LzfError::TruncatedLiteral {
+                at,
+                needed: len,
+                left,
+            })?;
             if out.len() + len > expected_len {
                 return Err(LzfError::OutputOverflow {
                     at,
@@ -247,7 +245,16 @@ mod tests {
 
     #[test]
     fn round_trips_random_data() {
-        for (n, seed) in [(0, 1), (1, 2), (2, 3), (3, 4), (31, 5), (32, 6), (33, 7), (100_000, 8)] {
+        for (n, seed) in [
+            (0, 1),
+            (1, 2),
+            (2, 3),
+            (3, 4),
+            (31, 5),
+            (32, 6),
+            (33, 7),
+            (100_000, 8),
+        ] {
             let data = random_bytes(n, seed);
             let c = round_trip(&data);
             assert!(c.len() <= n + n / 32 + 1, "{n}: {}", c.len());
@@ -310,7 +317,17 @@ mod tests {
     fn truncated_literal_run_is_an_error() {
         let stream = [9, b'a', b'b'];
         let e = decompress(&stream, 10).unwrap_err();
-        assert!(matches!(e, LzfError::TruncatedLiteral { needed: 10, left: 2, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                LzfError::TruncatedLiteral {
+                    needed: 10,
+                    left: 2,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         assert!(matches!(
             decompress(&[0, b'a', (7 << 5)], 20),
             Err(LzfError::TruncatedBackReference { .. })
@@ -331,10 +348,16 @@ mod tests {
         ));
         assert!(matches!(
             decompress(&c, 1001),
-            Err(LzfError::ShortOutput { got: 1000, expected: 1001 })
+            Err(LzfError::ShortOutput {
+                got: 1000,
+                expected: 1001
+            })
         ));
         let zeros = compress(&[0u8; 1000]);
-        assert!(matches!(decompress(&zeros, 10), Err(LzfError::OutputOverflow { .. })));
+        assert!(matches!(
+            decompress(&zeros, 10),
+            Err(LzfError::OutputOverflow { .. })
+        ));
         // A huge announced size with a tiny input must not allocate it.
         assert!(matches!(
             decompress(&[0, 1], usize::MAX),

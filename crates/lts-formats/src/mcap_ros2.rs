@@ -22,8 +22,8 @@ use memmap2::Mmap;
 use crate::ros2::msgs::{self, Ros2Message};
 use crate::ros2::pointcloud2::xyzi_cloud;
 use crate::ros2::{
-    Odometry, POINTCLOUD2_SCHEMA, POSE_STAMPED_SCHEMA, PointCloud2, PoseMsg, PoseStamped,
-    TfBuffer, TfMessage, Time, cloud_to_scan,
+    Odometry, POINTCLOUD2_SCHEMA, POSE_STAMPED_SCHEMA, PointCloud2, PoseMsg, PoseStamped, TfBuffer,
+    TfMessage, Time, cloud_to_scan,
 };
 use crate::{FormatError, Result};
 
@@ -134,10 +134,7 @@ impl McapFile {
     /// truncated file reports an error where its data stops.
     pub fn open(path: &Path) -> Result<Self> {
         let file = File::open(path).map_err(|e| FormatError::io(path, e))?;
-        let len = file
-            .metadata()
-            .map_err(|e| FormatError::io(path, e))?
-            .len();
+        let len = file.metadata().map_err(|e| FormatError::io(path, e))?.len();
         if len == 0 {
             return Err(FormatError::invalid(
                 path,
@@ -210,10 +207,18 @@ impl McapFile {
                         id,
                         ChannelInfo {
                             topic: c.topic.clone(),
-                            schema_name: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                            schema_name: c
+                                .schema
+                                .as_ref()
+                                .map(|s| s.name.clone())
+                                .unwrap_or_default(),
                             message_encoding: c.message_encoding.clone(),
                             metadata: c.metadata.clone(),
-                            message_count: stats.channel_message_counts.get(&id).copied().unwrap_or(0),
+                            message_count: stats
+                                .channel_message_counts
+                                .get(&id)
+                                .copied()
+                                .unwrap_or(0),
                         },
                     )
                 })
@@ -279,12 +284,14 @@ impl McapFile {
         }
         Ok(merged
             .into_iter()
-            .map(|((name, schema_name, message_encoding), message_count)| TopicInfo {
-                name,
-                schema_name,
-                message_encoding,
-                message_count,
-            })
+            .map(
+                |((name, schema_name, message_encoding), message_count)| TopicInfo {
+                    name,
+                    schema_name,
+                    message_encoding,
+                    message_count,
+                },
+            )
             .collect())
     }
 
@@ -332,7 +339,8 @@ impl McapFile {
 
     /// Messages of `topic` in file order, each with its index on the topic.
     fn messages<'a>(&'a self, topic: &str) -> Result<TopicMessages<'a>> {
-        let stream = mcap::MessageStream::new(&self.map).map_err(|e| self.corrupt(e, "at start"))?;
+        let stream =
+            mcap::MessageStream::new(&self.map).map_err(|e| self.corrupt(e, "at start"))?;
         Ok(TopicMessages {
             file: self,
             stream: Some(stream),
@@ -365,11 +373,16 @@ impl McapFile {
                 let o = Odometry::from_cdr(&m.data).map_err(|e| self.bad_message(i, topic, e))?;
                 (o.header, o.child_frame_id, o.pose.pose)
             } else {
-                let p = PoseStamped::from_cdr(&m.data).map_err(|e| self.bad_message(i, topic, e))?;
+                let p =
+                    PoseStamped::from_cdr(&m.data).map_err(|e| self.bad_message(i, topic, e))?;
                 (p.header, String::new(), p.pose)
             };
             let pose = pose.to_pose().ok_or_else(|| {
-                self.bad_message(i, topic, "pose has a zero or non-finite quaternion or position")
+                self.bad_message(
+                    i,
+                    topic,
+                    "pose has a zero or non-finite quaternion or position",
+                )
             })?;
             if i == 0 {
                 series.frame_id = header.frame_id;
@@ -436,8 +449,8 @@ impl McapFile {
         let topic_name = topic.to_owned();
         Ok(self.messages(topic)?.map(move |m| {
             let (index, m) = m?;
-            let cloud =
-                PointCloud2::from_cdr(&m.data).map_err(|e| self.bad_message(index, &topic_name, e))?;
+            let cloud = PointCloud2::from_cdr(&m.data)
+                .map_err(|e| self.bad_message(index, &topic_name, e))?;
             let mut scan =
                 cloud_to_scan(&cloud).map_err(|e| self.bad_message(index, &topic_name, e))?;
             let log_time_ns = ns_of(m.log_time);
@@ -541,9 +554,9 @@ impl McapRos2Writer {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
         };
-        let name = path.file_name().ok_or_else(|| {
-            FormatError::invalid(path, "output path has no file name")
-        })?;
+        let name = path
+            .file_name()
+            .ok_or_else(|| FormatError::invalid(path, "output path has no file name"))?;
         let tmp = dir.join(format!(
             ".{}.tmp-{}",
             name.to_string_lossy(),
@@ -612,25 +625,35 @@ impl McapRos2Writer {
             )),
             Some((k, _)) if kind.is_some_and(|want| want != *k) => Err(FormatError::invalid(
                 &self.path,
-                format!("channel {channel} carries {}, not {kind:?}", k.schema_name()),
+                format!(
+                    "channel {channel} carries {}, not {kind:?}",
+                    k.schema_name()
+                ),
             )),
             Some(_) => Ok(()),
         }
     }
 
     fn time_of(&self, stamp_ns: i64) -> Result<(Time, u64)> {
-        let t = Time::from_ns(stamp_ns).filter(|_| stamp_ns >= 0).ok_or_else(|| {
-            FormatError::invalid(
-                &self.path,
-                format!("stamp {stamp_ns} ns is before 1970 or past the int32 seconds of ROS 2"),
-            )
-        })?;
+        let t = Time::from_ns(stamp_ns)
+            .filter(|_| stamp_ns >= 0)
+            .ok_or_else(|| {
+                FormatError::invalid(
+                    &self.path,
+                    format!(
+                        "stamp {stamp_ns} ns is before 1970 or past the int32 seconds of ROS 2"
+                    ),
+                )
+            })?;
         Ok((t, stamp_ns as u64))
     }
 
     fn put(&mut self, channel: u16, log_time: u64, data: &[u8]) -> Result<()> {
         let Some((_, seq)) = self.channels.get_mut(&channel) else {
-            return Err(FormatError::invalid(&self.path, format!("no channel {channel}")));
+            return Err(FormatError::invalid(
+                &self.path,
+                format!("no channel {channel}"),
+            ));
         };
         let sequence = *seq;
         *seq = seq.wrapping_add(1);
@@ -696,9 +719,8 @@ impl McapRos2Writer {
     /// Writes CDR bytes as they are (for tests that craft unusual messages).
     pub fn write_raw(&mut self, channel: u16, stamp_ns: i64, cdr_bytes: &[u8]) -> Result<()> {
         self.check_channel(channel, None)?;
-        let log_time = u64::try_from(stamp_ns).map_err(|_| {
-            FormatError::invalid(&self.path, format!("negative stamp {stamp_ns}"))
-        })?;
+        let log_time = u64::try_from(stamp_ns)
+            .map_err(|_| FormatError::invalid(&self.path, format!("negative stamp {stamp_ns}")))?;
         self.put(channel, log_time, cdr_bytes)
     }
 
@@ -718,7 +740,10 @@ impl McapRos2Writer {
         w.finish().map_err(|e| self.mcap_err("finishing MCAP", e))?;
         let path = self.path.clone();
         let io_err = |e: io::Error| FormatError::io(&path, e);
-        let mut file = w.into_inner().into_inner().map_err(|e| io_err(e.into_error()))?;
+        let mut file = w
+            .into_inner()
+            .into_inner()
+            .map_err(|e| io_err(e.into_error()))?;
         sort_summary_records(&mut file).map_err(io_err)?;
         file.sync_all().map_err(io_err)?;
         drop(file);
@@ -749,7 +774,11 @@ fn crc32(data: &[u8]) -> u32 {
             let mut c = i as u32;
             let mut k = 0;
             while k < 8 {
-                c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
                 k += 1;
             }
             t[i] = c;
@@ -849,7 +878,9 @@ fn sort_summary_records(file: &mut File) -> io::Result<()> {
         let mut check = section.clone();
         check.extend_from_slice(&footer[..25]);
         if crc32(&check) != old_crc {
-            return Err(bad_data("MCAP summary CRC does not match before reordering"));
+            return Err(bad_data(
+                "MCAP summary CRC does not match before reordering",
+            ));
         }
     }
     if out == section {

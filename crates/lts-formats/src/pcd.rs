@@ -6,7 +6,7 @@
 //! - `ascii`: one point a line, the values of every field (each `COUNT` times) separated by spaces;
 //! - `binary`: the points one after the other (row-major), little-endian;
 //! - `binary_compressed`: a `u32` compressed size, a `u32` uncompressed size, then the
-//!   [`lzf`](crate::lzf)-compressed data laid out field by field (all x, then all y...).
+//!   [`lzf`]-compressed data laid out field by field (all x, then all y...).
 //!
 //! The reader keeps x, y, z as coordinates and every other field as a [`ScalarField`] of its kind
 //! (the first element when `COUNT` > 1; `_` padding fields are skipped), and drops points whose
@@ -183,7 +183,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
             v.parse::<u64>().map_err(|_| {
                 FormatError::invalid(
                     path,
-                    format!("PCD header line {line_no}: {what} {v:?} is not a non-negative integer"),
+                    format!(
+                        "PCD header line {line_no}: {what} {v:?} is not a non-negative integer"
+                    ),
                 )
             })
         };
@@ -200,7 +202,10 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
             "VERSION" => {
                 let v = one("VERSION")?;
                 if !matches!(v, "0.7" | ".7" | "0.6" | ".6" | "0.5" | ".5") {
-                    tracing::warn!("{}: unknown PCD VERSION {v}, reading as 0.7", path.display());
+                    tracing::warn!(
+                        "{}: unknown PCD VERSION {v}, reading as 0.7",
+                        path.display()
+                    );
                 }
             }
             "FIELDS" | "COLUMNS" => names = Some(values),
@@ -237,7 +242,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
                     other => {
                         return Err(FormatError::unsupported(
                             path,
-                            format!("PCD DATA {other:?} (expected ascii, binary or binary_compressed)"),
+                            format!(
+                                "PCD DATA {other:?} (expected ascii, binary or binary_compressed)"
+                            ),
                         ));
                     }
                 };
@@ -276,11 +283,23 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
     check_len("COUNT", &counts)?;
     let mut fields = Vec::with_capacity(n_fields);
     for (i, name) in names.iter().enumerate() {
-        let size_s = sizes.as_ref().and_then(|v| v.get(i)).map_or("4", String::as_str);
-        let ty = types.as_ref().and_then(|v| v.get(i)).map_or("F", String::as_str);
-        let count_s = counts.as_ref().and_then(|v| v.get(i)).map_or("1", String::as_str);
+        let size_s = sizes
+            .as_ref()
+            .and_then(|v| v.get(i))
+            .map_or("4", String::as_str);
+        let ty = types
+            .as_ref()
+            .and_then(|v| v.get(i))
+            .map_or("F", String::as_str);
+        let count_s = counts
+            .as_ref()
+            .and_then(|v| v.get(i))
+            .map_or("1", String::as_str);
         let size: usize = size_s.parse().map_err(|_| {
-            FormatError::invalid(path, format!("PCD SIZE {size_s:?} of field {name:?} is not a number"))
+            FormatError::invalid(
+                path,
+                format!("PCD SIZE {size_s:?} of field {name:?} is not a number"),
+            )
         })?;
         let count: usize = count_s
             .parse()
@@ -289,7 +308,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
             .ok_or_else(|| {
                 FormatError::invalid(
                     path,
-                    format!("PCD COUNT {count_s:?} of field {name:?} is not a number from 1 to 2^20"),
+                    format!(
+                        "PCD COUNT {count_s:?} of field {name:?} is not a number from 1 to 2^20"
+                    ),
                 )
             })?;
         let kind = kind_of(&ty.to_ascii_uppercase(), size).ok_or_else(|| {
@@ -337,12 +358,18 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
                 FormatError::invalid(path, format!("PCD POINTS {p} is too large without WIDTH"))
             })?;
             if h.is_some_and(|h| h != 1) {
-                return Err(FormatError::invalid(path, "PCD header has HEIGHT but no WIDTH"));
+                return Err(FormatError::invalid(
+                    path,
+                    "PCD header has HEIGHT but no WIDTH",
+                ));
             }
             (w, 1, p)
         }
         (None, _, None) => {
-            return Err(FormatError::invalid(path, "PCD header has neither WIDTH nor POINTS"));
+            return Err(FormatError::invalid(
+                path,
+                "PCD header has neither WIDTH nor POINTS",
+            ));
         }
     };
     Ok(Header {
@@ -518,7 +545,11 @@ pub(crate) fn default_xyz_kind(points: &PointSet) -> ScalarKind {
         .iter()
         .flatten()
         .any(|v| v.is_finite() && v.abs() > F32_LIMIT);
-    if far { ScalarKind::F64 } else { ScalarKind::F32 }
+    if far {
+        ScalarKind::F64
+    } else {
+        ScalarKind::F32
+    }
 }
 
 /// Checks that a point set can be written: fields as long as the points, names that are single
@@ -572,7 +603,12 @@ fn field_roles(fields: &[Field]) -> ([usize; 3], Vec<usize>) {
     (xyz, scalars)
 }
 
-fn build(fields: &[Field], scalar_idx: &[usize], xyz: Vec<[f64; 3]>, cols: Vec<Vec<f64>>) -> PointSet {
+fn build(
+    fields: &[Field],
+    scalar_idx: &[usize],
+    xyz: Vec<[f64; 3]>,
+    cols: Vec<Vec<f64>>,
+) -> PointSet {
     let scalars = scalar_idx
         .iter()
         .zip(cols)
@@ -618,7 +654,11 @@ fn decode_binary(data: &[u8], header: &Header, columns: bool, path: &Path) -> Re
     let mut xyz = Vec::with_capacity(n);
     let mut cols: Vec<Vec<f64>> = scalar_idx.iter().map(|_| Vec::with_capacity(n)).collect();
     for p in 0..n {
-        let q = [value(xyz_idx[0], p)?, value(xyz_idx[1], p)?, value(xyz_idx[2], p)?];
+        let q = [
+            value(xyz_idx[0], p)?,
+            value(xyz_idx[1], p)?,
+            value(xyz_idx[2], p)?,
+        ];
         if !q.iter().all(|v| v.is_finite()) {
             continue;
         }
@@ -781,12 +821,18 @@ pub fn write_pcd(path: &Path, points: &PointSet, encoding: PcdEncoding) -> Resul
             let raw_len = u32::try_from(raw.len()).map_err(|_| {
                 FormatError::invalid(
                     path,
-                    format!("{} bytes of points are too many for binary_compressed", raw.len()),
+                    format!(
+                        "{} bytes of points are too many for binary_compressed",
+                        raw.len()
+                    ),
                 )
             })?;
             let c = lzf::compress(&raw);
             let c_len = u32::try_from(c.len()).map_err(|_| {
-                FormatError::invalid(path, "compressed points are too large for binary_compressed")
+                FormatError::invalid(
+                    path,
+                    "compressed points are too large for binary_compressed",
+                )
             })?;
             let mut b = Vec::with_capacity(8 + c.len());
             b.extend_from_slice(&c_len.to_le_bytes());
@@ -836,10 +882,18 @@ mod tests {
             ("intensity", ScalarKind::U8, [0.0, 255.0, 17.0]),
             ("i16", ScalarKind::I16, [-32768.0, 32767.0, -1.0]),
             ("ring", ScalarKind::U16, [0.0, 65535.0, 127.0]),
-            ("i32", ScalarKind::I32, [-2_147_483_648.0, 2_147_483_647.0, 5.0]),
+            (
+                "i32",
+                ScalarKind::I32,
+                [-2_147_483_648.0, 2_147_483_647.0, 5.0],
+            ),
             ("u32", ScalarKind::U32, [0.0, 4_294_967_295.0, 123_456.0]),
             ("f32", ScalarKind::F32, [0.1, -1e30, 3.5]),
-            ("timestamp", ScalarKind::F64, [1.0 / 3.0, 1.7e9 + 0.123_456_789, -0.0]),
+            (
+                "timestamp",
+                ScalarKind::F64,
+                [1.0 / 3.0, 1.7e9 + 0.123_456_789, -0.0],
+            ),
         ];
         for (name, kind, vals) in kinds {
             let values = (0..n).map(|i| vals[i % 3]).collect();
@@ -879,7 +933,9 @@ mod tests {
     }
 
     fn err(bytes: &[u8]) -> String {
-        let e = parse_pcd(bytes, Path::new("bad/cloud.pcd")).unwrap_err().to_string();
+        let e = parse_pcd(bytes, Path::new("bad/cloud.pcd"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cloud.pcd"), "{e}");
         e
     }
@@ -909,7 +965,10 @@ mod tests {
             let text = std::fs::read(&f).unwrap();
             let head = String::from_utf8_lossy(&text[..200]);
             assert!(head.contains("SIZE 8 8 8 1 1 2 2 4 4 4 8"), "{head}");
-            assert_same(&read_pcd(&f).unwrap().points, &as_stored(&p, ScalarKind::F64));
+            assert_same(
+                &read_pcd(&f).unwrap().points,
+                &as_stored(&p, ScalarKind::F64),
+            );
         }
     }
 
@@ -936,7 +995,9 @@ mod tests {
         assert!(write_pcd(&f, &p, PcdEncoding::Binary).is_err());
         let mut p = sample(3, 1.0);
         p.scalars[0].name = "two words".into();
-        let e = write_pcd(&f, &p, PcdEncoding::Binary).unwrap_err().to_string();
+        let e = write_pcd(&f, &p, PcdEncoding::Binary)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("w.pcd") && e.contains("two words"), "{e}");
         assert!(!f.exists());
     }
@@ -953,7 +1014,10 @@ mod tests {
         assert_eq!(p.xyz[2], [0.1f32, 0.2f32, 0.3f32].map(f64::from));
         assert_eq!(p.intensity().unwrap(), [10.0, 255.5, 1.0]);
         let ring = p.scalar("ring").unwrap();
-        assert_eq!((ring.kind, ring.values.as_slice()), (ScalarKind::U16, &[7.0, 65535.0, 1.0][..]));
+        assert_eq!(
+            (ring.kind, ring.values.as_slice()),
+            (ScalarKind::U16, &[7.0, 65535.0, 1.0][..])
+        );
         assert_eq!(p.scalar("hist").unwrap().values, [0.5, 1.0, 2.0]);
         assert_eq!((r.width, r.height), (4, 1));
     }
@@ -962,7 +1026,10 @@ mod tests {
     fn reads_organised_binary_fixture_with_viewpoint() {
         let r = read_pcd(&fixture("organised_xyzrgb_binary.pcd")).unwrap();
         assert_eq!((r.width, r.height), (2, 2));
-        assert_eq!(r.points.xyz, [[1.0, 2.0, 3.0], [-4.5, 0.25, 8.0], [0.0, -1.0, 2.5]]);
+        assert_eq!(
+            r.points.xyz,
+            [[1.0, 2.0, 3.0], [-4.5, 0.25, 8.0], [0.0, -1.0, 2.5]]
+        );
         let rgb = r.points.scalar("rgb").unwrap();
         assert_eq!(rgb.kind, ScalarKind::U32);
         assert_eq!(rgb.values, [16_711_680.0, 65_280.0, 255.0]);
@@ -978,7 +1045,12 @@ mod tests {
         let p = &r.points;
         assert_eq!(
             p.xyz,
-            [[1.0, 2.0, 3.0], [-1.0, -2.0, -3.0], [0.125, 0.25, 0.375], [100.0, 200.0, -50.0]]
+            [
+                [1.0, 2.0, 3.0],
+                [-1.0, -2.0, -3.0],
+                [0.125, 0.25, 0.375],
+                [100.0, 200.0, -50.0]
+            ]
         );
         assert_eq!(p.intensity().unwrap(), [0.5, 12.0, 255.0, 0.0]);
         assert_eq!(p.scalar("ring").unwrap().values, [7.0, 0.0, 127.0, 65535.0]);
@@ -1001,7 +1073,10 @@ mod tests {
 
     #[test]
     fn parses_hand_written_binary_and_ascii() {
-        let b = binary_file("WIDTH 2\nHEIGHT 1\nPOINTS 2\n", &[[1.0, 2.0, 3.0], [4.0, 5.0, 6.5]]);
+        let b = binary_file(
+            "WIDTH 2\nHEIGHT 1\nPOINTS 2\n",
+            &[[1.0, 2.0, 3.0], [4.0, 5.0, 6.5]],
+        );
         let r = parse_pcd(&b, Path::new("a.pcd")).unwrap();
         assert_eq!(r.points.xyz, [[1.0, 2.0, 3.0], [4.0, 5.0, 6.5]]);
         assert!(r.points.scalars.is_empty());
@@ -1015,7 +1090,10 @@ mod tests {
 
     #[test]
     fn lying_header_is_an_error_naming_sizes() {
-        let b = binary_file("WIDTH 1000\nHEIGHT 1\nPOINTS 1000\n", &[[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+        let b = binary_file(
+            "WIDTH 1000\nHEIGHT 1\nPOINTS 1000\n",
+            &[[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]],
+        );
         let e = err(&b);
         assert!(
             e.contains(
@@ -1024,7 +1102,10 @@ mod tests {
             "{e}"
         );
         // 10^12 points: refused from the sizes alone, without allocating them.
-        let b = binary_file("WIDTH 1000000\nHEIGHT 1000000\nPOINTS 1000000000000\n", &[[1.0; 3]]);
+        let b = binary_file(
+            "WIDTH 1000000\nHEIGHT 1000000\nPOINTS 1000000000000\n",
+            &[[1.0; 3]],
+        );
         assert!(err(&b).contains("1000000000000 points"));
         let a = format!("{XYZ_HEADER}WIDTH 1000000\nHEIGHT 1000000\nDATA ascii\n1 2 3\n");
         assert!(err(a.as_bytes()).contains("holds only 1"));
@@ -1045,12 +1126,17 @@ mod tests {
         let e = err(b"FIELDS x y z\nSIZE 4 4\nWIDTH 1\nDATA ascii\n1 2 3\n");
         assert!(e.contains("SIZE has 2 entries"), "{e}");
         let e = err(format!("{XYZ_HEADER}WIDTH 3\nHEIGHT 2\nPOINTS 5\nDATA ascii\n").as_bytes());
-        assert!(e.contains("POINTS 5 is not WIDTH * HEIGHT = 3 * 2 = 6"), "{e}");
+        assert!(
+            e.contains("POINTS 5 is not WIDTH * HEIGHT = 3 * 2 = 6"),
+            "{e}"
+        );
         let e = err(format!("{XYZ_HEADER}WIDTH 1\nDATA lzma\n").as_bytes());
         assert!(e.contains("lzma"), "{e}");
         let e = err(format!("{XYZ_HEADER}WIDTH -1\nDATA ascii\n").as_bytes());
         assert!(e.contains("WIDTH"), "{e}");
-        let e = err(format!("{XYZ_HEADER}WIDTH 1\nVIEWPOINT 0 0 0 0 0 0 0\nDATA ascii\n1 2 3\n").as_bytes());
+        let e = err(
+            format!("{XYZ_HEADER}WIDTH 1\nVIEWPOINT 0 0 0 0 0 0 0\nDATA ascii\n1 2 3\n").as_bytes(),
+        );
         assert!(e.contains("VIEWPOINT"), "{e}");
     }
 
@@ -1061,7 +1147,10 @@ mod tests {
         assert!(e.contains("line 9") && e.contains("\"five\""), "{e}");
         let a = format!("{XYZ_HEADER}WIDTH 2\nDATA ascii\n1 2 3\n4 5\n");
         let e = err(a.as_bytes());
-        assert!(e.contains("line 9") && e.contains("expected 3 values, found 2"), "{e}");
+        assert!(
+            e.contains("line 9") && e.contains("expected 3 values, found 2"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -1070,16 +1159,26 @@ mod tests {
         let f = dir.path().join("c.pcd");
         write_pcd(&f, &sample(200, 1.0), PcdEncoding::BinaryCompressed).unwrap();
         let good = std::fs::read(&f).unwrap();
-        let data_at = good.windows(23).position(|w| w == b"DATA binary_compressed\n").unwrap() + 23;
+        let data_at = good
+            .windows(23)
+            .position(|w| w == b"DATA binary_compressed\n")
+            .unwrap()
+            + 23;
         // Truncated.
         let e = err(&good[..good.len() - 10]);
-        assert!(e.contains("compressed bytes but the file holds only"), "{e}");
+        assert!(
+            e.contains("compressed bytes but the file holds only"),
+            "{e}"
+        );
         assert!(err(&good[..data_at + 5]).contains("too short"));
         // Uncompressed size that does not match the header.
         let mut b = good.clone();
         b[data_at + 4..data_at + 8].copy_from_slice(&1000u32.to_le_bytes());
         let e = err(&b);
-        assert!(e.contains("header says 200 points") && e.contains("1000 bytes of uncompressed"), "{e}");
+        assert!(
+            e.contains("header says 200 points") && e.contains("1000 bytes of uncompressed"),
+            "{e}"
+        );
         let mut b = good.clone();
         b[data_at + 4..data_at + 8].copy_from_slice(&u32::MAX.to_le_bytes());
         assert!(err(&b).contains("uncompressed bytes"));
@@ -1127,7 +1226,11 @@ mod tests {
             assert_eq!((header.width, header.height, n), (1875, 128, 240_000));
             let r = parse_pcd(&bytes, &path).unwrap();
             let p = &r.points;
-            let names: Vec<_> = p.scalars.iter().map(|f| (f.name.as_str(), f.kind)).collect();
+            let names: Vec<_> = p
+                .scalars
+                .iter()
+                .map(|f| (f.name.as_str(), f.kind))
+                .collect();
             assert_eq!(
                 names,
                 [
@@ -1140,22 +1243,30 @@ mod tests {
 
             // Independent decode of the columns: x at n*0, y at n*4, z at n*8 (float32 each).
             let raw = decompress_data(&bytes[header.data_offset..], &header, &path).unwrap();
-            let f32_at = |o: usize| f64::from(f32::from_le_bytes(raw[o..o + 4].try_into().unwrap()));
+            let f32_at =
+                |o: usize| f64::from(f32::from_le_bytes(raw[o..o + 4].try_into().unwrap()));
             let finite: Vec<usize> = (0..n)
                 .filter(|&i| [0, 4, 8].iter().all(|c| f32_at(c * n + 4 * i).is_finite()))
                 .collect();
             assert_eq!(p.len(), finite.len());
             for (k, &i) in finite.iter().enumerate().step_by(9973) {
-                assert_eq!(p.xyz[k], [f32_at(4 * i), f32_at(4 * n + 4 * i), f32_at(8 * n + 4 * i)]);
-                let ring = u16::from_le_bytes(raw[21 * n + 2 * i..21 * n + 2 * i + 2].try_into().unwrap());
+                assert_eq!(
+                    p.xyz[k],
+                    [f32_at(4 * i), f32_at(4 * n + 4 * i), f32_at(8 * n + 4 * i)]
+                );
+                let ring =
+                    u16::from_le_bytes(raw[21 * n + 2 * i..21 * n + 2 * i + 2].try_into().unwrap());
                 assert_eq!(p.scalar("ring").unwrap().values[k], f64::from(ring));
             }
-            eprintln!("{name}: header {n} points, {} finite", p.len());
             assert!(p.len() > n / 4, "{}", p.len());
 
             let b = lts_core::Aabb::of(p.xyz.iter().copied());
+            eprintln!("{name}: header {n} points, {} finite, box {b:?}", p.len());
             assert!(b.min.iter().chain(&b.max).all(|v| v.abs() < 500.0), "{b:?}");
-            assert!(b.max[0] - b.min[0] > 20.0 && b.max[2] - b.min[2] > 1.0, "{b:?}");
+            assert!(
+                b.max[0] - b.min[0] > 20.0 && b.max[2] - b.min[2] > 1.0,
+                "{b:?}"
+            );
             assert!(p.scalar("ring").unwrap().values.iter().all(|&r| r < 128.0));
 
             assert_eq!(read_pcd(&path).unwrap(), r, "reading twice gives the same");

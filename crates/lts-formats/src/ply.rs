@@ -114,7 +114,10 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointSet> {
         .iter()
         .position(|e| e.name == "vertex")
         .ok_or_else(|| FormatError::invalid(path, "PLY header has no vertex element"))?;
-    let vertex = header.elements.get(vi).ok_or_else(|| FormatError::invalid(path, "no vertex"))?;
+    let vertex = header
+        .elements
+        .get(vi)
+        .ok_or_else(|| FormatError::invalid(path, "no vertex"))?;
     let mut xyz_idx = [0usize; 3];
     for (k, axis) in ["x", "y", "z"].iter().enumerate() {
         xyz_idx[k] = vertex
@@ -122,7 +125,10 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointSet> {
             .iter()
             .position(|p| matches!(p, Property::Scalar { name, .. } if name == axis))
             .ok_or_else(|| {
-                FormatError::invalid(path, format!("PLY vertex element has no scalar {axis} property"))
+                FormatError::invalid(
+                    path,
+                    format!("PLY vertex element has no scalar {axis} property"),
+                )
             })?;
     }
     match header.encoding {
@@ -179,7 +185,11 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
         pos = next;
         line_no += 1;
         let line = std::str::from_utf8(raw).map_err(|_| {
-            let what = if line_no == 1 { " (not a PLY file)" } else { "" };
+            let what = if line_no == 1 {
+                " (not a PLY file)"
+            } else {
+                ""
+            };
             FormatError::invalid(path, format!("PLY header line {line_no} is not text{what}"))
         })?;
         let line = line.trim();
@@ -192,14 +202,18 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
             }
             continue;
         }
-        let bad = |msg: String| FormatError::invalid(path, format!("PLY header line {line_no}: {msg}"));
+        let bad =
+            |msg: String| FormatError::invalid(path, format!("PLY header line {line_no}: {msg}"));
         let tokens: Vec<&str> = line.split_ascii_whitespace().collect();
         match tokens.as_slice() {
             [] => {}
             ["comment" | "obj_info", ..] => {}
             ["format", f, version] => {
                 if *version != "1.0" {
-                    tracing::warn!("{}: PLY format version {version}, reading as 1.0", path.display());
+                    tracing::warn!(
+                        "{}: PLY format version {version}, reading as 1.0",
+                        path.display()
+                    );
                 }
                 encoding = Some(match *f {
                     "ascii" => PlyEncoding::Ascii,
@@ -209,9 +223,11 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
                 });
             }
             ["element", name, count] => {
-                let count = count
-                    .parse::<u64>()
-                    .map_err(|_| bad(format!("element count {count:?} is not a non-negative integer")))?;
+                let count = count.parse::<u64>().map_err(|_| {
+                    bad(format!(
+                        "element count {count:?} is not a non-negative integer"
+                    ))
+                })?;
                 elements.push(Element {
                     name: (*name).to_owned(),
                     count,
@@ -224,7 +240,9 @@ fn parse_header(bytes: &[u8], path: &Path) -> Result<Header> {
                     .ok_or_else(|| bad("property before any element".to_owned()))?;
                 let count = kind_of(count)
                     .filter(|k| !matches!(k, ScalarKind::F32 | ScalarKind::F64))
-                    .ok_or_else(|| bad(format!("list count type {count:?} is not an integer type")))?;
+                    .ok_or_else(|| {
+                        bad(format!("list count type {count:?} is not an integer type"))
+                    })?;
                 let item = kind_of(item).ok_or_else(|| bad(format!("unknown type {item:?}")))?;
                 el.properties.push(Property::List {
                     name: (*name).to_owned(),
@@ -260,7 +278,13 @@ fn to_usize(v: u64, path: &Path) -> Result<usize> {
     usize::try_from(v).map_err(|_| FormatError::invalid(path, format!("PLY count {v} too large")))
 }
 
-fn too_short(path: &Path, el: &Element, expected: String, found: usize, offset: usize) -> FormatError {
+fn too_short(
+    path: &Path,
+    el: &Element,
+    expected: String,
+    found: usize,
+    offset: usize,
+) -> FormatError {
     FormatError::invalid(
         path,
         format!(
@@ -289,8 +313,15 @@ fn read_binary(
             match needed {
                 Some(needed) if needed <= left as u64 => {}
                 _ => {
-                    let expected = needed.map_or_else(|| "more than 2^64".to_owned(), |n| n.to_string());
-                    return Err(too_short(path, el, format!("{} of {row}: {expected}", el.count), left, pos));
+                    let expected =
+                        needed.map_or_else(|| "more than 2^64".to_owned(), |n| n.to_string());
+                    return Err(too_short(
+                        path,
+                        el,
+                        format!("{} of {row}: {expected}", el.count),
+                        left,
+                        pos,
+                    ));
                 }
             }
         } else {
@@ -300,7 +331,9 @@ fn read_binary(
             }
         }
         if ei == vi {
-            result = Some(read_binary_vertices(data, &mut pos, el, xyz_idx, big_endian, path)?);
+            result = Some(read_binary_vertices(
+                data, &mut pos, el, xyz_idx, big_endian, path,
+            )?);
         } else if let Some(row) = el.fixed_row_size() {
             pos += to_usize(el.count * row, path)?;
         } else {
@@ -313,7 +346,11 @@ fn read_binary(
         }
     }
     if pos < data.len() {
-        tracing::debug!("{}: {} bytes after the PLY data ignored", path.display(), data.len() - pos);
+        tracing::debug!(
+            "{}: {} bytes after the PLY data ignored",
+            path.display(),
+            data.len() - pos
+        );
     }
     result.ok_or_else(|| FormatError::invalid(path, "PLY vertex element not found"))
 }
@@ -352,9 +389,11 @@ fn scalar_columns(el: &Element) -> Vec<usize> {
     let mut out = Vec::new();
     for (i, p) in el.properties.iter().enumerate() {
         if let Property::Scalar { name, .. } = p {
-            let dup = el.properties.iter().take(i).any(
-                |q| matches!(q, Property::Scalar { name: other, .. } if other == name),
-            );
+            let dup = el
+                .properties
+                .iter()
+                .take(i)
+                .any(|q| matches!(q, Property::Scalar { name: other, .. } if other == name));
             if !dup && !matches!(name.as_str(), "x" | "y" | "z") {
                 out.push(i);
             }
@@ -447,10 +486,16 @@ fn read_ascii(
     };
     let parse = |line_no: usize, t: Option<&str>, what: &str, kind: ScalarKind| -> Result<f64> {
         let t = t.ok_or_else(|| {
-            FormatError::invalid(path, format!("PLY line {line_no}: too few values (missing {what})"))
+            FormatError::invalid(
+                path,
+                format!("PLY line {line_no}: too few values (missing {what})"),
+            )
         })?;
         parse_value(kind, t).ok_or_else(|| {
-            FormatError::invalid(path, format!("PLY line {line_no}: {t:?} is not a number ({what})"))
+            FormatError::invalid(
+                path,
+                format!("PLY line {line_no}: {t:?} is not a number ({what})"),
+            )
         })
     };
     for (ei, el) in header.elements.iter().enumerate() {
@@ -466,7 +511,8 @@ fn read_ascii(
         }
         let scalar_idx = scalar_columns(el);
         let per_row = el.properties.len().max(1);
-        let cap = (data.len() / (2 * per_row) + 1).min(to_usize(el.count, path).unwrap_or(usize::MAX));
+        let cap =
+            (data.len() / (2 * per_row) + 1).min(to_usize(el.count, path).unwrap_or(usize::MAX));
         let mut xyz = Vec::with_capacity(cap);
         let mut cols: Vec<Vec<f64>> = scalar_idx.iter().map(|_| Vec::with_capacity(cap)).collect();
         let mut values = vec![0.0f64; el.properties.len()];
@@ -483,7 +529,9 @@ fn read_ascii(
                         if n < 0.0 || n.fract() != 0.0 {
                             return Err(FormatError::invalid(
                                 path,
-                                format!("PLY line {line_no}: list length {n} of {name} is not a count"),
+                                format!(
+                                    "PLY line {line_no}: list length {n} of {name} is not a count"
+                                ),
                             ));
                         }
                         for _ in 0..n as u64 {
@@ -533,7 +581,8 @@ pub fn write_ply(path: &Path, points: &PointSet, options: &PlyWriteOptions) -> R
         PlyEncoding::BinaryLittleEndian => "binary_little_endian",
         PlyEncoding::BinaryBigEndian => "binary_big_endian",
     };
-    let mut header = format!("ply\nformat {format} 1.0\ncomment written by lts\nelement vertex {n}\n");
+    let mut header =
+        format!("ply\nformat {format} 1.0\ncomment written by lts\nelement vertex {n}\n");
     let xyz_ty = type_name(options.xyz_kind);
     for axis in ["x", "y", "z"] {
         header.push_str(&format!("property {xyz_ty} {axis}\n"));
@@ -622,10 +671,18 @@ mod tests {
             ("intensity", ScalarKind::U8, [0.0, 255.0, 17.0]),
             ("s", ScalarKind::I16, [-32768.0, 32767.0, -1.0]),
             ("ring", ScalarKind::U16, [0.0, 65535.0, 127.0]),
-            ("i", ScalarKind::I32, [-2_147_483_648.0, 2_147_483_647.0, 5.0]),
+            (
+                "i",
+                ScalarKind::I32,
+                [-2_147_483_648.0, 2_147_483_647.0, 5.0],
+            ),
             ("u", ScalarKind::U32, [0.0, 4_294_967_295.0, 123_456.0]),
             ("class", ScalarKind::F32, [0.1, -1e30, 3.5]),
-            ("t", ScalarKind::F64, [1.0 / 3.0, 1.7e9 + 0.123_456_789, -0.0]),
+            (
+                "t",
+                ScalarKind::F64,
+                [1.0 / 3.0, 1.7e9 + 0.123_456_789, -0.0],
+            ),
         ];
         for (name, kind, vals) in kinds {
             p.set_scalar(name, kind, (0..n).map(|i| vals[i % 3]).collect());
@@ -647,7 +704,9 @@ mod tests {
     }
 
     fn err(bytes: &[u8]) -> String {
-        let e = parse_ply(bytes, Path::new("bad/mesh.ply")).unwrap_err().to_string();
+        let e = parse_ply(bytes, Path::new("bad/mesh.ply"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("mesh.ply"), "{e}");
         e
     }
@@ -707,7 +766,10 @@ mod tests {
         let p = read_ply(&fixture("xyzi_binary_big_endian.ply")).unwrap();
         assert_eq!(p.xyz, [[1.0, 2.0, 3.0], [-1.5, 0.25, 100.0]]);
         let i = p.scalar("intensity").unwrap();
-        assert_eq!((i.kind, i.values.as_slice()), (ScalarKind::U8, &[10.0, 255.0][..]));
+        assert_eq!(
+            (i.kind, i.values.as_slice()),
+            (ScalarKind::U8, &[10.0, 255.0][..])
+        );
     }
 
     #[test]
@@ -718,7 +780,10 @@ mod tests {
             [[0.5, 1.5, 2.5], [1e6 + 0.125, -2.0, 0.0], [-7.0, 8.0, 9.0]]
         );
         let c = p.scalar("class").unwrap();
-        assert_eq!((c.kind, c.values.as_slice()), (ScalarKind::I16, &[-3.0, 9.0, 32767.0][..]));
+        assert_eq!(
+            (c.kind, c.values.as_slice()),
+            (ScalarKind::I16, &[-3.0, 9.0, 32767.0][..])
+        );
         assert_eq!(p.scalars.len(), 1);
     }
 
@@ -727,7 +792,12 @@ mod tests {
         let p = read_ply(&fixture("xyz_faces_ascii.ply")).unwrap();
         assert_eq!(
             p.xyz,
-            [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.5], [0.0, 1.0, -0.25]]
+            [
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.5],
+                [0.0, 1.0, -0.25]
+            ]
         );
         assert_eq!(p.scalar("ring").unwrap().values, [1.0, 2.0, 3.0, 65535.0]);
     }
@@ -745,10 +815,14 @@ mod tests {
         let mut b = b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\n\
                       property list uchar ushort idx\nproperty float y\nproperty float z\nend_header\n"
             .to_vec();
-        for (x, list, y, z) in [(1.0f32, &[7u16, 8][..], 2.0f32, 3.0f32), (4.0, &[][..], 5.0, 6.0)] {
+        for (x, list, y, z) in [
+            (1.0f32, &[7u16, 8][..], 2.0f32, 3.0f32),
+            (4.0, &[][..], 5.0, 6.0),
+        ] {
             b.extend_from_slice(&x.to_le_bytes());
             b.push(list.len() as u8);
-            list.iter().for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
+            list.iter()
+                .for_each(|v| b.extend_from_slice(&v.to_le_bytes()));
             b.extend_from_slice(&y.to_le_bytes());
             b.extend_from_slice(&z.to_le_bytes());
         }
@@ -772,15 +846,29 @@ mod tests {
     #[test]
     fn lying_headers_are_errors_naming_sizes() {
         let e = err(&xyz_binary("100", 2, ""));
-        assert!(e.contains("100 vertex elements") && e.contains("1200") && e.contains("only 24 bytes"), "{e}");
+        assert!(
+            e.contains("100 vertex elements") && e.contains("1200") && e.contains("only 24 bytes"),
+            "{e}"
+        );
         let e = err(&xyz_binary("1000000000000000", 2, ""));
         assert!(e.contains("12000000000000000"), "{e}");
         let e = err(&xyz_binary("18446744073709551615", 2, ""));
         assert!(e.contains("more than 2^64"), "{e}");
         // Faces after the vertices that the data does not hold.
-        let e = err(&xyz_binary("2", 2, "element face 5\nproperty list uchar int vertex_indices\n"));
-        assert!(e.contains("5 face elements") && e.contains("at least 5"), "{e}");
-        let mut b = xyz_binary("2", 2, "element face 2\nproperty list uchar int vertex_indices\n");
+        let e = err(&xyz_binary(
+            "2",
+            2,
+            "element face 5\nproperty list uchar int vertex_indices\n",
+        ));
+        assert!(
+            e.contains("5 face elements") && e.contains("at least 5"),
+            "{e}"
+        );
+        let mut b = xyz_binary(
+            "2",
+            2,
+            "element face 2\nproperty list uchar int vertex_indices\n",
+        );
         b.extend_from_slice(&[3, 0, 0, 0, 0, 1, 0]);
         b.extend_from_slice(&[9]);
         let e = err(&b);
@@ -833,7 +921,12 @@ mod tests {
             if encoding != PlyEncoding::Ascii {
                 // Append a face element with lists, to corrupt list counts too.
                 let at = good.windows(11).position(|w| w == b"end_header\n").unwrap();
-                good.splice(at..at, b"element face 2\nproperty list uchar int vertex_indices\n".iter().copied());
+                good.splice(
+                    at..at,
+                    b"element face 2\nproperty list uchar int vertex_indices\n"
+                        .iter()
+                        .copied(),
+                );
                 good.extend_from_slice(&[1, 0, 0, 0, 0, 2, 1, 0, 0, 0, 2, 0, 0, 0]);
                 assert_eq!(parse_ply(&good, &f).unwrap().len(), 10);
             }
@@ -856,7 +949,11 @@ mod tests {
     /// An independent reader for the real files (little-endian, float properties only): the
     /// header's vertex count and property names, and the records decoded by hand.
     fn hand_parse(bytes: &[u8]) -> (usize, Vec<String>, Vec<Vec<f32>>) {
-        let end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        let end = bytes
+            .windows(11)
+            .position(|w| w == b"end_header\n")
+            .unwrap()
+            + 11;
         let head = std::str::from_utf8(&bytes[..end]).unwrap();
         assert!(head.contains("format binary_little_endian 1.0"));
         let mut count = 0;
@@ -875,7 +972,11 @@ mod tests {
         assert_eq!(bytes.len() - end, count * row, "data size");
         let records = bytes[end..]
             .chunks_exact(row)
-            .map(|r| r.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect())
+            .map(|r| {
+                r.chunks_exact(4)
+                    .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+                    .collect()
+            })
             .collect();
         (count, names, records)
     }
@@ -911,9 +1012,15 @@ mod tests {
                 .iter()
                 .filter(|r| r[xi].is_finite() && r[yi].is_finite() && r[zi].is_finite())
                 .collect();
-            eprintln!("{name}: header {count} vertices, {} finite, fields {names:?}", p.len());
+            eprintln!(
+                "{name}: header {count} vertices, {} finite, fields {names:?}",
+                p.len()
+            );
             assert_eq!(p.len(), finite.len(), "{name}");
-            let others: Vec<&String> = names.iter().filter(|n| !["x", "y", "z"].contains(&n.as_str())).collect();
+            let others: Vec<&String> = names
+                .iter()
+                .filter(|n| !["x", "y", "z"].contains(&n.as_str()))
+                .collect();
             assert_eq!(p.scalars.len(), others.len());
             for k in [0, 1, p.len() / 2, p.len() - 1] {
                 let r = finite[k];
@@ -921,15 +1028,28 @@ mod tests {
                 assert_eq!(p.xyz[k], want, "{name} point {k}");
                 for f in &p.scalars {
                     assert_eq!(f.kind, ScalarKind::F32);
-                    assert_eq!(f.values[k], f64::from(r[pos(&f.name)]), "{name} {} {k}", f.name);
+                    assert_eq!(
+                        f.values[k],
+                        f64::from(r[pos(&f.name)]),
+                        "{name} {} {k}",
+                        f.name
+                    );
                 }
             }
             let b = lts_core::Aabb::of(p.xyz.iter().copied());
-            assert!(b.min.iter().chain(&b.max).all(|v| v.abs() < 1000.0), "{name} {b:?}");
+            assert!(
+                b.min.iter().chain(&b.max).all(|v| v.abs() < 1000.0),
+                "{name} {b:?}"
+            );
             assert!(b.max[0] - b.min[0] > 10.0, "{name} {b:?}");
             if name.starts_with("semantickitti") {
                 let class = p.scalar("class").unwrap();
-                assert!(class.values.iter().all(|&c| (0.0..=19.0).contains(&c) && c.fract() == 0.0));
+                assert!(
+                    class
+                        .values
+                        .iter()
+                        .all(|&c| (0.0..=19.0).contains(&c) && c.fract() == 0.0)
+                );
             }
             assert_eq!(read_ply(&path).unwrap(), p, "reading twice gives the same");
         }

@@ -246,10 +246,10 @@ fn check_inputs(files: &[PathBuf], opts: &IngestOptions) -> Result<Vec<SourceKin
             "MCAP recordings cannot be mixed with PCD/PLY/KITTI files in one session",
         ));
     }
-    if kinds.contains(&SourceKind::KittiBin) && opts.poses_file.is_none() {
+    if kinds.contains(&SourceKind::KittiBin) && opts.poses_file.is_none() && files.len() > 1 {
         return Err(IngestError::input(
             &files[0],
-            "KITTI .bin scans need a pose file (--poses FILE, one 3x4 pose a line)",
+            "several KITTI .bin scans need a pose file (--poses FILE, one 3x4 pose a line)",
         ));
     }
     if let Some(v) = opts.voxel_m

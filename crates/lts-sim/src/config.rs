@@ -95,7 +95,7 @@ impl Default for SimConfig {
             max_offset_z_m: 0.1,
             offset_session0: true,
             lidar: LidarConfig::default(),
-            scan_spacing_m: 4.0,
+            scan_spacing_m: 5.0,
             aisle_stride: 2,
             grid_cell_m: 4.0,
             expected_dynamic_fraction: (0.05, 0.45),
@@ -175,7 +175,7 @@ impl SimConfig {
         if !(l.sensor_height_m > 0.2 && l.sensor_height_m < 10.0) {
             return bad("lidar.sensor_height_m must be in (0.2, 10)".into());
         }
-        if !(self.scan_spacing_m >= 0.1) {
+        if self.scan_spacing_m.is_nan() || self.scan_spacing_m < 0.1 {
             return bad("scan_spacing_m must be at least 0.1".into());
         }
         if !(self.max_offset_yaw_deg >= 0.0
@@ -184,7 +184,7 @@ impl SimConfig {
         {
             return bad("offsets must be non-negative".into());
         }
-        if !(self.building_depth_m >= 2.0) {
+        if self.building_depth_m.is_nan() || self.building_depth_m < 2.0 {
             return bad("building_depth_m must be at least 2".into());
         }
         if !(self.image_px_per_m > 0.0 && self.image_px_per_m <= 50.0) {

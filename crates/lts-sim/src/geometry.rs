@@ -78,7 +78,7 @@ impl OrientedBox {
         )
     }
 
-    fn to_local(&self, v: Vec3) -> Vec3 {
+    fn local_of(&self, v: Vec3) -> Vec3 {
         Vec3::new(
             self.cos * v.x + self.sin * v.y,
             -self.sin * v.x + self.cos * v.y,
@@ -86,7 +86,7 @@ impl OrientedBox {
         )
     }
 
-    fn to_frame(&self, v: Vec3) -> Vec3 {
+    fn frame_of(&self, v: Vec3) -> Vec3 {
         Vec3::new(
             self.cos * v.x - self.sin * v.y,
             self.sin * v.x + self.cos * v.y,
@@ -95,8 +95,8 @@ impl OrientedBox {
     }
 
     fn intersect(&self, ray: &Ray, t_min: f64, t_max: f64) -> Option<Hit> {
-        let o = self.to_local(ray.origin - self.center);
-        let d = self.to_local(ray.dir);
+        let o = self.local_of(ray.origin - self.center);
+        let d = self.local_of(ray.dir);
         let mut t_enter = f64::NEG_INFINITY;
         let mut t_exit = f64::INFINITY;
         let mut axis = 0usize;
@@ -133,12 +133,12 @@ impl OrientedBox {
         n[axis] = sign;
         Some(Hit {
             t: t_enter,
-            normal: self.to_frame(n),
+            normal: self.frame_of(n),
         })
     }
 
     fn distance(&self, p: Vec3) -> f64 {
-        let q = self.to_local(p - self.center);
+        let q = self.local_of(p - self.center);
         let d = q.abs() - self.half;
         let outside = d.map(|v| v.max(0.0)).norm();
         let inside = d.x.max(d.y).max(d.z).min(0.0);
@@ -212,8 +212,8 @@ impl VerticalCylinder {
     }
 
     fn distance(&self, p: Vec3) -> f64 {
-        let lat = ((p.x - self.center[0]).powi(2) + (p.y - self.center[1]).powi(2)).sqrt()
-            - self.radius;
+        let lat =
+            ((p.x - self.center[0]).powi(2) + (p.y - self.center[1]).powi(2)).sqrt() - self.radius;
         let vert = (self.z_min - p.z).max(p.z - self.z_max);
         let outside = (lat.max(0.0).powi(2) + vert.max(0.0).powi(2)).sqrt();
         let inside = lat.max(vert).min(0.0);
@@ -403,7 +403,11 @@ mod tests {
             let ray = Ray::new(Vec3::new(0.0, 0.0, 1.8), dir(az_deg, 0.0));
             let hit = cyl.intersect(&ray, 0.0, 100.0).unwrap();
             let expected = d * a.cos() - (r * r - d * d * a.sin().powi(2)).sqrt();
-            assert!((hit.t - expected).abs() < 1e-9, "{az_deg}: {} vs {expected}", hit.t);
+            assert!(
+                (hit.t - expected).abs() < 1e-9,
+                "{az_deg}: {} vs {expected}",
+                hit.t
+            );
             assert!(hit.normal.dot(&ray.dir) < 0.0);
         }
         // Tilted ray: the horizontal range scales by cos(elevation).

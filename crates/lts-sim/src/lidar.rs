@@ -155,8 +155,7 @@ pub fn cast_scan(
                     0.0
                 };
                 let t = hit.hit.t + noise;
-                if hit.hit.t < lidar.min_range_m || t < lidar.min_range_m || t > lidar.max_range_m
-                {
+                if hit.hit.t < lidar.min_range_m || t < lidar.min_range_m || t > lidar.max_range_m {
                     return None;
                 }
                 let ps = d_sensor * t;
@@ -272,7 +271,10 @@ mod tests {
             // Where the line of sight to the point crosses the wall's front face (x = 6).
             let (yf, zf) = (y * 6.0 / x, 1.8 + (z - 1.8) * 6.0 / x);
             let through_wall = x > 6.0 && yf.abs() < 5.0 && zf > 0.0 && zf < 4.0;
-            assert!(!through_wall || x <= 6.3 + 1e-6, "point behind the wall: {p:?}");
+            assert!(
+                !through_wall || x <= 6.3 + 1e-6,
+                "point behind the wall: {p:?}"
+            );
         }
         assert!(!pts.iter().any(|p| p.class == Class::Pole));
         // Without the wall the pole is seen.

@@ -236,7 +236,12 @@ impl Truth {
 pub fn cast_session(
     session: &SessionScene,
     config: &SimConfig,
-    mut each: impl FnMut(usize, i64, &lts_core::Pose, &[crate::lidar::ScanPoint]) -> Result<(), SimError>,
+    mut each: impl FnMut(
+        usize,
+        i64,
+        &lts_core::Pose,
+        &[crate::lidar::ScanPoint],
+    ) -> Result<(), SimError>,
 ) -> Result<Truth, SimError> {
     let lidar: &LidarConfig = &config.lidar;
     let plan = &session.plan;
@@ -335,7 +340,9 @@ pub fn record_session(
     let t = plan.world_from_site.translation.vector;
     Ok(SessionEntry {
         id: plan.id.clone(),
-        recorded_at: plan.recorded_at.to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
+        recorded_at: plan
+            .recorded_at
+            .to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
         seed: plan.seed,
         world_from_site: rows,
         translation_m: [t.x, t.y, t.z],

@@ -20,7 +20,12 @@ const OUTSIDE: [u8; 3] = [255, 255, 255];
 const LEGEND_H: u32 = 16;
 
 /// A top-down image of `session` at `px_per_m` pixels per metre, with its drive and a legend.
-pub fn render_top_down(session: &SessionScene, width_m: f64, length_m: f64, px_per_m: f64) -> RgbImage {
+pub fn render_top_down(
+    session: &SessionScene,
+    width_m: f64,
+    length_m: f64,
+    px_per_m: f64,
+) -> RgbImage {
     let w = ((width_m * px_per_m).ceil() as u32).max(1);
     let h = ((length_m * px_per_m).ceil() as u32).max(1);
     let swatch = 14u32;
@@ -42,13 +47,20 @@ pub fn render_top_down(session: &SessionScene, width_m: f64, length_m: f64, px_p
                 let z = top - hit.hit.t;
                 let k = (0.75 + 0.25 * (z / 10.0).min(1.0)).min(1.0);
                 let shade = |v: u8| (v as f64 * k) as u8;
-                img.put(px as i64, py as i64, [shade(c[0]), shade(c[1]), shade(c[2])]);
+                img.put(
+                    px as i64,
+                    py as i64,
+                    [shade(c[0]), shade(c[1]), shade(c[2])],
+                );
             }
         }
     }
     for pose in &session.trajectory.site_from_sensor {
         let t = pose.translation.vector;
-        let (cx, cy) = ((t.x * px_per_m) as i64, ((length_m - t.y) * px_per_m) as i64);
+        let (cx, cy) = (
+            (t.x * px_per_m) as i64,
+            ((length_m - t.y) * px_per_m) as i64,
+        );
         for dy in -1..=1 {
             for dx in -1..=1 {
                 img.put(cx + dx, cy + dy, [0, 0, 0]);

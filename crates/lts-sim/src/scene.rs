@@ -225,7 +225,8 @@ impl Scene {
     /// returns true to stop.
     fn walk(&self, ray: &Ray, t0: f64, t1: f64, mut visit: impl FnMut(usize, f64) -> bool) {
         let p = ray.at(t0);
-        let idx = |v: f64, o: f64, n: usize| (((v - o) / self.cell).floor().max(0.0) as usize).min(n - 1);
+        let idx =
+            |v: f64, o: f64, n: usize| (((v - o) / self.cell).floor().max(0.0) as usize).min(n - 1);
         let mut ix = idx(p.x, self.origin[0], self.nx);
         let mut iy = idx(p.y, self.origin[1], self.ny);
         let axis = |d: f64, i: usize, o: f64, start: f64| -> (i64, f64, f64) {
@@ -292,7 +293,11 @@ mod tests {
                     x,
                     y,
                     0.0,
-                    [rng.range(0.5, 5.0), rng.range(0.5, 3.0), rng.range(0.5, 6.0)],
+                    [
+                        rng.range(0.5, 5.0),
+                        rng.range(0.5, 3.0),
+                        rng.range(0.5, 6.0),
+                    ],
                     rng.range(0.0, 3.0),
                 ))
             } else {
@@ -310,8 +315,13 @@ mod tests {
             let o = Vec3::new(rng.range(-30.0, 30.0), rng.range(-30.0, 30.0), 1.8);
             let az = rng.range(0.0, std::f64::consts::TAU);
             let el = rng.range(-0.6, 0.3);
-            let ray = Ray::new(o, Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()));
-            let got = scene.cast(&ray, 0.0, 80.0, k).map(|h| (h.primitive, h.hit.t));
+            let ray = Ray::new(
+                o,
+                Vec3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
+            );
+            let got = scene
+                .cast(&ray, 0.0, 80.0, k)
+                .map(|h| (h.primitive, h.hit.t));
             let mut want: Option<(u32, f64)> = None;
             for (i, p) in prims.iter().enumerate() {
                 if let Some(h) = p.shape.intersect(&ray, 0.0, 80.0)

@@ -12,8 +12,7 @@ use crate::geometry::{Shape, VerticalCylinder};
 use crate::rng::{Rng, hash_seed};
 use crate::scene::{Primitive, Scene};
 use crate::site::{
-    BICYCLE_INSTANCE_BASE, ObjectKind, PEDESTRIAN_INSTANCE_BASE, ParkedCar, SceneObject, Site,
-    park,
+    BICYCLE_INSTANCE_BASE, ObjectKind, PEDESTRIAN_INSTANCE_BASE, ParkedCar, SceneObject, Site, park,
 };
 use crate::trajectory::{Trajectory, plan_trajectory};
 
@@ -277,16 +276,26 @@ pub fn build_session(site: &Site, plan: &SessionPlan, config: &SimConfig) -> Ses
                 site.length_m - 0.75
             };
             p = [rng.range(x_lo, x_hi.max(x_lo + 1.0)), y];
-            if racked.iter().all(|q| (q[0] - p[0]).abs() > 1.9 || q[1] != p[1]) {
+            if racked
+                .iter()
+                .all(|q| (q[0] - p[0]).abs() > 1.9 || q[1] != p[1])
+            {
                 break;
             }
         }
         racked.push(p);
-        let yaw = if rng.chance(0.5) { 0.0 } else { std::f64::consts::PI } + rng.gauss(0.0, 0.05);
+        let yaw = if rng.chance(0.5) {
+            0.0
+        } else {
+            std::f64::consts::PI
+        } + rng.gauss(0.0, 0.05);
         objects.push(bicycle(p, yaw, BICYCLE_INSTANCE_BASE + i as u32));
     }
 
-    let prims: Vec<Primitive> = objects.iter().flat_map(|o| o.parts.iter().copied()).collect();
+    let prims: Vec<Primitive> = objects
+        .iter()
+        .flat_map(|o| o.parts.iter().copied())
+        .collect();
     let scene = Scene::new(prims, config.grid_cell_m);
     let trajectory = plan_trajectory(site, config, &mut rng);
     SessionScene {

@@ -493,7 +493,10 @@ pub fn generate_site(config: &SimConfig) -> Result<Site, SimError> {
         let slot_len = l / slots as f64;
         for s in 0..slots {
             let gap = (slot_len * 0.15).min(3.0);
-            let (y0, y1) = (s as f64 * slot_len + gap / 2.0, (s + 1) as f64 * slot_len - gap / 2.0);
+            let (y0, y1) = (
+                s as f64 * slot_len + gap / 2.0,
+                (s + 1) as f64 * slot_len - gap / 2.0,
+            );
             let front = bd - rng.range(0.0, 1.0);
             let back = 0.3;
             let height = rng.range(6.0, 15.0);
@@ -545,7 +548,14 @@ pub fn generate_site(config: &SimConfig) -> Result<Site, SimError> {
     kerb(&mut objects, new_instance(), wx - 0.2, wx, 0.5, l - 0.5);
     for &my in &layout.medians_y {
         for edge in [my - MEDIAN_M / 2.0, my + MEDIAN_M / 2.0 - 0.2] {
-            kerb(&mut objects, new_instance(), bays_x0, bays_x1, edge, edge + 0.2);
+            kerb(
+                &mut objects,
+                new_instance(),
+                bays_x0,
+                bays_x1,
+                edge,
+                edge + 0.2,
+            );
         }
     }
 
@@ -557,7 +567,11 @@ pub fn generate_site(config: &SimConfig) -> Result<Site, SimError> {
         .collect();
     let mut taken = Vec::new();
     for p in spaced_points(&mut rng, &medians, config.light_poles, 6.0, &mut taken) {
-        let yaw = if rng.chance(0.5) { 0.0 } else { std::f64::consts::PI } + rng.gauss(0.0, 0.05);
+        let yaw = if rng.chance(0.5) {
+            0.0
+        } else {
+            std::f64::consts::PI
+        } + rng.gauss(0.0, 0.05);
         let h = rng.range(6.0, 8.0);
         objects.push(light_pole(p, yaw, h, new_instance()));
     }
@@ -567,7 +581,12 @@ pub fn generate_site(config: &SimConfig) -> Result<Site, SimError> {
     }
 
     // Fences: segments along the south, east and north edges.
-    let path = [[bd, 0.05], [w - 0.05, 0.05], [w - 0.05, l - 0.05], [bd, l - 0.05]];
+    let path = [
+        [bd, 0.05],
+        [w - 0.05, 0.05],
+        [w - 0.05, l - 0.05],
+        [bd, l - 0.05],
+    ];
     let legs: Vec<f64> = path
         .windows(2)
         .map(|p| (p[1][0] - p[0][0]).hypot(p[1][1] - p[0][1]))

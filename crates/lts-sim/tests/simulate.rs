@@ -7,18 +7,17 @@ use lts_formats::ply::read_ply;
 use lts_sim::geometry::Vec3;
 use lts_sim::site::ObjectKind;
 use lts_sim::{
-    Class, Manifest, OutputFormat, SimConfig, build_session, generate_site, plan_sessions,
-    simulate,
+    Class, Manifest, OutputFormat, SimConfig, build_session, generate_site, plan_sessions, simulate,
 };
 use nalgebra::{Matrix4, Point3};
 
 fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     let mut out = BTreeMap::new();
-    for e in std::fs::read_dir(dir).unwrap() {
-        let e = e.unwrap();
+    for e in std::fs::read_dir(dir).expect("output folder") {
+        let e = e.expect("folder entry");
         out.insert(
             e.file_name().to_string_lossy().into_owned(),
-            std::fs::read(e.path()).unwrap(),
+            std::fs::read(e.path()).expect("output file"),
         );
     }
     out
@@ -28,8 +27,8 @@ fn run_in_pool(threads: usize, config: &SimConfig, dir: &Path, format: OutputFor
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
-        .unwrap();
-    pool.install(|| simulate(config, dir, format, &|_| {}).unwrap())
+        .expect("thread pool");
+    pool.install(|| simulate(config, dir, format, &|_| {}).expect("simulation"))
 }
 
 #[test]
@@ -64,7 +63,10 @@ fn object_counts_equal_the_config() {
     assert_eq!(site.count(ObjectKind::Tree), config.trees);
     assert_eq!(site.count(ObjectKind::LightPole), config.light_poles);
     let plan = &plan_sessions(&config).unwrap()[0];
-    assert_eq!(build_session(&site, plan, &config).count(ObjectKind::Car), config.cars);
+    assert_eq!(
+        build_session(&site, plan, &config).count(ObjectKind::Car),
+        config.cars
+    );
 }
 
 #[test]
@@ -106,7 +108,11 @@ fn permanent_cars_stay_while_the_others_move() {
         for p in &site.permanent {
             let inst = site.fleet[p.vehicle].instance();
             let a: Vec<_> = s.objects.iter().filter(|o| o.instance == inst).collect();
-            let b: Vec<_> = sessions[0].objects.iter().filter(|o| o.instance == inst).collect();
+            let b: Vec<_> = sessions[0]
+                .objects
+                .iter()
+                .filter(|o| o.instance == inst)
+                .collect();
             assert_eq!(a, b);
         }
     }
@@ -170,7 +176,10 @@ fn truth_agrees_with_recording_manifest_and_geometry() {
     // JSON keeps the floats to within an ulp or so.
     assert_eq!(reread.sessions.len(), manifest.sessions.len());
     for (a, b) in reread.sessions.iter().zip(&manifest.sessions) {
-        assert_eq!((&a.id, a.points, &a.points_per_class), (&b.id, b.points, &b.points_per_class));
+        assert_eq!(
+            (&a.id, a.points, &a.points_per_class),
+            (&b.id, b.points, &b.points_per_class)
+        );
         for r in 0..4 {
             for c in 0..4 {
                 assert!((a.world_from_site[r][c] - b.world_from_site[r][c]).abs() < 1e-12);
@@ -186,7 +195,10 @@ fn truth_agrees_with_recording_manifest_and_geometry() {
         let truth = read_ply(&dir.path().join(&entry.truth)).unwrap();
         let rec = read_ply(&dir.path().join(&entry.recording)).unwrap();
         assert_eq!(truth.len(), entry.points);
-        assert_eq!(rec.xyz, truth.xyz, "recording and truth hold the same points");
+        assert_eq!(
+            rec.xyz, truth.xyz,
+            "recording and truth hold the same points"
+        );
         assert!(entry.points > 1000);
         let class = &truth.scalar("class").unwrap().values;
         let dynamic = &truth.scalar("dynamic").unwrap().values;
@@ -250,7 +262,11 @@ fn truth_agrees_with_recording_manifest_and_geometry() {
         assert_eq!(off_surface(&site_from_world), 0, "{}", entry.id);
         // Ignoring the offset puts most points off their surfaces.
         assert!(off_surface(&Matrix4::identity()) > truth.len() / 4);
-        assert_eq!(entry.recorded_at, plan.recorded_at.to_rfc3339_opts(chrono::SecondsFormat::Secs, true));
+        assert_eq!(
+            entry.recorded_at,
+            plan.recorded_at
+                .to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
+        );
     }
     assert!(manifest.sessions[0].recorded_at.starts_with("2024-01-15"));
     assert!(manifest.sessions[1].recorded_at.starts_with("2024-02-15"));
@@ -323,4 +339,18 @@ fn mcap_clouds_and_poses_reproduce_the_truth() {
     let start = chrono::DateTime::parse_from_rfc3339(&entry.recorded_at).unwrap();
     assert_eq!(stamps[0], start.timestamp_nanos_opt().unwrap());
     assert_eq!(stamps[1] - stamps[0], 100_000_000);
+}
+
+#[test]
+fn fixture_config_is_the_tiny_preset() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/sim/tiny-config.json");
+    let text = std::fs::read_to_string(path).unwrap();
+    let config: SimConfig = serde_json::from_str(&text).unwrap();
+    assert_eq!(config, SimConfig::tiny());
+    config.validate().unwrap();
+    let bad = SimConfig {
+        cars: 500,
+        ..SimConfig::tiny()
+    };
+    assert!(generate_site(&bad).is_err());
 }

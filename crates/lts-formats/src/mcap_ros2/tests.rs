@@ -15,7 +15,13 @@ const MS: i64 = 1_000_000;
 
 fn points(k: usize, n: usize) -> (Vec<[f32; 3]>, Vec<f32>) {
     let p = (0..n)
-        .map(|i| [i as f32 * 0.5 + k as f32, -(i as f32), 1.0 / (i as f32 + 1.0)])
+        .map(|i| {
+            [
+                i as f32 * 0.5 + k as f32,
+                -(i as f32),
+                1.0 / (i as f32 + 1.0),
+            ]
+        })
         .collect();
     let inten = (0..n).map(|i| (i * 7 % 255) as f32).collect();
     (p, inten)
@@ -27,12 +33,18 @@ fn write_sample(path: &Path) {
     let lidar = w.add_channel("/lidar", Ros2Kind::PointCloud2).unwrap();
     let pose = w.add_channel("/pose", Ros2Kind::PoseStamped).unwrap();
     for k in 0..4 {
-        w.write_pose(pose, T0 + k * 50 * MS, "map", &yaw([k as f64, 2.0, 0.5], 10.0 * k as f64))
-            .unwrap();
+        w.write_pose(
+            pose,
+            T0 + k * 50 * MS,
+            "map",
+            &yaw([k as f64, 2.0, 0.5], 10.0 * k as f64),
+        )
+        .unwrap();
         if k < 3 {
             let (p, i) = points(k as usize, 100 + k as usize);
             let inten = (k != 1).then_some(i.as_slice());
-            w.write_cloud(lidar, T0 + k * 100 * MS, "velodyne", &p, inten).unwrap();
+            w.write_cloud(lidar, T0 + k * 100 * MS, "velodyne", &p, inten)
+                .unwrap();
         }
     }
     w.finish().unwrap();
@@ -106,7 +118,10 @@ fn round_trip_clouds_and_poses() {
     let e = f.read_poses("/lidar").unwrap_err().to_string();
     assert!(e.contains("topic /lidar has schema"), "{e}");
     let e = f.clouds("/nope").err().unwrap().to_string();
-    assert!(e.contains("no topic /nope") && e.contains("/lidar, /pose"), "{e}");
+    assert!(
+        e.contains("no topic /nope") && e.contains("/lidar, /pose"),
+        "{e}"
+    );
     assert!(f.read_tf().unwrap().is_empty());
 }
 
@@ -158,7 +173,10 @@ fn unfinished_writer_leaves_nothing() {
         // Misuse is an error, not a panic.
         assert!(w.write_pose(c, T0, "map", &Pose::identity()).is_err());
         assert!(w.write_cloud(99, T0, "l", &[], None).is_err());
-        assert!(w.write_cloud(c, T0, "l", &[[0.0; 3]], Some(&[1.0, 2.0])).is_err());
+        assert!(
+            w.write_cloud(c, T0, "l", &[[0.0; 3]], Some(&[1.0, 2.0]))
+                .is_err()
+        );
         assert!(w.write_cloud(c, -1, "l", &[], None).is_err());
         assert!(w.add_channel("", Ros2Kind::PoseStamped).is_err());
     }
@@ -183,8 +201,10 @@ fn write_custom(path: &Path, chans: &[Chan<'_>], msgs: &[(usize, i64, Vec<u8>)],
         .iter()
         .map(|Chan(topic, schema, enc, meta)| {
             let sid = w.add_schema(schema, "ros2msg", b"").unwrap();
-            let meta: BTreeMap<String, String> =
-                meta.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+            let meta: BTreeMap<String, String> = meta
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect();
             w.add_channel(sid, topic, enc, &meta).unwrap()
         })
         .collect();
@@ -222,7 +242,11 @@ fn odometry_tf_and_files_without_summary() {
     let odom_msg = |ns: i64, stamped: bool, x: f64| {
         let mut o = Odometry {
             header: Header {
-                stamp: if stamped { Time::from_ns(ns).unwrap() } else { Time::default() },
+                stamp: if stamped {
+                    Time::from_ns(ns).unwrap()
+                } else {
+                    Time::default()
+                },
                 frame_id: "odom".into(),
             },
             child_frame_id: "base_link".into(),
@@ -239,23 +263,43 @@ fn odometry_tf_and_files_without_summary() {
             "/tf_latched",
             "tf2_msgs/msg/TFMessage",
             "cdr",
-            &[("offered_qos_profiles", "- history: 3\n  depth: 0\n  durability: 1\n")],
+            &[(
+                "offered_qos_profiles",
+                "- history: 3\n  depth: 0\n  durability: 1\n",
+            )],
         ),
     ];
     let msgs = vec![
         (2, T0, tf_msg("base_link", "velodyne", 0, &base_velo)),
         (3, T0, tf_msg("map", "odom", 0, &map_odom)),
         (0, T0, odom_msg(T0, false, 0.0)),
-        (1, T0, tf_msg("odom", "base_link", T0, &yaw([0.0, 0.0, 0.0], 0.0))),
+        (
+            1,
+            T0,
+            tf_msg("odom", "base_link", T0, &yaw([0.0, 0.0, 0.0], 0.0)),
+        ),
         (0, T0 + 100 * MS, odom_msg(T0 + 90 * MS, true, 1.0)),
-        (1, T0 + 100 * MS, tf_msg("odom", "base_link", T0 + 100 * MS, &yaw([1.0, 0.0, 0.0], 0.0))),
+        (
+            1,
+            T0 + 100 * MS,
+            tf_msg(
+                "odom",
+                "base_link",
+                T0 + 100 * MS,
+                &yaw([1.0, 0.0, 0.0], 0.0),
+            ),
+        ),
     ];
     for summary in [true, false] {
         let path = dir.path().join(format!("odom-{summary}.mcap"));
         write_custom(&path, &chans, &msgs, summary);
         let f = McapFile::open(&path).unwrap();
-        let counts: Vec<(String, u64)> =
-            f.topics().unwrap().into_iter().map(|t| (t.name, t.message_count)).collect();
+        let counts: Vec<(String, u64)> = f
+            .topics()
+            .unwrap()
+            .into_iter()
+            .map(|t| (t.name, t.message_count))
+            .collect();
         assert_eq!(
             counts,
             vec![
@@ -267,7 +311,10 @@ fn odometry_tf_and_files_without_summary() {
             "summary {summary}"
         );
         let odom = f.read_poses("/odom").unwrap();
-        assert_eq!((odom.frame_id.as_str(), odom.child_frame_id.as_str()), ("odom", "base_link"));
+        assert_eq!(
+            (odom.frame_id.as_str(), odom.child_frame_id.as_str()),
+            ("odom", "base_link")
+        );
         // Zero header stamp: log time; else the header stamp.
         assert_eq!(odom.poses[0].stamp_ns, T0);
         assert_eq!(odom.poses[1].stamp_ns, T0 + 90 * MS);
@@ -310,7 +357,8 @@ fn bad_clouds_name_message_and_topic() {
     let mut w = McapRos2Writer::create(&path).unwrap();
     let c = w.add_channel("/lidar", Ros2Kind::PointCloud2).unwrap();
     for k in 0..3 {
-        w.write_cloud(c, T0 + k, "l", &[[1.0, 2.0, 3.0]], None).unwrap();
+        w.write_cloud(c, T0 + k, "l", &[[1.0, 2.0, 3.0]], None)
+            .unwrap();
     }
     let mut bad = xyzi_cloud(Time::from_ns(T0).unwrap(), "l", &[[1.0, 2.0, 3.0]], None);
     bad.fields[3].offset = 14;
@@ -346,9 +394,21 @@ fn bad_clouds_name_message_and_topic() {
         "{}",
         err(3)
     );
-    assert!(err(4).contains("message 4 on /lidar") && err(4).contains("2147483648"), "{}", err(4));
-    assert!(err(5).contains("unsupported CDR encapsulation"), "{}", err(5));
-    assert!(err(6).contains("shorter than its 4-byte encapsulation header"), "{}", err(6));
+    assert!(
+        err(4).contains("message 4 on /lidar") && err(4).contains("2147483648"),
+        "{}",
+        err(4)
+    );
+    assert!(
+        err(5).contains("unsupported CDR encapsulation"),
+        "{}",
+        err(5)
+    );
+    assert!(
+        err(6).contains("shorter than its 4-byte encapsulation header"),
+        "{}",
+        err(6)
+    );
     assert!(err(7).contains("no field z"), "{}", err(7));
     assert!(err(7).contains(&path.display().to_string()));
     assert_eq!(items[8].as_ref().unwrap().scan.stamp_ns, T0 + 8);
@@ -363,14 +423,26 @@ fn hostile_files_are_errors() {
     assert!(e.contains("empty.mcap") && e.contains("empty file"), "{e}");
 
     let garbage = dir.path().join("garbage.mcap");
-    fs::write(&garbage, (0..5000u32).map(|i| (i * 31 % 251) as u8).collect::<Vec<_>>()).unwrap();
+    fs::write(
+        &garbage,
+        (0..5000u32)
+            .map(|i| (i * 31 % 251) as u8)
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
     let e = McapFile::open(&garbage).unwrap_err().to_string();
-    assert!(e.contains("garbage.mcap") && e.contains("not an MCAP file"), "{e}");
+    assert!(
+        e.contains("garbage.mcap") && e.contains("not an MCAP file"),
+        "{e}"
+    );
     let tiny = dir.path().join("tiny.mcap");
     fs::write(&tiny, b"\x89MC").unwrap();
     assert!(McapFile::open(&tiny).is_err());
     let missing = dir.path().join("missing.mcap");
-    assert!(matches!(McapFile::open(&missing), Err(FormatError::Io { .. })));
+    assert!(matches!(
+        McapFile::open(&missing),
+        Err(FormatError::Io { .. })
+    ));
 
     let good = dir.path().join("good.mcap");
     write_sample(&good);
@@ -388,7 +460,11 @@ fn hostile_files_are_errors() {
         };
         let poses = f.read_poses("/pose");
         if cut < bytes.len() / 2 + 1 {
-            let e = clouds.iter().find_map(|r| r.as_ref().err()).unwrap().to_string();
+            let e = clouds
+                .iter()
+                .find_map(|r| r.as_ref().err())
+                .unwrap()
+                .to_string();
             assert!(e.contains(&format!("cut{cut}.mcap")), "{e}");
             assert!(topics.is_err() || poses.is_err() || clouds.len() < 3);
         }
@@ -422,8 +498,15 @@ fn point_field_constants_match_the_writer() {
     let c = xyzi_cloud(Time::default(), "l", &[[0.0; 3]], Some(&[1.0]));
     let names: Vec<&str> = c.fields.iter().map(|f| f.name.as_str()).collect();
     assert_eq!(names, ["x", "y", "z", "intensity"]);
-    assert!(c.fields.iter().all(|f| f.datatype == PointField::FLOAT32 && f.count == 1));
-    assert_eq!((c.point_step, c.row_step, c.height, c.width), (16, 16, 1, 1));
+    assert!(
+        c.fields
+            .iter()
+            .all(|f| f.datatype == PointField::FLOAT32 && f.count == 1)
+    );
+    assert_eq!(
+        (c.point_step, c.row_step, c.height, c.width),
+        (16, 16, 1, 1)
+    );
     assert!(!c.is_bigendian && c.is_dense);
 }
 
@@ -447,11 +530,21 @@ fn ply_vertex_count(path: &Path) -> usize {
 /// the first three properties.
 fn ply_float_points(path: &Path) -> Vec<[f32; 3]> {
     let bytes = fs::read(path).unwrap();
-    let end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+    let end = bytes
+        .windows(11)
+        .position(|w| w == b"end_header\n")
+        .unwrap()
+        + 11;
     let header = std::str::from_utf8(&bytes[..end]).unwrap();
     assert!(header.contains("binary_little_endian"));
-    let props: Vec<&str> = header.lines().filter(|l| l.starts_with("property ")).collect();
-    assert!(props.iter().all(|p| p.starts_with("property float ")), "{props:?}");
+    let props: Vec<&str> = header
+        .lines()
+        .filter(|l| l.starts_with("property "))
+        .collect();
+    assert!(
+        props.iter().all(|p| p.starts_with("property float ")),
+        "{props:?}"
+    );
     let n = ply_vertex_count(path);
     let stride = props.len() * 4;
     let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
@@ -476,6 +569,30 @@ fn kitti_poses(path: &Path) -> Vec<Pose> {
         .collect()
 }
 
+/// Prints the layout of the first cloud of `topic` and its schema text (for the test log).
+fn describe_first_cloud(f: &McapFile, topic: &str) {
+    if let Some(Ok((_, m))) = f.messages(topic).unwrap().next() {
+        let c = PointCloud2::from_cdr(&m.data).unwrap();
+        let fields: Vec<String> = c
+            .fields
+            .iter()
+            .map(|x| format!("{}@{}:{}x{}", x.name, x.offset, x.datatype, x.count))
+            .collect();
+        eprintln!(
+            "{topic}: height {} width {} point_step {} row_step {} big_endian {} dense {} fields {fields:?}",
+            c.height, c.width, c.point_step, c.row_step, c.is_bigendian, c.is_dense
+        );
+        if let Some(schema) = &m.channel.schema {
+            eprintln!(
+                "{topic} schema {} ({}):\n{}",
+                schema.name,
+                schema.encoding,
+                String::from_utf8_lossy(&schema.data)
+            );
+        }
+    }
+}
+
 #[test]
 fn real_av2_sweep_pair() {
     let Some(root) = lts_core::testdata::real_data_dir("real_av2_sweep_pair") else {
@@ -485,7 +602,12 @@ fn real_av2_sweep_pair() {
     let f = McapFile::open(&dir.join("sweep_pair.mcap")).unwrap();
     let topics = f.topics().unwrap();
     eprintln!("av2 topics: {topics:?}");
-    let clouds: Vec<CloudMessage> = f.clouds("/lidar/points").unwrap().map(|c| c.unwrap()).collect();
+    describe_first_cloud(&f, "/lidar/points");
+    let clouds: Vec<CloudMessage> = f
+        .clouds("/lidar/points")
+        .unwrap()
+        .map(|c| c.unwrap())
+        .collect();
     assert_eq!(clouds.len(), 2);
     let stamps: Vec<i64> = fs::read_to_string(dir.join("timestamps_ns.txt"))
         .unwrap()
@@ -503,9 +625,16 @@ fn real_av2_sweep_pair() {
         let max_diff = ply
             .iter()
             .zip(&c.scan.points)
-            .map(|(a, b)| (0..3).map(|j| (a[j] as f64 - b[j]).abs()).fold(0.0, f64::max))
+            .map(|(a, b)| {
+                (0..3)
+                    .map(|j| (a[j] as f64 - b[j]).abs())
+                    .fold(0.0, f64::max)
+            })
             .fold(0.0, f64::max);
-        assert!(max_diff < 1e-6, "sweep{k} differs from its PLY by {max_diff}");
+        assert!(
+            max_diff < 1e-6,
+            "sweep{k} differs from its PLY by {max_diff}"
+        );
     }
     let poses = f.read_poses("/ego/pose").unwrap();
     assert_eq!(poses.frame_id, "city");
@@ -528,11 +657,19 @@ fn real_ouster_street() {
     let dir = root.join("ouster_os1_128_street");
     let f = McapFile::open(&dir.join("street.mcap")).unwrap();
     eprintln!("ouster topics: {:?}", f.topics().unwrap());
-    let clouds: Vec<CloudMessage> = f.clouds("/ouster/points").unwrap().map(|c| c.unwrap()).collect();
+    describe_first_cloud(&f, "/ouster/points");
+    let clouds: Vec<CloudMessage> = f
+        .clouds("/ouster/points")
+        .unwrap()
+        .map(|c| c.unwrap())
+        .collect();
     assert_eq!(clouds.len(), 3);
     for (k, c) in clouds.iter().enumerate() {
         let ply = ply_float_points(&dir.join(format!("frame{k}.ply")));
-        let finite = ply.iter().filter(|p| p.iter().all(|v| v.is_finite())).count();
+        let finite = ply
+            .iter()
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .count();
         eprintln!(
             "ouster frame{k}: {} points in MCAP, {} in PLY ({finite} finite), frame {}",
             c.scan.len(),

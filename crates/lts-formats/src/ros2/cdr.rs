@@ -379,10 +379,16 @@ mod tests {
         b.extend_from_slice(&(1u32 << 31).to_le_bytes());
         b.extend_from_slice(&[0; 16]);
         let e = CdrReader::new(&b).unwrap().read_byte_seq().unwrap_err();
-        assert!(matches!(e, CdrError::LengthTooLarge { count, .. } if count == 1 << 31), "{e}");
+        assert!(
+            matches!(e, CdrError::LengthTooLarge { count, .. } if count == 1 << 31),
+            "{e}"
+        );
         let e = CdrReader::new(&b).unwrap().read_string().unwrap_err();
         assert!(matches!(e, CdrError::LengthTooLarge { .. }), "{e}");
-        let e = CdrReader::new(&b).unwrap().read_len("fields", 16).unwrap_err();
+        let e = CdrReader::new(&b)
+            .unwrap()
+            .read_len("fields", 16)
+            .unwrap_err();
         assert!(e.to_string().contains("2147483648"), "{e}");
     }
 

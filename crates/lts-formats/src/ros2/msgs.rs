@@ -580,21 +580,19 @@ pub fn is_type(schema_name: &str, type_name: &str) -> bool {
 }
 
 /// `ros2msg` schema text of `sensor_msgs/msg/PointCloud2`, with its dependencies, in the form
-/// ROS 2 recorders write it.
+/// ROS 2 recorders write it (type names fully qualified, one `MSG:` block per dependency).
 pub const POINTCLOUD2_SCHEMA: &str = concat!(
-    "# This message holds a collection of N-dimensional points.\n",
     "std_msgs/Header header\n",
     "uint32 height\n",
     "uint32 width\n",
-    "PointField[] fields\n",
-    "bool    is_bigendian\n",
-    "uint32  point_step\n",
-    "uint32  row_step\n",
+    "sensor_msgs/PointField[] fields\n",
+    "bool is_bigendian\n",
+    "uint32 point_step\n",
+    "uint32 row_step\n",
     "uint8[] data\n",
     "bool is_dense\n",
     "================================================================================\n",
     "MSG: std_msgs/Header\n",
-    "# Standard metadata for higher-level stamped data types.\n",
     "builtin_interfaces/Time stamp\n",
     "string frame_id\n",
     "================================================================================\n",
@@ -619,12 +617,10 @@ pub const POINTCLOUD2_SCHEMA: &str = concat!(
 
 /// `ros2msg` schema text of `geometry_msgs/msg/PoseStamped`, with its dependencies.
 pub const POSE_STAMPED_SCHEMA: &str = concat!(
-    "# A Pose with reference coordinate frame and timestamp\n",
     "std_msgs/Header header\n",
-    "Pose pose\n",
+    "geometry_msgs/Pose pose\n",
     "================================================================================\n",
     "MSG: std_msgs/Header\n",
-    "# Standard metadata for higher-level stamped data types.\n",
     "builtin_interfaces/Time stamp\n",
     "string frame_id\n",
     "================================================================================\n",
@@ -633,8 +629,8 @@ pub const POSE_STAMPED_SCHEMA: &str = concat!(
     "uint32 nanosec\n",
     "================================================================================\n",
     "MSG: geometry_msgs/Pose\n",
-    "Point position\n",
-    "Quaternion orientation\n",
+    "geometry_msgs/Point position\n",
+    "geometry_msgs/Quaternion orientation\n",
     "================================================================================\n",
     "MSG: geometry_msgs/Point\n",
     "float64 x\n",
@@ -665,7 +661,11 @@ mod tests {
         for (schema, deps) in [
             (
                 POINTCLOUD2_SCHEMA,
-                &["std_msgs/Header", "builtin_interfaces/Time", "sensor_msgs/PointField"][..],
+                &[
+                    "std_msgs/Header",
+                    "builtin_interfaces/Time",
+                    "sensor_msgs/PointField",
+                ][..],
             ),
             (
                 POSE_STAMPED_SCHEMA,
@@ -813,9 +813,15 @@ mod tests {
 
     #[test]
     fn type_names() {
-        assert!(is_type("sensor_msgs/msg/PointCloud2", PointCloud2::TYPE_NAME));
+        assert!(is_type(
+            "sensor_msgs/msg/PointCloud2",
+            PointCloud2::TYPE_NAME
+        ));
         assert!(is_type("sensor_msgs/PointCloud2", PointCloud2::TYPE_NAME));
-        assert!(!is_type("sensor_msgs/msg/PointCloud", PointCloud2::TYPE_NAME));
+        assert!(!is_type(
+            "sensor_msgs/msg/PointCloud",
+            PointCloud2::TYPE_NAME
+        ));
         assert!(!is_type("other/PointCloud2", PointCloud2::TYPE_NAME));
     }
 

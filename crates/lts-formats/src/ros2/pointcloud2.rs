@@ -112,10 +112,11 @@ fn field_names(msg: &PointCloud2) -> String {
 
 /// Checks that a used field fits a point and returns how to read it.
 fn reader_for(f: &PointField, point_step: u32) -> Result<Reader, CloudError> {
-    let size = PointField::datatype_size(f.datatype).ok_or_else(|| CloudError::UnknownDatatype {
-        name: f.name.clone(),
-        datatype: f.datatype,
-    })?;
+    let size =
+        PointField::datatype_size(f.datatype).ok_or_else(|| CloudError::UnknownDatatype {
+            name: f.name.clone(),
+            datatype: f.datatype,
+        })?;
     let bytes = size as u64 * u64::from(f.count.max(1));
     if u64::from(f.offset) + bytes > u64::from(point_step) {
         return Err(CloudError::FieldOutsidePoint {
@@ -181,12 +182,10 @@ pub fn cloud_to_scan(msg: &PointCloud2) -> Result<Scan, CloudError> {
     validate_layout(msg)?;
 
     let (height, width) = (msg.height as usize, msg.width as usize);
-    let n = height
-        .checked_mul(width)
-        .ok_or(CloudError::TooLarge {
-            height: msg.height,
-            width: msg.width,
-        })?;
+    let n = height.checked_mul(width).ok_or(CloudError::TooLarge {
+        height: msg.height,
+        width: msg.width,
+    })?;
     // The layout checks bound n by data.len() / point_step (point_step >= 1 since x fits in it).
     let mut points = Vec::with_capacity(n);
     let mut inten = intensity.map(|_| Vec::with_capacity(n));
@@ -270,7 +269,11 @@ mod tests {
     fn put(buf: &mut [u8], off: usize, v: V, be: bool) {
         macro_rules! w {
             ($x:expr) => {{
-                let b = if be { $x.to_be_bytes() } else { $x.to_le_bytes() };
+                let b = if be {
+                    $x.to_be_bytes()
+                } else {
+                    $x.to_le_bytes()
+                };
                 buf[off..off + b.len()].copy_from_slice(&b);
             }};
         }
@@ -338,7 +341,11 @@ mod tests {
             2,
             false,
             &[
-                vec![(0, V::F64(1.0e6 + 0.125)), (8, V::F64(-2.0)), (16, V::F64(3.0))],
+                vec![
+                    (0, V::F64(1.0e6 + 0.125)),
+                    (8, V::F64(-2.0)),
+                    (16, V::F64(3.0)),
+                ],
                 vec![(0, V::F64(4.0)), (8, V::F64(5.0)), (16, V::F64(6.0))],
             ],
         );
@@ -364,8 +371,18 @@ mod tests {
             2,
             true,
             &[
-                vec![(0, V::F32(3.0)), (4, V::F32(2.0)), (8, V::F32(1.0)), (12, V::F32(9.5))],
-                vec![(0, V::F32(-3.0)), (4, V::F32(-2.0)), (8, V::F32(-1.0)), (12, V::F32(0.5))],
+                vec![
+                    (0, V::F32(3.0)),
+                    (4, V::F32(2.0)),
+                    (8, V::F32(1.0)),
+                    (12, V::F32(9.5)),
+                ],
+                vec![
+                    (0, V::F32(-3.0)),
+                    (4, V::F32(-2.0)),
+                    (8, V::F32(-1.0)),
+                    (12, V::F32(0.5)),
+                ],
             ],
         );
         let s = cloud_to_scan(&c).unwrap();
@@ -389,9 +406,24 @@ mod tests {
             3,
             false,
             &[
-                vec![(0, V::F32(1.0)), (4, V::F32(2.0)), (8, V::F32(3.0)), (16, V::F32(10.0))],
-                vec![(0, V::F32(4.0)), (4, V::F32(5.0)), (8, V::F32(6.0)), (16, V::F32(20.0))],
-                vec![(0, V::F32(7.0)), (4, V::F32(8.0)), (8, V::F32(9.0)), (16, V::F32(30.0))],
+                vec![
+                    (0, V::F32(1.0)),
+                    (4, V::F32(2.0)),
+                    (8, V::F32(3.0)),
+                    (16, V::F32(10.0)),
+                ],
+                vec![
+                    (0, V::F32(4.0)),
+                    (4, V::F32(5.0)),
+                    (8, V::F32(6.0)),
+                    (16, V::F32(20.0)),
+                ],
+                vec![
+                    (0, V::F32(7.0)),
+                    (4, V::F32(8.0)),
+                    (8, V::F32(9.0)),
+                    (16, V::F32(30.0)),
+                ],
             ],
         );
         let s = cloud_to_scan(&c).unwrap();
@@ -424,7 +456,10 @@ mod tests {
             .collect();
         let c = cloud(fields, 14, 50, 2, 3, false, &pts);
         let s = cloud_to_scan(&c).unwrap();
-        assert_eq!(s.points, vec![[0.0, 0.0, 0.5], [2.0, -2.0, 0.5], [4.0, -4.0, 0.5]]);
+        assert_eq!(
+            s.points,
+            vec![[0.0, 0.0, 0.5], [2.0, -2.0, 0.5], [4.0, -4.0, 0.5]]
+        );
         assert_eq!(s.intensity, Some(vec![60_000.0, 60_002.0, 60_004.0]));
     }
 
@@ -442,7 +477,12 @@ mod tests {
             1,
             1,
             true,
-            &[vec![(0, V::I16(-7)), (2, V::I16(300)), (4, V::I16(1)), (6, V::U8(200))]],
+            &[vec![
+                (0, V::I16(-7)),
+                (2, V::I16(300)),
+                (4, V::I16(1)),
+                (6, V::U8(200)),
+            ]],
         );
         let s = cloud_to_scan(&c).unwrap();
         assert_eq!(s.points, vec![[-7.0, 300.0, 1.0]]);
@@ -463,7 +503,10 @@ mod tests {
         let mut c = xyz16();
         c.fields[3].offset = 14;
         let e = cloud_to_scan(&c).unwrap_err().to_string();
-        assert_eq!(e, "field intensity at offset 14 (4 bytes) does not fit point_step 16");
+        assert_eq!(
+            e,
+            "field intensity at offset 14 (4 bytes) does not fit point_step 16"
+        );
 
         let mut c = xyz16();
         c.fields[1].count = 4;
@@ -475,7 +518,10 @@ mod tests {
         let mut c = xyz16();
         c.row_step = 31;
         let e = cloud_to_scan(&c).unwrap_err().to_string();
-        assert!(e.contains("row_step 31 is less than width 2 x point_step 16"), "{e}");
+        assert!(
+            e.contains("row_step 31 is less than width 2 x point_step 16"),
+            "{e}"
+        );
 
         let mut c = xyz16();
         c.data.truncate(31);
@@ -508,12 +554,7 @@ mod tests {
     #[test]
     fn xyzi_cloud_round_trip() {
         let pts = [[1.5f32, -2.0, 3.25], [0.0, 0.0, -1.0]];
-        let c = xyzi_cloud(
-            Time { sec: 1, nanosec: 2 },
-            "os",
-            &pts,
-            Some(&[7.0, 8.0]),
-        );
+        let c = xyzi_cloud(Time { sec: 1, nanosec: 2 }, "os", &pts, Some(&[7.0, 8.0]));
         let c = PointCloud2::from_cdr(&c.to_cdr()).unwrap();
         let s = cloud_to_scan(&c).unwrap();
         assert_eq!(s.points, vec![[1.5, -2.0, 3.25], [0.0, 0.0, -1.0]]);

@@ -292,16 +292,28 @@ mod tests {
         let b = buffer();
         let t = 10 * S + S / 4;
         let map_velo = b.lookup("map", "velodyne", t).unwrap();
-        let expected = yaw([100.0, 50.0, 0.0], 90.0)
-            * yaw([0.5, 0.0, 0.0], 5.0)
-            * yaw([0.5, 0.0, 1.8], 180.0);
-        assert!(close(&map_velo, &expected) < 1e-9, "{map_velo} vs {expected}");
+        let expected =
+            yaw([100.0, 50.0, 0.0], 90.0) * yaw([0.5, 0.0, 0.0], 5.0) * yaw([0.5, 0.0, 1.8], 180.0);
+        assert!(
+            close(&map_velo, &expected) < 1e-9,
+            "{map_velo} vs {expected}"
+        );
         // Inverse direction and sibling lookups.
         let velo_map = b.lookup("velodyne", "map", t).unwrap();
         assert!(close(&velo_map, &expected.inverse()) < 1e-9);
         let odom_velo = b.lookup("odom", "velodyne", t).unwrap();
-        assert!(close(&odom_velo, &(yaw([0.5, 0.0, 0.0], 5.0) * yaw([0.5, 0.0, 1.8], 180.0))) < 1e-9);
-        assert!(close(&b.lookup("velodyne", "velodyne", t).unwrap(), &Pose::identity()) < 1e-12);
+        assert!(
+            close(
+                &odom_velo,
+                &(yaw([0.5, 0.0, 0.0], 5.0) * yaw([0.5, 0.0, 1.8], 180.0))
+            ) < 1e-9
+        );
+        assert!(
+            close(
+                &b.lookup("velodyne", "velodyne", t).unwrap(),
+                &Pose::identity()
+            ) < 1e-12
+        );
         assert!(b.is_static("velodyne") && !b.is_static("base_link"));
         assert_eq!(b.parent_of("velodyne"), Some("base_link"));
     }
