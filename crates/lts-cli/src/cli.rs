@@ -35,6 +35,33 @@ pub enum Command {
     Vacuum(VacuumArgs),
     /// Run the method end to end on a simulated site.
     Demo(DemoArgs),
+    /// Measure throughput (ingest...) and print the figures.
+    Bench(BenchArgs),
+}
+
+/// `lts bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// What to measure.
+    #[command(subcommand)]
+    pub what: BenchWhat,
+}
+
+/// The benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchWhat {
+    /// Ingest of synthetic MCAP recordings of N/10 and N points: points per second and peak memory.
+    Ingest {
+        /// Points in the large recording.
+        #[arg(long, default_value_t = 10_000_000)]
+        points: u64,
+        /// Points per scan.
+        #[arg(long, default_value_t = 100_000)]
+        scan_points: u64,
+        /// Where to write the recordings and lakes (default: a temporary folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 /// Output formats of `simulate`.

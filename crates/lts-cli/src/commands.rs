@@ -1,5 +1,6 @@
 //! One module per subcommand; [`run`] dispatches.
 
+mod bench;
 mod demo;
 mod ingest;
 mod sessions;
@@ -20,6 +21,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sessions(a) => sessions::run(&ctx, a),
         Command::Vacuum(a) => vacuum::run(&ctx, a),
         Command::Demo(a) => demo::run(&ctx, a),
+        Command::Bench(a) => bench::run(&ctx, a),
     }
 }
 

@@ -16,11 +16,11 @@ use lts_core::SessionMap;
 use lts_core::spatial::morton2;
 
 /// Side of a spill tile, metres.
-pub const TILE_M: f64 = 32.0;
+pub const TILE_M: f64 = 16.0;
 /// Side of the cells whose Morton order sorts points inside a tile, metres.
 pub const CELL_M: f64 = 0.25;
 /// Points handed out per chunk (one Parquet file each).
-pub const CHUNK_POINTS: usize = 1 << 20;
+pub const CHUNK_POINTS: usize = 1 << 18;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Rec {
@@ -217,10 +217,14 @@ impl Binner {
 
 fn read_spill(path: &Path) -> std::io::Result<Vec<Rec>> {
     let len = std::fs::metadata(path)?.len() as usize;
-    let mut r = BufReader::with_capacity(1 << 20, File::open(path)?);
-    let mut bytes = Vec::with_capacity(len);
-    r.read_to_end(&mut bytes)?;
-    Ok(bytes.chunks_exact(REC_BYTES).map(Rec::from_bytes).collect())
+    let mut r = BufReader::with_capacity(1 << 16, File::open(path)?);
+    let mut out = Vec::with_capacity(len / REC_BYTES);
+    let mut rec = [0u8; REC_BYTES];
+    for _ in 0..len / REC_BYTES {
+        r.read_exact(&mut rec)?;
+        out.push(Rec::from_bytes(&rec));
+    }
+    Ok(out)
 }
 
 /// One point per occupied voxel: the centroid, the mean intensity, the first scan.

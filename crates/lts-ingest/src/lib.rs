@@ -105,7 +105,7 @@ impl IngestOptions {
             poses_file: None,
             voxel_m: None,
             replace: false,
-            memory_budget_points: 4 << 20,
+            memory_budget_points: std::env::var("LTS_INGEST_BUDGET_POINTS").ok().and_then(|s| s.parse().ok()).unwrap_or(2 << 20),
         }
     }
 }

@@ -22,7 +22,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         config.seed = seed.parse()?;
     }
     let t0 = Instant::now();
-    let manifest = simulate(&config, &out, format, &|_| {})?;
+    let cast_s = std::cell::Cell::new(0.0f64);
+    let mark = std::cell::Cell::new(Instant::now());
+    let manifest = simulate(&config, &out, format, &|p| match p {
+        lts_sim::SimProgress::SessionStarted { .. } => mark.set(Instant::now()),
+        lts_sim::SimProgress::ScanCast { scan, scans, .. } if scan + 1 == scans => {
+            cast_s.set(cast_s.get() + mark.get().elapsed().as_secs_f64())
+        }
+        _ => {}
+    })?;
     let secs = t0.elapsed().as_secs_f64();
     for s in &manifest.sessions {
         println!(
@@ -30,6 +38,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             s.id, s.recorded_at, s.scans, s.points, s.dynamic_fraction
         );
     }
-    println!("{} sessions in {secs:.2} s", manifest.sessions.len());
+    println!(
+        "{} sessions in {secs:.2} s ({:.2} s casting, the rest writing and rendering)",
+        manifest.sessions.len(),
+        cast_s.get()
+    );
     Ok(())
 }

@@ -1,0 +1,159 @@
+//! `lts bench`: throughput figures measured in one run, reported as ratios where two things are
+//! compared.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use lts_core::{Pose, SessionId, SiteId};
+use lts_formats::mcap_ros2::{McapRos2Writer, Ros2Kind};
+use lts_ingest::{IngestOptions, NoProgress};
+
+use crate::cli::{BenchArgs, BenchWhat};
+use crate::commands::Context;
+
+pub fn run(_ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
+    match a.what {
+        BenchWhat::Ingest {
+            points,
+            scan_points,
+            out,
+        } => bench_ingest(points, scan_points, out.as_deref()),
+    }
+}
+
+/// Resident anonymous memory (heap, not file-backed pages) of this process, bytes.
+fn rss_anon_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("RssAnon:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Samples [`rss_anon_bytes`] every 10 ms and keeps the peak.
+struct PeakSampler {
+    peak: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+impl PeakSampler {
+    fn start() -> Self {
+        let peak = Arc::new(AtomicU64::new(rss_anon_bytes().unwrap_or(0)));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (p, s) = (peak.clone(), stop.clone());
+        let handle = std::thread::Builder::new()
+            .name("lts-rss-sampler".into())
+            .spawn(move || {
+                while !s.load(Ordering::Relaxed) {
+                    if let Some(v) = rss_anon_bytes() {
+                        p.fetch_max(v, Ordering::Relaxed);
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            })
+            .ok();
+        Self { peak, stop, handle }
+    }
+
+    fn finish(mut self) -> u64 {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+        self.peak.load(Ordering::Relaxed)
+    }
+}
+
+/// Writes a synthetic drive: `total` points in scans of `per_scan`, the sensor moving 2 m per
+/// scan along a straight street (so a longer recording covers more ground at the same density,
+/// as a real one does), points on the ground and on facades within 60 m.
+fn write_recording(path: &Path, total: u64, per_scan: u64) -> anyhow::Result<()> {
+    let mut w = McapRos2Writer::create(path)?;
+    let cloud = w.add_channel("/lidar/points", Ros2Kind::PointCloud2)?;
+    let pose = w.add_channel("/lidar/pose", Ros2Kind::PoseStamped)?;
+    let scans = total.div_ceil(per_scan);
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut rnd = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut pts = Vec::with_capacity(per_scan as usize);
+    let mut intensity = Vec::with_capacity(per_scan as usize);
+    for k in 0..scans {
+        let n = per_scan.min(total - k * per_scan);
+        let stamp = 1_700_000_000_000_000_000 + k as i64 * 100_000_000;
+        let p = Pose::new(
+            nalgebra::Vector3::new(2.0 * k as f64, 0.0, 1.8),
+            nalgebra::Vector3::z() * 0.01 * (k % 7) as f64,
+        );
+        w.write_pose(pose, stamp, "map", &p)?;
+        pts.clear();
+        intensity.clear();
+        for _ in 0..n {
+            let az = rnd() * std::f64::consts::TAU;
+            let r = 2.0 + rnd() * 58.0;
+            let z = if rnd() < 0.6 { -1.8 } else { -1.8 + rnd() * 8.0 };
+            pts.push([(r * az.cos()) as f32, (r * az.sin()) as f32, z as f32]);
+            intensity.push((rnd() * 255.0) as f32);
+        }
+        w.write_cloud(cloud, stamp, "velodyne", &pts, Some(&intensity))?;
+    }
+    w.finish()?;
+    Ok(())
+}
+
+fn bench_ingest(points: u64, per_scan: u64, out: Option<&Path>) -> anyhow::Result<()> {
+    let tmp = tempfile::tempdir().context("temporary folder")?;
+    let dir = out.unwrap_or(tmp.path());
+    std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+    println!("ingest benchmark: synthetic MCAP recordings, scans of {per_scan} points");
+    println!(
+        "{:>12} {:>10} {:>10} {:>14} {:>14} {:>12}",
+        "points", "MiB", "seconds", "points/s", "peak anon MiB", "spilled MiB"
+    );
+    let mut rows = Vec::new();
+    for &n in &[points / 10, points] {
+        let file = dir.join(format!("bench-{n}.mcap"));
+        write_recording(&file, n, per_scan)?;
+        let size = std::fs::metadata(&file)?.len();
+        let lake_dir = dir.join(format!("lake-{n}"));
+        let _ = std::fs::remove_dir_all(&lake_dir);
+        let lake = lts_lake::Lake::open(&lake_dir.display().to_string())?;
+        let opts = IngestOptions::new(SiteId::new("bench")?, SessionId::new(format!("n{n}"))?);
+        let base = rss_anon_bytes().unwrap_or(0);
+        let sampler = PeakSampler::start();
+        let start = Instant::now();
+        let s = lts_ingest::ingest(&lake, std::slice::from_ref(&file), &opts, &NoProgress)?;
+        let secs = start.elapsed().as_secs_f64();
+        let peak = sampler.finish().saturating_sub(base);
+        let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+        println!(
+            "{:>12} {:>10.1} {:>10.2} {:>14.0} {:>14.1} {:>12.1}",
+            s.input_points,
+            mib(size),
+            secs,
+            s.input_points as f64 / secs,
+            mib(peak),
+            mib(s.spilled_bytes)
+        );
+        rows.push((n, peak));
+        drop(lake);
+        let _ = std::fs::remove_dir_all(&lake_dir);
+        let _ = std::fs::remove_file(&file);
+    }
+    if let [(n0, p0), (n1, p1)] = rows.as_slice()
+        && *p0 > 0
+    {
+        println!(
+            "{}x the points used {:.2}x the peak memory (above the process baseline)",
+            n1 / n0.max(&1),
+            *p1 as f64 / *p0 as f64
+        );
+    }
+    Ok(())
+}
