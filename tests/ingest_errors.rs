@@ -1,6 +1,9 @@
 //! Bad input gives a one-line error naming the file and the problem, a non-zero exit, no
 //! panic, and a lake without a new table version.
 
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
 mod util;
 
 use std::path::{Path, PathBuf};
@@ -13,7 +16,9 @@ use util::{Env, s, versions};
 /// A valid little recording: 3 clouds of 50 points with poses 1 m apart.
 fn good_mcap(path: &Path, with_poses: bool) {
     let mut w = McapRos2Writer::create(path).unwrap();
-    let cloud = w.add_channel("/lidar/points", Ros2Kind::PointCloud2).unwrap();
+    let cloud = w
+        .add_channel("/lidar/points", Ros2Kind::PointCloud2)
+        .unwrap();
     let pose = w.add_channel("/lidar/pose", Ros2Kind::PoseStamped).unwrap();
     for k in 0..3i64 {
         let stamp = 1_700_000_000_000_000_000 + k * 100_000_000;
@@ -41,7 +46,10 @@ fn assert_refused(env: &Env, before: &[i64], file: &Path, must_say: &str) -> Str
     let line = env.fails(&["ingest", "--site", "lot", "--session", "bad", s(file)]);
     let name = file.file_name().unwrap().to_str().unwrap();
     assert!(line.contains(name), "error does not name the file: {line}");
-    assert!(line.to_lowercase().contains(must_say), "error does not say {must_say:?}: {line}");
+    assert!(
+        line.to_lowercase().contains(must_say),
+        "error does not say {must_say:?}: {line}"
+    );
     assert_eq!(versions(&env.open_lake()), before, "the lake changed");
     line
 }
@@ -111,7 +119,9 @@ fn pointcloud2_whose_fields_do_not_fit_point_step() {
     let (env, before) = env_with_a_session();
     let f = env.path("badfields.mcap");
     let mut w = McapRos2Writer::create(&f).unwrap();
-    let cloud = w.add_channel("/lidar/points", Ros2Kind::PointCloud2).unwrap();
+    let cloud = w
+        .add_channel("/lidar/points", Ros2Kind::PointCloud2)
+        .unwrap();
     let pose = w.add_channel("/lidar/pose", Ros2Kind::PoseStamped).unwrap();
     let stamp = 1_700_000_000_000_000_000;
     w.write_pose(pose, stamp, "map", &Pose::identity()).unwrap();
@@ -167,7 +177,13 @@ fn unknown_format() {
 fn identifiers_that_would_escape_the_lake() {
     let (env, before) = env_with_a_session();
     let f = env.path("good.mcap");
-    for (site, session) in [("lot", "../x"), ("../x", "s"), ("a/b", "s"), ("lot", ".hidden"), ("lot", "")] {
+    for (site, session) in [
+        ("lot", "../x"),
+        ("../x", "s"),
+        ("a/b", "s"),
+        ("lot", ".hidden"),
+        ("lot", ""),
+    ] {
         let line = env.fails(&["ingest", "--site", site, "--session", session, s(&f)]);
         assert!(line.contains("session") || line.contains("site"), "{line}");
         assert_eq!(versions(&env.open_lake()), before);
@@ -180,17 +196,35 @@ fn several_cloud_topics_need_a_choice() {
     let (env, before) = env_with_a_session();
     let f = env.path("two.mcap");
     let mut w = McapRos2Writer::create(&f).unwrap();
-    let a = w.add_channel("/front/points", Ros2Kind::PointCloud2).unwrap();
-    let b = w.add_channel("/rear/points", Ros2Kind::PointCloud2).unwrap();
+    let a = w
+        .add_channel("/front/points", Ros2Kind::PointCloud2)
+        .unwrap();
+    let b = w
+        .add_channel("/rear/points", Ros2Kind::PointCloud2)
+        .unwrap();
     let pose = w.add_channel("/pose", Ros2Kind::PoseStamped).unwrap();
     let stamp = 1_700_000_000_000_000_000;
     w.write_pose(pose, stamp, "map", &Pose::identity()).unwrap();
-    w.write_cloud(a, stamp, "front", &[[1.0, 2.0, 3.0]], None).unwrap();
-    w.write_cloud(b, stamp, "rear", &[[4.0, 5.0, 6.0], [1.0, 1.0, 1.0]], None).unwrap();
+    w.write_cloud(a, stamp, "front", &[[1.0, 2.0, 3.0]], None)
+        .unwrap();
+    w.write_cloud(b, stamp, "rear", &[[4.0, 5.0, 6.0], [1.0, 1.0, 1.0]], None)
+        .unwrap();
     w.finish().unwrap();
     let line = assert_refused(&env, &before, &f, "--cloud-topic");
-    assert!(line.contains("/front/points") && line.contains("/rear/points"), "{line}");
-    env.ok(&["ingest", "--site", "lot", "--session", "rear", "--cloud-topic", "/rear/points", s(&f)]);
+    assert!(
+        line.contains("/front/points") && line.contains("/rear/points"),
+        "{line}"
+    );
+    env.ok(&[
+        "ingest",
+        "--site",
+        "lot",
+        "--session",
+        "rear",
+        "--cloud-topic",
+        "/rear/points",
+        s(&f),
+    ]);
     let lake = env.open_lake();
     let rec = lake
         .session(&"lot".parse().unwrap(), &"rear".parse().unwrap())
@@ -204,14 +238,36 @@ fn clouds_without_a_usable_pose_are_reported_not_dropped_silently() {
     let (env, _) = env_with_a_session();
     let f = env.path("late.mcap");
     let mut w = McapRos2Writer::create(&f).unwrap();
-    let cloud = w.add_channel("/lidar/points", Ros2Kind::PointCloud2).unwrap();
+    let cloud = w
+        .add_channel("/lidar/points", Ros2Kind::PointCloud2)
+        .unwrap();
     let pose = w.add_channel("/lidar/pose", Ros2Kind::PoseStamped).unwrap();
     let t0 = 1_700_000_000_000_000_000i64;
     w.write_pose(pose, t0, "map", &Pose::identity()).unwrap();
-    w.write_pose(pose, t0 + 200_000_000, "map", &Pose::translation(2.0, 0.0, 0.0)).unwrap();
+    w.write_pose(
+        pose,
+        t0 + 200_000_000,
+        "map",
+        &Pose::translation(2.0, 0.0, 0.0),
+    )
+    .unwrap();
     // Bracketed (interpolated), then 10 s after the last pose (no usable pose).
-    w.write_cloud(cloud, t0 + 100_000_000, "velodyne", &[[0.0, 0.0, 0.0]], None).unwrap();
-    w.write_cloud(cloud, t0 + 10_000_000_000, "velodyne", &[[0.0, 0.0, 0.0]], None).unwrap();
+    w.write_cloud(
+        cloud,
+        t0 + 100_000_000,
+        "velodyne",
+        &[[0.0, 0.0, 0.0]],
+        None,
+    )
+    .unwrap();
+    w.write_cloud(
+        cloud,
+        t0 + 10_000_000_000,
+        "velodyne",
+        &[[0.0, 0.0, 0.0]],
+        None,
+    )
+    .unwrap();
     w.finish().unwrap();
     let out = env.ok(&["ingest", "--site", "lot", "--session", "late", s(&f)]);
     assert!(out.contains("1 clouds skipped"), "{out}");

@@ -1,5 +1,8 @@
 //! Ingest of the real recordings in `shared/data/real` (skipped when the folder is absent).
 
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
 mod util;
 
 use std::collections::HashMap;
@@ -13,10 +16,17 @@ fn real(test: &str) -> Option<std::path::PathBuf> {
 }
 
 /// World-frame points of a stored session (f64), grouped by scan.
-fn world_points(env: &Env, site: &str, session: &str) -> (Vec<[f64; 3]>, Vec<u32>, lts_lake::SessionRecord) {
+fn world_points(
+    env: &Env,
+    site: &str,
+    session: &str,
+) -> (Vec<[f64; 3]>, Vec<u32>, lts_lake::SessionRecord) {
     let lake = env.open_lake();
     let (site, session) = (SiteId::new(site).unwrap(), SessionId::new(session).unwrap());
-    let rec = lake.session(&site, &session).unwrap().expect("session in catalog");
+    let rec = lake
+        .session(&site, &session)
+        .unwrap()
+        .expect("session in catalog");
     let map = lake.read_points(&site, &session, None).unwrap();
     let frame = rec.local_frame();
     let pts = map.xyz.iter().map(|p| frame.to_world(*p)).collect();
@@ -51,7 +61,10 @@ fn assert_same_points(expected: &[[f64; 3]], got: &[[f64; 3]], tol: f64) {
                                 continue;
                             }
                             let g = got[i];
-                            let d = ((g[0] - e[0]).powi(2) + (g[1] - e[1]).powi(2) + (g[2] - e[2]).powi(2)).sqrt();
+                            let d = ((g[0] - e[0]).powi(2)
+                                + (g[1] - e[1]).powi(2)
+                                + (g[2] - e[2]).powi(2))
+                            .sqrt();
                             if best.is_none_or(|(_, b)| d < b) {
                                 best = Some((i, d));
                             }
@@ -61,19 +74,34 @@ fn assert_same_points(expected: &[[f64; 3]], got: &[[f64; 3]], tol: f64) {
             }
         }
         let (i, d) = best.unwrap_or_else(|| panic!("no stored point near {e:?}"));
-        assert!(d <= tol, "point {e:?} is {d} m from the nearest stored point");
+        assert!(
+            d <= tol,
+            "point {e:?} is {d} m from the nearest stored point"
+        );
         used[i] = true;
         worst = worst.max(d);
     }
-    eprintln!("largest deviation {worst:.2e} m over {} points", expected.len());
+    eprintln!(
+        "largest deviation {worst:.2e} m over {} points",
+        expected.len()
+    );
 }
 
 #[test]
 fn av2_mcap_world_points_equal_the_ply_sweeps_transformed() {
-    let Some(dir) = real("av2_sweep_pair") else { return };
+    let Some(dir) = real("av2_sweep_pair") else {
+        return;
+    };
     let dir = dir.join("av2_sweep_pair");
     let env = Env::new();
-    env.ok(&["ingest", "--site", "av2", "--session", "pair", s(&dir.join("sweep_pair.mcap"))]);
+    env.ok(&[
+        "ingest",
+        "--site",
+        "av2",
+        "--session",
+        "pair",
+        s(&dir.join("sweep_pair.mcap")),
+    ]);
     let (got, scans, rec) = world_points(&env, "av2", "pair");
     assert_eq!(rec.num_scans, 2);
     assert_eq!(rec.frame_id, "city");
@@ -108,7 +136,11 @@ fn av2_mcap_world_points_equal_the_ply_sweeps_transformed() {
     // The pose table holds the city_from_ego poses (in the local frame).
     let lake = env.open_lake();
     let poses_rows = lake
-        .read_poses(&SiteId::new("av2").unwrap(), &SessionId::new("pair").unwrap(), None)
+        .read_poses(
+            &SiteId::new("av2").unwrap(),
+            &SessionId::new("pair").unwrap(),
+            None,
+        )
         .unwrap();
     assert_eq!(poses_rows.len(), 2);
     for (row, pose) in poses_rows.iter().zip(&poses) {
@@ -132,8 +164,16 @@ fn check_map_file(env: &Env, site: &str, session: &str, file: &Path) {
     assert_eq!(got.len(), set.len());
     let bbox = Aabb::of(set.xyz.iter().copied());
     for k in 0..3 {
-        assert!((bbox.min[k] - rec.bbox.min[k]).abs() < 1e-9, "{}", file.display());
-        assert!((bbox.max[k] - rec.bbox.max[k]).abs() < 1e-9, "{}", file.display());
+        assert!(
+            (bbox.min[k] - rec.bbox.min[k]).abs() < 1e-9,
+            "{}",
+            file.display()
+        );
+        assert!(
+            (bbox.max[k] - rec.bbox.max[k]).abs() < 1e-9,
+            "{}",
+            file.display()
+        );
     }
     let stored = Aabb::of(got.iter().copied());
     for k in 0..3 {
@@ -145,7 +185,9 @@ fn check_map_file(env: &Env, site: &str, session: &str, file: &Path) {
 
 #[test]
 fn every_ply_and_pcd_file_ingests_with_matching_counts_and_boxes() {
-    let Some(dir) = real("every_ply_and_pcd_file") else { return };
+    let Some(dir) = real("every_ply_and_pcd_file") else {
+        return;
+    };
     let env = Env::new();
     let mut n = 0;
     for sub in [
@@ -171,7 +213,9 @@ fn every_ply_and_pcd_file_ingests_with_matching_counts_and_boxes() {
 
 #[test]
 fn kitti_scans_with_a_pose_file() {
-    let Some(dir) = real("kitti_scans") else { return };
+    let Some(dir) = real("kitti_scans") else {
+        return;
+    };
     let dir = dir.join("kitti_hdl64_6scans");
     let env = Env::new();
     let mut files: Vec<_> = (0..6).map(|i| dir.join(format!("{i:06}.bin"))).collect();
@@ -182,7 +226,15 @@ fn kitti_scans_with_a_pose_file() {
         .collect();
     let pose_file = env.path("poses.txt");
     std::fs::write(&pose_file, poses).unwrap();
-    let mut args = vec!["ingest", "--site", "kitti", "--session", "s0", "--poses", s(&pose_file)];
+    let mut args = vec![
+        "ingest",
+        "--site",
+        "kitti",
+        "--session",
+        "s0",
+        "--poses",
+        s(&pose_file),
+    ];
     args.extend(files.iter().map(|f| s(f)));
     env.ok(&args);
     let (got, scans, rec) = world_points(&env, "kitti", "s0");
@@ -194,7 +246,12 @@ fn kitti_scans_with_a_pose_file() {
         assert_eq!(stored, scan.len(), "scan {i}");
         expected_total += scan.len();
         let want = Aabb::of(scan.points.iter().map(|p| [p[0] + i as f64, p[1], p[2]]));
-        let have = Aabb::of(got.iter().zip(&scans).filter(|(_, s)| **s == i as u32).map(|(p, _)| *p));
+        let have = Aabb::of(
+            got.iter()
+                .zip(&scans)
+                .filter(|(_, s)| **s == i as u32)
+                .map(|(p, _)| *p),
+        );
         for k in 0..3 {
             assert!((want.min[k] - have.min[k]).abs() < 1e-3);
             assert!((want.max[k] - have.max[k]).abs() < 1e-3);
@@ -206,10 +263,19 @@ fn kitti_scans_with_a_pose_file() {
 
 #[test]
 fn ouster_mcap_counts_match_the_frames() {
-    let Some(dir) = real("ouster_mcap") else { return };
+    let Some(dir) = real("ouster_mcap") else {
+        return;
+    };
     let dir = dir.join("ouster_os1_128_street");
     let env = Env::new();
-    env.ok(&["ingest", "--site", "street", "--session", "a", s(&dir.join("street.mcap"))]);
+    env.ok(&[
+        "ingest",
+        "--site",
+        "street",
+        "--session",
+        "a",
+        s(&dir.join("street.mcap")),
+    ]);
     let (_, scans, rec) = world_points(&env, "street", "a");
     assert_eq!(rec.frame_id, "map");
     for k in 0..3 {
@@ -224,7 +290,16 @@ fn voxel_downsampling_keeps_one_point_per_voxel() {
     let Some(dir) = real("voxel") else { return };
     let f = dir.join("av2_sweep_pair/sweep_pair.mcap");
     let env = Env::new();
-    env.ok(&["ingest", "--site", "av2", "--session", "v", "--voxel", "0.5", s(&f)]);
+    env.ok(&[
+        "ingest",
+        "--site",
+        "av2",
+        "--session",
+        "v",
+        "--voxel",
+        "0.5",
+        s(&f),
+    ]);
     let (got, _, rec) = world_points(&env, "av2", "v");
     assert!(rec.num_points < rec.num_input_points);
     assert_eq!(rec.voxel_m, Some(0.5));
@@ -233,6 +308,9 @@ fn voxel_downsampling_keeps_one_point_per_voxel() {
     for p in &got {
         let l = frame.to_local(*p);
         let c = |v: f32| (v as f64 / 0.5).floor() as i64;
-        assert!(cells.insert((c(l[0]), c(l[1]), c(l[2]))), "two points in one voxel");
+        assert!(
+            cells.insert((c(l[0]), c(l[1]), c(l[2]))),
+            "two points in one voxel"
+        );
     }
 }

@@ -1,6 +1,9 @@
 //! The lake read by other tools (the official Python `deltalake` package, DuckDB), replacement
 //! and time travel, interrupted ingests, and concurrent writers.
 
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
 mod util;
 
 use std::process::Command;
@@ -13,7 +16,8 @@ fn grid_ply(env: &Env, name: &str, offset: f64) -> std::path::PathBuf {
     let mut set = PointSet::default();
     for i in 0..20 {
         for j in 0..20 {
-            set.xyz.push([i as f64 * 0.5 + offset, j as f64 * 0.5, 0.1 * i as f64]);
+            set.xyz
+                .push([i as f64 * 0.5 + offset, j as f64 * 0.5, 0.1 * i as f64]);
         }
     }
     let intensity = (0..set.len()).map(|k| (k % 7) as f64).collect();
@@ -31,24 +35,42 @@ fn python_with_deltalake() -> bool {
         .unwrap_or(false)
 }
 
-fn read_with_python(env: &Env, site: &str, session: &str, version: Option<i64>) -> serde_json::Value {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/python/read_lake.py");
+fn read_with_python(
+    env: &Env,
+    site: &str,
+    session: &str,
+    version: Option<i64>,
+) -> serde_json::Value {
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/python/read_lake.py"
+    );
     let mut cmd = Command::new("python3");
     cmd.arg(script).arg(env.lake()).arg(site).arg(session);
     if let Some(v) = version {
         cmd.arg(v.to_string());
     }
     let out = cmd.output().expect("python3");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("json")
 }
 
 fn sorted_xyz(v: &serde_json::Value) -> Vec<[u32; 3]> {
     let col = |k: &str| -> Vec<f32> {
-        v[k].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect()
+        v[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect()
     };
     let (x, y, z) = (col("x"), col("y"), col("z"));
-    let mut out: Vec<[u32; 3]> = (0..x.len()).map(|i| [x[i].to_bits(), y[i].to_bits(), z[i].to_bits()]).collect();
+    let mut out: Vec<[u32; 3]> = (0..x.len())
+        .map(|i| [x[i].to_bits(), y[i].to_bits(), z[i].to_bits()])
+        .collect();
     out.sort_unstable();
     out
 }
@@ -56,9 +78,17 @@ fn sorted_xyz(v: &serde_json::Value) -> Vec<[u32; 3]> {
 fn lts_xyz(env: &Env, site: &str, session: &str, version: Option<i64>) -> Vec<[u32; 3]> {
     let lake = env.open_lake();
     let m = lake
-        .read_points(&SiteId::new(site).unwrap(), &SessionId::new(session).unwrap(), version)
+        .read_points(
+            &SiteId::new(site).unwrap(),
+            &SessionId::new(session).unwrap(),
+            version,
+        )
         .unwrap();
-    let mut out: Vec<[u32; 3]> = m.xyz.iter().map(|p| [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()]).collect();
+    let mut out: Vec<[u32; 3]> = m
+        .xyz
+        .iter()
+        .map(|p| [p[0].to_bits(), p[1].to_bits(), p[2].to_bits()])
+        .collect();
     out.sort_unstable();
     out
 }
@@ -66,29 +96,56 @@ fn lts_xyz(env: &Env, site: &str, session: &str, version: Option<i64>) -> Vec<[u
 #[test]
 fn python_deltalake_reads_what_lts_wrote_including_time_travel() {
     if !python_with_deltalake() {
-        eprintln!("skipping: python3 with the deltalake and pyarrow packages not found (pip install deltalake pyarrow)");
+        eprintln!(
+            "skipping: python3 with the deltalake and pyarrow packages not found (pip install deltalake pyarrow)"
+        );
         return;
     }
     let env = Env::new();
     let a = grid_ply(&env, "a.ply", 0.0);
     let b = grid_ply(&env, "b.ply", 100.0);
-    env.ok(&["ingest", "--site", "lot", "--session", "s1", "--recorded-at", "2024-01-05T10:00:00Z", s(&a)]);
+    env.ok(&[
+        "ingest",
+        "--site",
+        "lot",
+        "--session",
+        "s1",
+        "--recorded-at",
+        "2024-01-05T10:00:00Z",
+        s(&a),
+    ]);
     env.ok(&["ingest", "--site", "lot", "--session", "s2", s(&a)]);
-    let before = env.open_lake().table_version(&lts_lake::schema::POINTS).unwrap();
+    let before = env
+        .open_lake()
+        .table_version(&lts_lake::schema::POINTS)
+        .unwrap();
     let v = read_with_python(&env, "lot", "s1", None);
     assert_eq!(v["count"], 400);
     assert_eq!(v["sites"], serde_json::json!(["lot"]));
     assert_eq!(sorted_xyz(&v), lts_xyz(&env, "lot", "s1", None));
     assert_eq!(v["catalog"].as_array().unwrap().len(), 1);
     assert_eq!(v["catalog"][0]["num_points"], 400);
-    assert!(v["catalog"][0]["recorded_at"].as_str().unwrap().starts_with("2024-01-05T10:00:00"));
+    assert!(
+        v["catalog"][0]["recorded_at"]
+            .as_str()
+            .unwrap()
+            .starts_with("2024-01-05T10:00:00")
+    );
     if v.get("duckdb_count").is_some() {
         assert_eq!(v["duckdb_count"], 400);
     }
 
     // Replace s1 by another map: the latest version reads the new one, the one before the old.
     env.fails(&["ingest", "--site", "lot", "--session", "s1", s(&b)]);
-    env.ok(&["ingest", "--site", "lot", "--session", "s1", "--replace", s(&b)]);
+    env.ok(&[
+        "ingest",
+        "--site",
+        "lot",
+        "--session",
+        "s1",
+        "--replace",
+        s(&b),
+    ]);
     let after = read_with_python(&env, "lot", "s1", None);
     assert_eq!(after["count"], 400);
     assert_eq!(sorted_xyz(&after), lts_xyz(&env, "lot", "s1", None));
@@ -109,7 +166,15 @@ fn replace_is_one_commit_per_table_and_old_files_are_kept_for_time_travel() {
     let b = grid_ply(&env, "b.ply", 3.0);
     env.ok(&["ingest", "--site", "lot", "--session", "s1", s(&a)]);
     let v1 = versions(&env.open_lake());
-    env.ok(&["ingest", "--site", "lot", "--session", "s1", "--replace", s(&b)]);
+    env.ok(&[
+        "ingest",
+        "--site",
+        "lot",
+        "--session",
+        "s1",
+        "--replace",
+        s(&b),
+    ]);
     let v2 = versions(&env.open_lake());
     assert_eq!(v2, v1.iter().map(|v| v + 1).collect::<Vec<_>>());
     let lake = env.open_lake();
@@ -132,7 +197,9 @@ fn files_of_an_uncommitted_ingest_are_invisible_and_vacuumed() {
     // Write data files for a session and never commit them, as a killed ingest would.
     let (site, session) = (SiteId::new("lot").unwrap(), SessionId::new("s9").unwrap());
     let mut w = lake.points_writer(&site, &session).unwrap();
-    let map = lake.read_points(&site, &SessionId::new("s1").unwrap(), None).unwrap();
+    let map = lake
+        .read_points(&site, &SessionId::new("s1").unwrap(), None)
+        .unwrap();
     w.write_chunk(&map).unwrap();
     drop(w.finish());
     assert_eq!(versions(&lake), before);
@@ -158,7 +225,14 @@ fn concurrent_ingests_of_different_sessions_all_land() {
         .map(|i| {
             let site = if i % 2 == 0 { "north" } else { "south" };
             Command::new(env!("CARGO_BIN_EXE_lts"))
-                .args(["--quiet", "--lake", s(&env.lake()), "ingest", "--site", site])
+                .args([
+                    "--quiet",
+                    "--lake",
+                    s(&env.lake()),
+                    "ingest",
+                    "--site",
+                    site,
+                ])
                 .args(["--session", &format!("s{i}"), s(&a)])
                 .stderr(std::process::Stdio::piped())
                 .spawn()
@@ -167,13 +241,20 @@ fn concurrent_ingests_of_different_sessions_all_land() {
         .collect();
     for c in children {
         let out = c.wait_with_output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     let lake = env.open_lake();
     let rows = lake.sessions(None).unwrap();
     assert_eq!(rows.len(), 4, "{rows:?}");
     for r in &rows {
-        assert_eq!(lake.read_points(&r.site, &r.session, None).unwrap().len(), 400);
+        assert_eq!(
+            lake.read_points(&r.site, &r.session, None).unwrap().len(),
+            400
+        );
     }
 }
 
@@ -185,13 +266,26 @@ fn concurrent_ingests_of_the_same_session_land_once() {
     let children: Vec<_> = (0..3)
         .map(|_| {
             Command::new(env!("CARGO_BIN_EXE_lts"))
-                .args(["--quiet", "--lake", s(&env.lake()), "ingest", "--site", "x", "--session", "same", s(&a)])
+                .args([
+                    "--quiet",
+                    "--lake",
+                    s(&env.lake()),
+                    "ingest",
+                    "--site",
+                    "x",
+                    "--session",
+                    "same",
+                    s(&a),
+                ])
                 .stderr(std::process::Stdio::piped())
                 .spawn()
                 .unwrap()
         })
         .collect();
-    let outs: Vec<_> = children.into_iter().map(|c| c.wait_with_output().unwrap()).collect();
+    let outs: Vec<_> = children
+        .into_iter()
+        .map(|c| c.wait_with_output().unwrap())
+        .collect();
     let ok = outs.iter().filter(|o| o.status.success()).count();
     assert_eq!(ok, 1, "exactly one ingest of the same session lands");
     for o in outs.iter().filter(|o| !o.status.success()) {
@@ -200,6 +294,12 @@ fn concurrent_ingests_of_the_same_session_land_once() {
     }
     let lake = env.open_lake();
     assert_eq!(lake.sessions(None).unwrap().len(), 1);
-    let m = lake.read_points(&SiteId::new("x").unwrap(), &SessionId::new("same").unwrap(), None).unwrap();
+    let m = lake
+        .read_points(
+            &SiteId::new("x").unwrap(),
+            &SessionId::new("same").unwrap(),
+            None,
+        )
+        .unwrap();
     assert_eq!(m.len(), 400);
 }

@@ -51,12 +51,18 @@ impl Env {
     pub fn fails(&self, args: &[&str]) -> String {
         let out = self.lts(args);
         let err = String::from_utf8_lossy(&out.stderr).into_owned();
-        assert!(!out.status.success(), "lts {args:?} should fail; stderr: {err}");
+        assert!(
+            !out.status.success(),
+            "lts {args:?} should fail; stderr: {err}"
+        );
         // Warnings may precede it; the error itself is one line.
         let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error")).collect();
         assert_eq!(lines.len(), 1, "want one error line, got: {err}");
         assert!(lines[0].starts_with("error: "), "{err}");
-        assert!(err.lines().last() == Some(lines[0]), "the error is the last line: {err}");
+        assert!(
+            err.lines().last() == Some(lines[0]),
+            "the error is the last line: {err}"
+        );
         assert!(!err.contains("panicked"), "{err}");
         lines[0].to_owned()
     }

@@ -14,9 +14,16 @@ fn main() -> ExitCode {
     let filter = if args.quiet {
         "warn".to_owned()
     } else {
-        ["lts_cli", "lts_core", "lts_formats", "lts_lake", "lts_ingest", "lts_sim"]
-            .iter()
-            .fold("warn".to_owned(), |acc, c| format!("{acc},{c}=info"))
+        [
+            "lts_cli",
+            "lts_core",
+            "lts_formats",
+            "lts_lake",
+            "lts_ingest",
+            "lts_sim",
+        ]
+        .iter()
+        .fold("warn".to_owned(), |acc, c| format!("{acc},{c}=info"))
     };
     let env = tracing_subscriber::EnvFilter::try_from_env("LTS_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&filter));

@@ -56,7 +56,10 @@ impl lts_ingest::IngestProgress for IngestBar {
     }
 
     fn scan(&self, bytes: u64, _points: u64) {
-        let n = self.scans.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+        let n = self
+            .scans
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            + 1;
         let total = self.total_scans.load(std::sync::atomic::Ordering::Relaxed);
         self.bar.inc(bytes);
         if total > 0 {

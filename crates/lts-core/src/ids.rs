@@ -102,7 +102,11 @@ macro_rules! id_type {
     };
 }
 
-id_type!(SiteId, "site", "A validated site identifier (one place that is recorded many times).");
+id_type!(
+    SiteId,
+    "site",
+    "A validated site identifier (one place that is recorded many times)."
+);
 id_type!(
     SessionId,
     "session",
@@ -122,7 +126,9 @@ mod tests {
 
     #[test]
     fn rejects_traversal_and_separators() {
-        for s in ["", "../x", "..", ".hidden", "-rf", "a/b", "a\\b", "a b", "é", "a\0b"] {
+        for s in [
+            "", "../x", "..", ".hidden", "-rf", "a/b", "a\\b", "a b", "é", "a\0b",
+        ] {
             assert!(SessionId::new(s).is_err(), "{s:?} should be rejected");
         }
         assert!(SiteId::new("x".repeat(65)).is_err());

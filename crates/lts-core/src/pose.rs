@@ -224,7 +224,10 @@ mod tests {
             stamp_ns: 100,
             pose: yaw([1.0, 0.0, 0.0], 0.0),
         }]);
-        assert!(matches!(track.at(150, 50, 1000), Some(PoseMatch::Nearest(_))));
+        assert!(matches!(
+            track.at(150, 50, 1000),
+            Some(PoseMatch::Nearest(_))
+        ));
         assert!(track.at(151, 50, 1000).is_none());
         assert!(PoseTrack::default().at(0, 1000, 1000).is_none());
     }
@@ -242,6 +245,9 @@ mod tests {
             },
         ]);
         assert!(track.at(5_000, 100, 1_000).is_none());
-        assert!(matches!(track.at(9_950, 100, 1_000), Some(PoseMatch::Nearest(_))));
+        assert!(matches!(
+            track.at(9_950, 100, 1_000),
+            Some(PoseMatch::Nearest(_))
+        ));
     }
 }

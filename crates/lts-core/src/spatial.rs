@@ -153,7 +153,7 @@ mod tests {
 
     #[test]
     fn local_frame_keeps_millimetres_far_away() {
-        let p = [589_123.4567, 4_478_901.2345, 271.125];
+        let p = [589_123.456_7, 4_478_901.234_5, 271.125];
         let f = LocalFrame::around(p);
         let back = f.to_world(f.to_local(p));
         for k in 0..3 {

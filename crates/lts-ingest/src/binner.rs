@@ -156,10 +156,7 @@ impl Binner {
     }
 
     /// Visits the tiles in Morton order and hands out sorted chunks of about [`CHUNK_POINTS`].
-    pub fn drain<E>(
-        mut self,
-        mut emit: impl FnMut(SessionMap) -> Result<(), E>,
-    ) -> Result<u64, E>
+    pub fn drain<E>(mut self, mut emit: impl FnMut(SessionMap) -> Result<(), E>) -> Result<u64, E>
     where
         E: From<std::io::Error>,
     {
@@ -240,11 +237,13 @@ fn voxelize(recs: Vec<Rec>, v: f64) -> Vec<Rec> {
     let mut cells: HashMap<(i64, i64, i64), Acc> = HashMap::new();
     for (k, r) in recs.iter().enumerate() {
         let c = |x: f32| (x as f64 / v).floor() as i64;
-        let a = cells.entry((c(r.xyz[0]), c(r.xyz[1]), c(r.xyz[2]))).or_insert(Acc {
-            scan: r.scan,
-            order: k,
-            ..Default::default()
-        });
+        let a = cells
+            .entry((c(r.xyz[0]), c(r.xyz[1]), c(r.xyz[2])))
+            .or_insert(Acc {
+                scan: r.scan,
+                order: k,
+                ..Default::default()
+            });
         for d in 0..3 {
             a.sum[d] += r.xyz[d] as f64;
         }
@@ -278,7 +277,8 @@ fn voxelize(recs: Vec<Rec>, v: f64) -> Vec<Rec> {
 fn sort_tile(recs: &mut [Rec], key: (i32, i32)) {
     let (x0, y0) = (key.0 as f64 * TILE_M, key.1 as f64 * TILE_M);
     let cells = (TILE_M / CELL_M) as i64;
-    let cell = |v: f32, o: f64| (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, cells - 1) as u32;
+    let cell =
+        |v: f32, o: f64| (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, cells - 1) as u32;
     recs.sort_by_key(|r| morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)));
 }
 
@@ -299,7 +299,9 @@ mod tests {
     fn pseudo_points(n: usize, seed: u64) -> Vec<[f32; 3]> {
         let mut s = seed;
         let mut next = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 33) as f64 / (1u64 << 31) as f64) as f32
         };
         (0..n)
@@ -363,7 +365,11 @@ mod tests {
         let m = collect(b);
         assert!(m.intensity.is_none());
         // Tiles appear as contiguous runs.
-        let tiles: Vec<_> = m.xyz.iter().map(|p| tile_of(p[0] as f64, p[1] as f64)).collect();
+        let tiles: Vec<_> = m
+            .xyz
+            .iter()
+            .map(|p| tile_of(p[0] as f64, p[1] as f64))
+            .collect();
         let mut seen = std::collections::HashSet::new();
         let mut prev = None;
         for t in tiles {

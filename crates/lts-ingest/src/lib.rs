@@ -105,7 +105,10 @@ impl IngestOptions {
             poses_file: None,
             voxel_m: None,
             replace: false,
-            memory_budget_points: std::env::var("LTS_INGEST_BUDGET_POINTS").ok().and_then(|s| s.parse().ok()).unwrap_or(2 << 20),
+            memory_budget_points: std::env::var("LTS_INGEST_BUDGET_POINTS")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(2 << 20),
         }
     }
 }
@@ -182,7 +185,8 @@ impl ScanSink for Accumulator<'_> {
         }
         self.binner
             .add_scan(scan_index, &local, s.scan.intensity.as_deref())?;
-        let origin = nalgebra::Translation3::new(-frame.origin[0], -frame.origin[1], -frame.origin[2]);
+        let origin =
+            nalgebra::Translation3::new(-frame.origin[0], -frame.origin[1], -frame.origin[2]);
         self.poses.push(PoseRow {
             scan: scan_index,
             stamp_ns: s.scan.stamp_ns,
@@ -223,7 +227,10 @@ fn absolute(p: &Path) -> PathBuf {
 /// Checks the inputs before any work: they exist, are files, have known formats, agree on kind.
 fn check_inputs(files: &[PathBuf], opts: &IngestOptions) -> Result<Vec<SourceKind>> {
     if files.is_empty() {
-        return Err(IngestError::input(Path::new("<files>"), "no input file given"));
+        return Err(IngestError::input(
+            Path::new("<files>"),
+            "no input file given",
+        ));
     }
     let mut kinds = Vec::with_capacity(files.len());
     for f in files {
@@ -255,7 +262,10 @@ fn check_inputs(files: &[PathBuf], opts: &IngestOptions) -> Result<Vec<SourceKin
     if let Some(v) = opts.voxel_m
         && !(v.is_finite() && v > 0.0)
     {
-        return Err(IngestError::input(Path::new("--voxel"), format!("voxel size {v} must be > 0")));
+        return Err(IngestError::input(
+            Path::new("--voxel"),
+            format!("voxel size {v} must be > 0"),
+        ));
     }
     Ok(kinds)
 }
@@ -337,7 +347,11 @@ pub fn ingest(
                 if poses.len() != files.len() {
                     return Err(IngestError::input(
                         p,
-                        format!("{} poses for {} scan files: need one pose per file", poses.len(), files.len()),
+                        format!(
+                            "{} poses for {} scan files: need one pose per file",
+                            poses.len(),
+                            files.len()
+                        ),
                     ));
                 }
                 Some(poses)
@@ -373,12 +387,18 @@ pub fn ingest(
             .unwrap_or_default();
         return Err(IngestError::input(
             &files[0],
-            format!("no cloud could be ingested ({} skipped){why}", acc.skipped.len()),
+            format!(
+                "no cloud could be ingested ({} skipped){why}",
+                acc.skipped.len()
+            ),
         ));
     }
     let input_points = acc.binner.added;
     if input_points == 0 {
-        return Err(IngestError::input(&files[0], "no finite point in the input"));
+        return Err(IngestError::input(
+            &files[0],
+            "no finite point in the input",
+        ));
     }
 
     progress.phase("hashing sources");

@@ -122,7 +122,11 @@ fn choose_topic<'t>(
                 file,
                 format!(
                     "no topic {name}; topics: {}",
-                    topics.iter().map(|t| t.name.as_str()).collect::<Vec<_>>().join(", ")
+                    topics
+                        .iter()
+                        .map(|t| t.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 ),
             )
         })?;
@@ -146,7 +150,10 @@ fn choose_topic<'t>(
             format!(
                 "{} {what} topics ({}); choose one with {flag}",
                 many.len(),
-                many.iter().map(|t| t.name.as_str()).collect::<Vec<_>>().join(", ")
+                many.iter()
+                    .map(|t| t.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         )),
     }
@@ -194,7 +201,11 @@ impl McapSource {
             ));
         }
         let has_tf = topics.iter().any(|t| t.schema_name == TF_MESSAGE);
-        let tf = if has_tf { file.read_tf()? } else { TfBuffer::default() };
+        let tf = if has_tf {
+            file.read_tf()?
+        } else {
+            TfBuffer::default()
+        };
         let wanted_tf = opts
             .pose_topic
             .as_deref()
@@ -262,7 +273,9 @@ impl McapSource {
             } => {
                 let m = track
                     .at(scan.stamp_ns, POSE_TOLERANCE_NS, POSE_MAX_GAP_NS)
-                    .ok_or_else(|| format!("no pose on {topic} within 50 ms or bracketing it within 1 s"))?;
+                    .ok_or_else(|| {
+                        format!("no pose on {topic} within 50 ms or bracketing it within 1 s")
+                    })?;
                 let world_from_body = match m {
                     PoseMatch::Interpolated(p) | PoseMatch::Nearest(p) => p,
                 };
@@ -274,7 +287,9 @@ impl McapSource {
                 let body_from_sensor = if body == scan.frame_id || scan.frame_id.is_empty() {
                     Pose::identity()
                 } else {
-                    self.tf.lookup(body, &scan.frame_id, scan.stamp_ns).unwrap_or_else(Pose::identity)
+                    self.tf
+                        .lookup(body, &scan.frame_id, scan.stamp_ns)
+                        .unwrap_or_else(Pose::identity)
                 };
                 Ok((world_from_body * body_from_sensor, frame_id.clone()))
             }
@@ -286,7 +301,9 @@ impl McapSource {
                 let p = self
                     .tf
                     .lookup(&root, &scan.frame_id, scan.stamp_ns)
-                    .ok_or_else(|| format!("no transform {root} <- {} at this time", scan.frame_id))?;
+                    .ok_or_else(|| {
+                        format!("no transform {root} <- {} at this time", scan.frame_id)
+                    })?;
                 Ok((p, root))
             }
         }

@@ -20,7 +20,7 @@ pub enum LakeError {
         table: String,
         /// The error from delta-rs.
         #[source]
-        source: deltalake::DeltaTableError,
+        source: Box<deltalake::DeltaTableError>,
     },
     /// A data file could not be read or decoded.
     #[error("lake table {table}, file {file}: {message}")]
@@ -33,7 +33,9 @@ pub enum LakeError {
         message: String,
     },
     /// A commit lost a race against another writer more times than it retries.
-    #[error("lake table {table}: gave up after {attempts} conflicting concurrent commits: {message}")]
+    #[error(
+        "lake table {table}: gave up after {attempts} conflicting concurrent commits: {message}"
+    )]
     Conflict {
         /// Table name.
         table: String,
@@ -59,7 +61,9 @@ pub enum LakeError {
         session: SessionId,
     },
     /// Another process holds the site's write lock for longer than we wait.
-    #[error("site {site} is being written by another lts process ({holder}); try again when it is done")]
+    #[error(
+        "site {site} is being written by another lts process ({holder}); try again when it is done"
+    )]
     Locked {
         /// Site.
         site: SiteId,
@@ -89,7 +93,7 @@ impl LakeError {
     pub(crate) fn delta(table: &str, source: deltalake::DeltaTableError) -> Self {
         LakeError::Delta {
             table: table.to_owned(),
-            source,
+            source: Box::new(source),
         }
     }
 

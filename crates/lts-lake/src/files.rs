@@ -96,7 +96,10 @@ pub(crate) async fn fetch(
 }
 
 /// Decodes Parquet files (in parallel), returning their batches file by file.
-pub(crate) fn decode(name: &str, files: Vec<(DataFile, Bytes)>) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
+pub(crate) fn decode(
+    name: &str,
+    files: Vec<(DataFile, Bytes)>,
+) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
     files
         .into_par_iter()
         .map(|(f, bytes)| {

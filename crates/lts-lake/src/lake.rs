@@ -49,7 +49,9 @@ pub struct CommitReport {
 
 impl std::fmt::Debug for Lake {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Lake").field("root", &self.root.as_str()).finish()
+        f.debug_struct("Lake")
+            .field("root", &self.root.as_str())
+            .finish()
     }
 }
 
@@ -106,7 +108,10 @@ fn is_conflict(e: &DeltaTableError) -> bool {
     match e {
         DeltaTableError::VersionAlreadyExists(_) => true,
         DeltaTableError::Transaction { source } => {
-            matches!(source, T::VersionAlreadyExists(_) | T::MaxCommitAttempts(_) | T::CommitConflict(_))
+            matches!(
+                source,
+                T::VersionAlreadyExists(_) | T::MaxCommitAttempts(_) | T::CommitConflict(_)
+            )
         }
         _ => false,
     }
@@ -182,7 +187,11 @@ impl Lake {
             Some(root) => {
                 let log = root.join(spec.name).join("_delta_log");
                 let has_commit = std::fs::read_dir(&log)
-                    .map(|mut d| d.any(|e| e.is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json"))))
+                    .map(|mut d| {
+                        d.any(|e| {
+                            e.is_ok_and(|e| e.path().extension().is_some_and(|x| x == "json"))
+                        })
+                    })
                     .unwrap_or(false);
                 if has_commit {
                     return Ok(());
@@ -269,7 +278,11 @@ impl Lake {
             match result {
                 Ok(done) => return Ok(done.version() as i64),
                 Err(e) if is_conflict(&e) => {
-                    tracing::debug!(table = spec.name, attempt, "commit lost a race, retrying: {e}");
+                    tracing::debug!(
+                        table = spec.name,
+                        attempt,
+                        "commit lost a race, retrying: {e}"
+                    );
                     last = e.to_string();
                     // Spread competing writers apart a little.
                     tokio::time::sleep(std::time::Duration::from_millis(
@@ -313,8 +326,10 @@ impl Lake {
                     })
                     .collect();
                 removed = old.len();
-                let mut actions: Vec<Action> =
-                    old.iter().map(|f| Action::Remove(f.remove.clone())).collect();
+                let mut actions: Vec<Action> = old
+                    .iter()
+                    .map(|f| Action::Remove(f.remove.clone()))
+                    .collect();
                 actions.extend(adds.iter().cloned().map(Action::Add));
                 let mode = if removed > 0 {
                     SaveMode::Overwrite
@@ -333,7 +348,11 @@ impl Lake {
     }
 
     /// The catalog row of one session, if it exists.
-    pub fn session(&self, site: &SiteId, session: &SessionId) -> Result<Option<crate::SessionRecord>> {
+    pub fn session(
+        &self,
+        site: &SiteId,
+        session: &SessionId,
+    ) -> Result<Option<crate::SessionRecord>> {
         Ok(self
             .sessions(Some(site))?
             .into_iter()

@@ -22,10 +22,10 @@ mod error;
 mod files;
 mod lake;
 pub mod lock;
+mod points;
 mod poses;
 pub mod schema;
 mod sessions;
-mod points;
 mod vacuum;
 
 pub use error::{LakeError, Result};

@@ -101,7 +101,9 @@ impl<'a> PointsWriter<'a> {
 fn points_batch(site: &SiteId, session: &SessionId, chunk: &SessionMap) -> Result<RecordBatch> {
     let n = chunk.len();
     let col = |k: usize| -> ArrayRef {
-        Arc::new(Float32Array::from_iter_values(chunk.xyz.iter().map(|p| p[k])))
+        Arc::new(Float32Array::from_iter_values(
+            chunk.xyz.iter().map(|p| p[k]),
+        ))
     };
     let intensity: ArrayRef = match &chunk.intensity {
         Some(v) => Arc::new(Float32Array::from(v.clone())),
@@ -113,8 +115,14 @@ fn points_batch(site: &SiteId, session: &SessionId, chunk: &SessionMap) -> Resul
     RecordBatch::try_new(
         POINTS.arrow_schema(),
         vec![
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(site.as_str(), n))),
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(session.as_str(), n))),
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
+                site.as_str(),
+                n,
+            ))),
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
+                session.as_str(),
+                n,
+            ))),
             col(0),
             col(1),
             col(2),

@@ -2,7 +2,9 @@
 
 use std::sync::Arc;
 
-use arrow::array::{Array, ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray};
+use arrow::array::{
+    Array, ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
+};
 use deltalake::kernel::Add;
 use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use lts_core::{Pose, SessionId, SiteId};
@@ -34,10 +36,20 @@ fn batch(site: &SiteId, session: &SessionId, rows: &[PoseRow]) -> Result<RecordB
     RecordBatch::try_new(
         POSES.arrow_schema(),
         vec![
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(site.as_str(), n))),
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(session.as_str(), n))),
-            Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.scan as i32))),
-            Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.stamp_ns))),
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
+                site.as_str(),
+                n,
+            ))),
+            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
+                session.as_str(),
+                n,
+            ))),
+            Arc::new(Int32Array::from_iter_values(
+                rows.iter().map(|r| r.scan as i32),
+            )),
+            Arc::new(Int64Array::from_iter_values(
+                rows.iter().map(|r| r.stamp_ns),
+            )),
             f(&|r| r.local_from_sensor.translation.x),
             f(&|r| r.local_from_sensor.translation.y),
             f(&|r| r.local_from_sensor.translation.z),
@@ -45,7 +57,9 @@ fn batch(site: &SiteId, session: &SessionId, rows: &[PoseRow]) -> Result<RecordB
             f(&|r| r.local_from_sensor.rotation.j),
             f(&|r| r.local_from_sensor.rotation.k),
             f(&|r| r.local_from_sensor.rotation.w),
-            Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.points as i64))),
+            Arc::new(Int64Array::from_iter_values(
+                rows.iter().map(|r| r.points as i64),
+            )),
         ],
     )
     .map_err(|e| LakeError::arrow(POSES.name, e))
@@ -53,7 +67,12 @@ fn batch(site: &SiteId, session: &SessionId, rows: &[PoseRow]) -> Result<RecordB
 
 impl Lake {
     /// Writes the poses of a session as one data file that no commit references yet.
-    pub(crate) fn write_poses(&self, site: &SiteId, session: &SessionId, rows: &[PoseRow]) -> Result<Vec<Add>> {
+    pub(crate) fn write_poses(
+        &self,
+        site: &SiteId,
+        session: &SessionId,
+        rows: &[PoseRow],
+    ) -> Result<Vec<Add>> {
         if rows.is_empty() {
             return Ok(Vec::new());
         }
@@ -63,13 +82,20 @@ impl Lake {
             let mut w = RecordBatchWriter::for_table(&table)
                 .map_err(|e| LakeError::delta(POSES.name, e))?
                 .with_writer_properties(crate::points::writer_properties());
-            w.write(b).await.map_err(|e| LakeError::delta(POSES.name, e))?;
+            w.write(b)
+                .await
+                .map_err(|e| LakeError::delta(POSES.name, e))?;
             w.flush().await.map_err(|e| LakeError::delta(POSES.name, e))
         })
     }
 
     /// Reads the poses of a session, in scan order.
-    pub fn read_poses(&self, site: &SiteId, session: &SessionId, version: Option<i64>) -> Result<Vec<PoseRow>> {
+    pub fn read_poses(
+        &self,
+        site: &SiteId,
+        session: &SessionId,
+        version: Option<i64>,
+    ) -> Result<Vec<PoseRow>> {
         let fetched = self.block_on(async {
             let table = self.load(&POSES, version).await?;
             let list = files::list_files(

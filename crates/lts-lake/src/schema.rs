@@ -49,7 +49,9 @@ impl ColumnType {
             ColumnType::Double => ArrowType::Float64,
             ColumnType::Integer => ArrowType::Int32,
             ColumnType::Long => ArrowType::Int64,
-            ColumnType::Timestamp => ArrowType::Timestamp(TimeUnit::Microsecond, Some("UTC".into())),
+            ColumnType::Timestamp => {
+                ArrowType::Timestamp(TimeUnit::Microsecond, Some("UTC".into()))
+            }
             ColumnType::Boolean => ArrowType::Boolean,
         }
     }
@@ -133,7 +135,12 @@ pub const POSES: TableSpec = TableSpec {
         col("site", Str, false, "site id (partition)"),
         col("session", Str, false, "session id (partition)"),
         col("scan", Integer, false, "scan index, as points.scan"),
-        col("stamp_ns", Long, false, "scan time, nanoseconds since the Unix epoch"),
+        col(
+            "stamp_ns",
+            Long,
+            false,
+            "scan time, nanoseconds since the Unix epoch",
+        ),
         col(
             "tx",
             Double,
@@ -142,11 +149,21 @@ pub const POSES: TableSpec = TableSpec {
         ),
         col("ty", Double, false, "as tx"),
         col("tz", Double, false, "as tx"),
-        col("qx", Double, false, "orientation world_from_sensor, unit quaternion x"),
+        col(
+            "qx",
+            Double,
+            false,
+            "orientation world_from_sensor, unit quaternion x",
+        ),
         col("qy", Double, false, "quaternion y"),
         col("qz", Double, false, "quaternion z"),
         col("qw", Double, false, "quaternion w"),
-        col("points", Long, false, "points the scan contributed before downsampling"),
+        col(
+            "points",
+            Long,
+            false,
+            "points the scan contributed before downsampling",
+        ),
     ],
 };
 
@@ -165,17 +182,57 @@ pub const SESSIONS: TableSpec = TableSpec {
             "when the session was recorded (first scan, or --recorded-at)",
         ),
         col("ingested_at", Timestamp, false, "when lts ingested it"),
-        col("origin_x", Double, false, "site origin in the session world frame, metres"),
+        col(
+            "origin_x",
+            Double,
+            false,
+            "site origin in the session world frame, metres",
+        ),
         col("origin_y", Double, false, "as origin_x"),
         col("origin_z", Double, false, "as origin_x"),
-        col("frame_id", Str, false, "fixed (world) frame of the recording"),
+        col(
+            "frame_id",
+            Str,
+            false,
+            "fixed (world) frame of the recording",
+        ),
         col("sensor_frame_id", Str, false, "frame of the clouds"),
-        col("num_points", Long, false, "rows in the points table for this session"),
-        col("num_scans", Integer, false, "rows in the poses table for this session"),
-        col("num_input_points", Long, false, "finite points read before downsampling"),
-        col("voxel_m", Double, true, "voxel size of the downsampling, null when none"),
-        col("has_intensity", Boolean, false, "whether points.intensity is filled"),
-        col("min_x", Double, false, "bounding box, session world frame, metres"),
+        col(
+            "num_points",
+            Long,
+            false,
+            "rows in the points table for this session",
+        ),
+        col(
+            "num_scans",
+            Integer,
+            false,
+            "rows in the poses table for this session",
+        ),
+        col(
+            "num_input_points",
+            Long,
+            false,
+            "finite points read before downsampling",
+        ),
+        col(
+            "voxel_m",
+            Double,
+            true,
+            "voxel size of the downsampling, null when none",
+        ),
+        col(
+            "has_intensity",
+            Boolean,
+            false,
+            "whether points.intensity is filled",
+        ),
+        col(
+            "min_x",
+            Double,
+            false,
+            "bounding box, session world frame, metres",
+        ),
         col("min_y", Double, false, "as min_x"),
         col("min_z", Double, false, "as min_x"),
         col("max_x", Double, false, "as min_x"),
@@ -254,7 +311,12 @@ mod tests {
             }
             let on_disk = std::fs::read_to_string(&path)
                 .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            assert_eq!(on_disk, t.to_json(), "{} differs from the code", path.display());
+            assert_eq!(
+                on_disk,
+                t.to_json(),
+                "{} differs from the code",
+                path.display()
+            );
         }
     }
 

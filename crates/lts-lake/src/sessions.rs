@@ -105,7 +105,9 @@ fn to_batch(rows: &[SessionRecord]) -> Result<RecordBatch> {
         Arc::new(Float64Array::from_iter_values(rows.iter().map(f)))
     };
     let ts = |f: &dyn Fn(&SessionRecord) -> i64| -> ArrayRef {
-        Arc::new(TimestampMicrosecondArray::from_iter_values(rows.iter().map(f)).with_timezone("UTC"))
+        Arc::new(
+            TimestampMicrosecondArray::from_iter_values(rows.iter().map(f)).with_timezone("UTC"),
+        )
     };
     let json = |v: &dyn erased::Json| v.to_json();
     RecordBatch::try_new(
@@ -120,13 +122,19 @@ fn to_batch(rows: &[SessionRecord]) -> Result<RecordBatch> {
             d(&|r| r.origin[2]),
             s(&|r| r.frame_id.clone()),
             s(&|r| r.sensor_frame_id.clone()),
-            Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.num_points as i64))),
-            Arc::new(Int32Array::from_iter_values(rows.iter().map(|r| r.num_scans as i32))),
+            Arc::new(Int64Array::from_iter_values(
+                rows.iter().map(|r| r.num_points as i64),
+            )),
+            Arc::new(Int32Array::from_iter_values(
+                rows.iter().map(|r| r.num_scans as i32),
+            )),
             Arc::new(Int64Array::from_iter_values(
                 rows.iter().map(|r| r.num_input_points as i64),
             )),
             Arc::new(Float64Array::from_iter(rows.iter().map(|r| r.voxel_m))),
-            Arc::new(BooleanArray::from_iter(rows.iter().map(|r| Some(r.has_intensity)))),
+            Arc::new(BooleanArray::from_iter(
+                rows.iter().map(|r| Some(r.has_intensity)),
+            )),
             d(&|r| r.bbox.min[0]),
             d(&|r| r.bbox.min[1]),
             d(&|r| r.bbox.min[2]),
@@ -136,7 +144,9 @@ fn to_batch(rows: &[SessionRecord]) -> Result<RecordBatch> {
             s(&|r| json(&r.sources)),
             s(&|r| json(&r.skipped)),
             s(&|r| json(&r.stages)),
-            Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| r.points_version))),
+            Arc::new(Int64Array::from_iter_values(
+                rows.iter().map(|r| r.points_version),
+            )),
         ],
     )
     .map_err(|e| LakeError::arrow(SESSIONS.name, e))
@@ -161,7 +171,8 @@ fn from_batch(file: &DataFile, b: &RecordBatch) -> Result<Vec<SessionRecord>> {
         message: m,
     };
     fn get<'b, T: 'static>(b: &'b RecordBatch, c: &str) -> Option<&'b T> {
-        b.column_by_name(c).and_then(|a| a.as_any().downcast_ref::<T>())
+        b.column_by_name(c)
+            .and_then(|a| a.as_any().downcast_ref::<T>())
     }
     let col_err = |c: &str| bad(format!("column {c} missing or of the wrong type"));
     let s = |c: &str| get::<StringArray>(b, c).ok_or_else(|| col_err(c));
@@ -183,11 +194,16 @@ fn from_batch(file: &DataFile, b: &RecordBatch) -> Result<Vec<SessionRecord>> {
         .iter()
         .map(|c| d(c))
         .collect::<Result<_>>()?;
-    let (np, nip, pv) = (l("num_points")?, l("num_input_points")?, l("points_version")?);
+    let (np, nip, pv) = (
+        l("num_points")?,
+        l("num_input_points")?,
+        l("points_version")?,
+    );
     let ns = get::<Int32Array>(b, "num_scans").ok_or_else(|| col_err("num_scans"))?;
     let hi = get::<BooleanArray>(b, "has_intensity").ok_or_else(|| col_err("has_intensity"))?;
     let ts = |v: i64| {
-        DateTime::<Utc>::from_timestamp_micros(v).ok_or_else(|| bad(format!("timestamp {v} out of range")))
+        DateTime::<Utc>::from_timestamp_micros(v)
+            .ok_or_else(|| bad(format!("timestamp {v} out of range")))
     };
     let mut out = Vec::with_capacity(b.num_rows());
     for r in 0..b.num_rows() {
@@ -245,7 +261,11 @@ impl Lake {
             }
         }
         rows.sort_by(|a, b| {
-            (&a.1.site, a.1.recorded_at, &a.1.session).cmp(&(&b.1.site, b.1.recorded_at, &b.1.session))
+            (&a.1.site, a.1.recorded_at, &a.1.session).cmp(&(
+                &b.1.site,
+                b.1.recorded_at,
+                &b.1.session,
+            ))
         });
         Ok(rows)
     }
@@ -264,7 +284,11 @@ impl Lake {
     }
 
     /// The catalog as it stood at a version of the sessions table (time travel).
-    pub fn sessions_at_version(&self, site: Option<&SiteId>, version: i64) -> Result<Vec<SessionRecord>> {
+    pub fn sessions_at_version(
+        &self,
+        site: Option<&SiteId>,
+        version: i64,
+    ) -> Result<Vec<SessionRecord>> {
         self.block_on(self.sessions_at(site, Some(version)))
     }
 
@@ -346,9 +370,14 @@ impl Lake {
                 w.write(to_batch(&keep)?)
                     .await
                     .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
-                let adds = w.flush().await.map_err(|e| LakeError::delta(SESSIONS.name, e))?;
-                let mut actions: Vec<Action> =
-                    old.iter().map(|f| Action::Remove(f.remove.clone())).collect();
+                let adds = w
+                    .flush()
+                    .await
+                    .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
+                let mut actions: Vec<Action> = old
+                    .iter()
+                    .map(|f| Action::Remove(f.remove.clone()))
+                    .collect();
                 actions.extend(adds.into_iter().map(Action::Add));
                 let mode = if old.is_empty() {
                     SaveMode::Append
@@ -359,7 +388,9 @@ impl Lake {
                 self.commit(&SESSIONS, "catalog", |current| {
                     let now: BTreeSet<String> = current
                         .iter()
-                        .filter(|f| f.partition.get("site").map(String::as_str) == Some(site.as_str()))
+                        .filter(|f| {
+                            f.partition.get("site").map(String::as_str) == Some(site.as_str())
+                        })
                         .map(|f| f.path.clone())
                         .collect();
                     if now != seen {
@@ -393,12 +424,12 @@ impl Lake {
         F: FnOnce(&mut SessionRecord),
     {
         let _lock = self.lock_site(site)?;
-        let mut record = self
-            .session(site, session)?
-            .ok_or_else(|| LakeError::SessionNotFound {
-                site: site.clone(),
-                session: session.clone(),
-            })?;
+        let mut record =
+            self.session(site, session)?
+                .ok_or_else(|| LakeError::SessionNotFound {
+                    site: site.clone(),
+                    session: session.clone(),
+                })?;
         change(&mut record);
         self.put_session_row(&record)
     }

@@ -55,7 +55,11 @@ fn added_in_log(log_dir: &Path) -> std::io::Result<BTreeSet<String>> {
                 continue;
             };
             for key in ["add", "remove"] {
-                if let Some(path) = v.get(key).and_then(|a| a.get("path")).and_then(|p| p.as_str()) {
+                if let Some(path) = v
+                    .get(key)
+                    .and_then(|a| a.get("path"))
+                    .and_then(|p| p.as_str())
+                {
                     out.insert(percent_decode(path));
                 }
             }

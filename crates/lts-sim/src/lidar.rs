@@ -129,13 +129,20 @@ pub fn cast_scan(
     site_from_sensor: &Pose,
     key: ScanKey,
 ) -> Vec<ScanPoint> {
-    let elevations = lidar.elevations_deg();
+    let elevations: Vec<(f64, f64)> = lidar
+        .elevations_deg()
+        .iter()
+        .map(|e| (e.to_radians().cos(), e.to_radians().sin()))
+        .collect();
+    let steps = lidar.azimuth_steps();
     let origin = site_from_sensor.translation.vector;
     let rotation = site_from_sensor.rotation;
-    (0..lidar.azimuth_steps())
+    (0..steps)
         .into_par_iter()
         .flat_map_iter(|az| {
             let elevations = &elevations;
+            let a = (az as f64 * 360.0 / steps as f64).to_radians();
+            let (ca, sa) = (a.cos(), a.sin());
             (0..elevations.len()).filter_map(move |beam| {
                 let mut rng =
                     Rng::from_parts(&[key.seed, key.session, key.scan, beam as u64, az as u64]);
@@ -143,7 +150,8 @@ pub fn cast_scan(
                     return None;
                 }
                 let ray_key = rng.next_u64();
-                let d_sensor = lidar.direction(elevations[beam], az);
+                let (ce, se) = elevations[beam];
+                let d_sensor = Vec3::new(ce * ca, ce * sa, se);
                 let ray = Ray {
                     origin,
                     dir: rotation * d_sensor,

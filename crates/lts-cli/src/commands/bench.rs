@@ -97,7 +97,11 @@ fn write_recording(path: &Path, total: u64, per_scan: u64) -> anyhow::Result<()>
         for _ in 0..n {
             let az = rnd() * std::f64::consts::TAU;
             let r = 2.0 + rnd() * 58.0;
-            let z = if rnd() < 0.6 { -1.8 } else { -1.8 + rnd() * 8.0 };
+            let z = if rnd() < 0.6 {
+                -1.8
+            } else {
+                -1.8 + rnd() * 8.0
+            };
             pts.push([(r * az.cos()) as f32, (r * az.sin()) as f32, z as f32]);
             intensity.push((rnd() * 255.0) as f32);
         }
