@@ -97,9 +97,9 @@ pub struct SimulateArgs {
     /// --sessions still apply).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Also write top-down pictures (site.png, sessions_0_1.png).
+    /// Do not write the top-down pictures (site.png, sessions_0_1.png).
     #[arg(long)]
-    pub render: bool,
+    pub no_images: bool,
 }
 
 /// `lts ingest`.
