@@ -5,11 +5,10 @@
 
 mod util;
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use lts_core::{Aabb, SessionId, SiteId};
-use util::{Env, s};
+use util::{Env, assert_same_points, s};
 
 fn real(test: &str) -> Option<std::path::PathBuf> {
     lts_core::testdata::real_data_dir(test)
@@ -31,60 +30,6 @@ fn world_points(
     let frame = rec.local_frame();
     let pts = map.xyz.iter().map(|p| frame.to_world(*p)).collect();
     (pts, map.scan, rec)
-}
-
-/// Every expected point has a stored point within `tol` (one-to-one by a grid search).
-fn assert_same_points(expected: &[[f64; 3]], got: &[[f64; 3]], tol: f64) {
-    assert_eq!(expected.len(), got.len(), "point counts differ");
-    let cell = |p: &[f64; 3]| {
-        (
-            (p[0] / 0.01).floor() as i64,
-            (p[1] / 0.01).floor() as i64,
-            (p[2] / 0.01).floor() as i64,
-        )
-    };
-    let mut grid: HashMap<(i64, i64, i64), Vec<usize>> = HashMap::new();
-    for (i, p) in got.iter().enumerate() {
-        grid.entry(cell(p)).or_default().push(i);
-    }
-    let mut used = vec![false; got.len()];
-    let mut worst: f64 = 0.0;
-    for e in expected {
-        let c = cell(e);
-        let mut best: Option<(usize, f64)> = None;
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(v) = grid.get(&(c.0 + dx, c.1 + dy, c.2 + dz)) {
-                        for &i in v {
-                            if used[i] {
-                                continue;
-                            }
-                            let g = got[i];
-                            let d = ((g[0] - e[0]).powi(2)
-                                + (g[1] - e[1]).powi(2)
-                                + (g[2] - e[2]).powi(2))
-                            .sqrt();
-                            if best.is_none_or(|(_, b)| d < b) {
-                                best = Some((i, d));
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        let (i, d) = best.unwrap_or_else(|| panic!("no stored point near {e:?}"));
-        assert!(
-            d <= tol,
-            "point {e:?} is {d} m from the nearest stored point"
-        );
-        used[i] = true;
-        worst = worst.max(d);
-    }
-    eprintln!(
-        "largest deviation {worst:.2e} m over {} points",
-        expected.len()
-    );
 }
 
 #[test]

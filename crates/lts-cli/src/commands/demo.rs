@@ -26,7 +26,10 @@ pub fn run(ctx: &Context, a: DemoArgs) -> anyhow::Result<()> {
     area2.seed = 2;
     for (name, config) in [("area1", &area1), ("area2", &area2)] {
         let dir = a.out.join(name);
-        eprintln!("simulating {name} ({} x {} m, {} sessions)", config.width_m, config.length_m, config.sessions);
+        eprintln!(
+            "simulating {name} ({} x {} m, {} sessions)",
+            config.width_m, config.length_m, config.sessions
+        );
         let manifest = simulate::simulate(ctx, config, &dir, OutputFormat::Mcap)?;
         let lake = lake_ctx.open_lake()?;
         for s in &manifest.sessions {

@@ -71,7 +71,10 @@ pub fn simulate(
             ..
         } = p
         {
-            bar.set_message(format!("simulating session {session}: scan {}/{scans}", scan + 1));
+            bar.set_message(format!(
+                "simulating session {session}: scan {}/{scans}",
+                scan + 1
+            ));
         }
     };
     let manifest = lts_sim::simulate(config, out, format, &progress)
