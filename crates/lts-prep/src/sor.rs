@@ -1,0 +1,78 @@
+//! Statistical outlier removal: a point is an outlier when its mean distance to its `k` nearest
+//! neighbours exceeds the cloud's mean of that statistic by more than `n_sigma` standard
+//! deviations.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::knn::Tree;
+use crate::{PrepError, Result, check_finite};
+
+/// Parameters of [`sor_outliers`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SorParams {
+    /// Neighbours per point (the point itself not counted).
+    pub k: usize,
+    /// Threshold in standard deviations above the mean.
+    pub n_sigma: f64,
+}
+
+impl Default for SorParams {
+    fn default() -> Self {
+        Self { k: 20, n_sigma: 2.0 }
+    }
+}
+
+/// Mean distance from every point to its `k` nearest neighbours (itself excluded), in parallel.
+pub fn mean_knn_distances(points: &[[f32; 3]], k: usize) -> Result<Vec<f64>> {
+    if k == 0 {
+        return Err(PrepError::InvalidParam("SOR k must be at least 1".into()));
+    }
+    if points.len() <= k {
+        return Err(PrepError::TooFewPoints {
+            got: points.len(),
+            need: k + 1,
+            what: "statistical outlier removal",
+        });
+    }
+    check_finite(points)?;
+    let tree = Tree::new(points)?;
+    Ok(points
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let nn = tree.knn(p, k + 1);
+            // drop the point itself (or one duplicate of it: same distance 0 either way)
+            let mut sum = 0.0;
+            let mut n = 0usize;
+            let mut skipped = false;
+            for (j, d2) in nn {
+                if !skipped && (j == i) {
+                    skipped = true;
+                    continue;
+                }
+                if n == k {
+                    break;
+                }
+                sum += f64::from(d2).sqrt();
+                n += 1;
+            }
+            if n == 0 { 0.0 } else { sum / n as f64 }
+        })
+        .collect())
+}
+
+/// Flags outliers (true = outlier). Needs more than `k` points.
+pub fn sor_outliers(points: &[[f32; 3]], p: &SorParams) -> Result<Vec<bool>> {
+    if !(p.n_sigma.is_finite()) {
+        return Err(PrepError::InvalidParam("SOR n_sigma must be finite".into()));
+    }
+    let d = mean_knn_distances(points, p.k)?;
+    let n = d.len() as f64;
+    let mean = d.par_iter().sum::<f64>() / n;
+    let var = d.par_iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+    let limit = mean + p.n_sigma * var.sqrt();
+    tracing::debug!(mean, std = var.sqrt(), limit, "statistical outlier removal");
+    Ok(d.par_iter().map(|&v| v > limit).collect())
+}
