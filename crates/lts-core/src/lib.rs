@@ -18,6 +18,6 @@ pub mod spatial;
 pub mod testdata;
 
 pub use ids::{IdError, SessionId, SiteId};
-pub use points::{PointSet, ScalarField, ScalarKind, Scan, SessionMap};
+pub use points::{LabelMap, PointSet, PreparedMap, ScalarField, ScalarKind, Scan, SessionMap};
 pub use pose::{Pose, PoseTrack, StampedPose};
 pub use spatial::{Aabb, LocalFrame};

@@ -156,3 +156,62 @@ impl SessionMap {
         };
     }
 }
+
+/// A session after preparation: its points with the ground and outlier flags and normals.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PreparedMap {
+    /// x, y, z per point, in the site's local frame of the session (as ingested).
+    pub xyz: Vec<[f32; 3]>,
+    /// True for ground points (Cloth Simulation Filter).
+    pub ground: Vec<bool>,
+    /// True for statistical outliers.
+    pub outlier: Vec<bool>,
+    /// Unit normal per point.
+    pub normal: Vec<[f32; 3]>,
+}
+
+impl PreparedMap {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+
+    /// True when there is no point.
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+
+    /// Indices of the points the method labels: off the ground and not outliers.
+    pub fn kept(&self) -> Vec<usize> {
+        (0..self.len())
+            .filter(|&i| !self.ground[i] && !self.outlier[i])
+            .collect()
+    }
+}
+
+/// Stability labels of one session's points.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LabelMap {
+    /// x, y, z per labelled point, in the reference session's local frame.
+    pub xyz: Vec<[f32; 3]>,
+    /// `1 - exp(-lambda * max_d)`: 0 stable, 1 dynamic.
+    pub label: Vec<f32>,
+    /// Largest nearest-neighbour distance to another session that covers the point (capped).
+    pub max_d: Vec<f32>,
+    /// The session that gave `max_d` (index into the run's session list), -1 when none did.
+    pub argmax: Vec<i32>,
+    /// How many other sessions covered the point.
+    pub n_sessions: Vec<u16>,
+}
+
+impl LabelMap {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+
+    /// True when there is no point.
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+}

@@ -23,6 +23,7 @@ pub struct Lake {
     root: Url,
     local_root: Option<PathBuf>,
     rt: tokio::runtime::Runtime,
+    held: crate::lock::HeldLocks,
 }
 
 /// The version of each table after a commit.
@@ -136,11 +137,16 @@ impl Lake {
             root,
             local_root,
             rt,
+            held: Default::default(),
         };
         for spec in schema::ALL_TABLES {
             lake.rt.block_on(lake.ensure_table(spec))?;
         }
         Ok(lake)
+    }
+
+    pub(crate) fn held_locks(&self) -> crate::lock::HeldLocks {
+        self.held.clone()
     }
 
     /// The lake's root URL.
@@ -248,6 +254,7 @@ impl Lake {
         &self,
         spec: &TableSpec,
         operation: &str,
+        extra: &HashMap<String, Value>,
         mut build: F,
     ) -> Result<i64>
     where
@@ -261,6 +268,7 @@ impl Lake {
             let mut meta: HashMap<String, Value> = HashMap::new();
             meta.insert("lts.operation".into(), Value::from(operation));
             meta.insert("lts.version".into(), Value::from(env!("CARGO_PKG_VERSION")));
+            meta.extend(extra.iter().map(|(k, v)| (k.clone(), v.clone())));
             let snapshot = table
                 .snapshot()
                 .map_err(|e| LakeError::delta(spec.name, e))?;
@@ -316,7 +324,7 @@ impl Lake {
             .collect::<Vec<_>>()
             .join(" AND ");
         let version = self
-            .commit(spec, operation, |current| {
+            .commit(spec, operation, &HashMap::new(), |current| {
                 let old: Vec<&DataFile> = current
                     .iter()
                     .filter(|f| {

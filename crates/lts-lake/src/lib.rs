@@ -19,6 +19,7 @@
 //! The schemas are in [`schema`] and, for people, in `schemas/*.json`.
 
 mod error;
+mod derived;
 mod files;
 mod lake;
 pub mod lock;
@@ -26,6 +27,7 @@ mod points;
 mod poses;
 pub mod schema;
 mod sessions;
+pub mod stages;
 mod vacuum;
 
 pub use error::{LakeError, Result};

@@ -20,17 +20,36 @@ use crate::lake::Lake;
 /// How long a writer waits for the lock before giving up, unless `LTS_LOCK_TIMEOUT_S` says.
 pub const DEFAULT_WAIT: Duration = Duration::from_secs(600);
 
-/// A held site lock; released on drop (or when the process dies).
+/// The site locks this process holds: lock file and how many guards share it, by site. A
+/// process that takes a site's lock while holding it already (a stage that locks the site for its
+/// whole run, then updates the catalog) gets a second guard on the same lock instead of waiting
+/// for itself.
+pub(crate) type HeldLocks = std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, (File, usize)>>>;
+
+/// A held site lock; released when the last guard of the process drops (or when it dies).
 #[derive(Debug)]
 pub struct SiteLock {
-    file: Option<File>,
+    site: String,
+    held: Option<HeldLocks>,
     path: PathBuf,
 }
 
 impl Drop for SiteLock {
     fn drop(&mut self) {
-        if let Some(f) = self.file.take() {
-            let _ = f.unlock();
+        let Some(held) = self.held.take() else {
+            return;
+        };
+        let mut map = match held.lock() {
+            Ok(m) => m,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        if let Some(entry) = map.get_mut(&self.site) {
+            entry.1 -= 1;
+            if entry.1 == 0
+                && let Some((file, _)) = map.remove(&self.site)
+            {
+                let _ = file.unlock();
+            }
         }
     }
 }
@@ -57,10 +76,26 @@ impl Lake {
     pub fn lock_site(&self, site: &SiteId) -> Result<SiteLock> {
         let Some(root) = self.local_root() else {
             return Ok(SiteLock {
-                file: None,
+                site: site.to_string(),
+                held: None,
                 path: PathBuf::new(),
             });
         };
+        let held = self.held_locks();
+        {
+            let mut map = match held.lock() {
+                Ok(m) => m,
+                Err(poisoned) => poisoned.into_inner(),
+            };
+            if let Some(entry) = map.get_mut(site.as_str()) {
+                entry.1 += 1;
+                return Ok(SiteLock {
+                    site: site.to_string(),
+                    held: Some(held.clone()),
+                    path: root.join("_lts").join("locks").join(format!("{site}.lock")),
+                });
+            }
+        }
         let dir = root.join("_lts").join("locks");
         let io = |path: &std::path::Path, e| LakeError::Io {
             path: path.display().to_string(),
@@ -109,8 +144,14 @@ impl Lake {
         let _ = file.set_len(0);
         let _ = file.seek(SeekFrom::Start(0));
         let _ = file.write_all(note.as_bytes());
+        let mut map = match held.lock() {
+            Ok(m) => m,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        map.insert(site.to_string(), (file, 1));
         Ok(SiteLock {
-            file: Some(file),
+            site: site.to_string(),
+            held: Some(held.clone()),
             path,
         })
     }
@@ -135,9 +176,22 @@ mod tests {
             f.try_lock()
         };
         assert!(matches!(other, Err(TryLockError::WouldBlock)));
+        // The same process may take it again (re-entrant) without waiting for itself.
+        let nested = lake.lock_site(&site).unwrap();
         drop(held);
+        let other = {
+            let p = lake.local_root().unwrap().join("_lts/locks/a.lock");
+            OpenOptions::new().read(true).write(true).open(p).unwrap().try_lock()
+        };
+        assert!(matches!(other, Err(TryLockError::WouldBlock)), "still held by the nested guard");
+        drop(nested);
         let again = lake.lock_site(&site).unwrap();
         assert!(start.elapsed() < Duration::from_secs(5));
         drop(again);
+        let free = {
+            let p = lake.local_root().unwrap().join("_lts/locks/a.lock");
+            OpenOptions::new().read(true).write(true).open(p).unwrap().try_lock()
+        };
+        assert!(free.is_ok());
     }
 }

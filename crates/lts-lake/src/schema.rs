@@ -265,8 +265,55 @@ pub const SESSIONS: TableSpec = TableSpec {
     ],
 };
 
+/// Prepared points: ground and outlier flags and normals (derived from `points`).
+pub const PREPARED: TableSpec = TableSpec {
+    name: "prepared",
+    doc: "Every point of a session after preparation: ground (CSF) and outlier (SOR) flags, normals; rebuilt from points by lts prep",
+    partition_by: &["site", "session"],
+    columns: &[
+        col("site", Str, false, "site id (partition)"),
+        col("session", Str, false, "session id (partition)"),
+        col("x", Float, false, "metres, as points.x (the session's own frame)"),
+        col("y", Float, false, "metres, as points.y"),
+        col("z", Float, false, "metres, as points.z"),
+        col("ground", Boolean, false, "true for ground points (Cloth Simulation Filter)"),
+        col("outlier", Boolean, false, "true for statistical outliers (SOR)"),
+        col("nx", Float, false, "unit normal x (PCA over neighbours, oriented to the sensor)"),
+        col("ny", Float, false, "unit normal y"),
+        col("nz", Float, false, "unit normal z"),
+    ],
+};
+
+/// Stability labels (derived from `prepared` and the registrations).
+pub const LABELS: TableSpec = TableSpec {
+    name: "labels",
+    doc: "Stability label of every off-ground, non-outlier point; one commit per labelling run, whose commit info lists the sessions used and lambda",
+    partition_by: &["site", "session"],
+    columns: &[
+        col("site", Str, false, "site id (partition)"),
+        col("session", Str, false, "session id (partition)"),
+        col("x", Float, false, "metres, reference session's frame minus the site origin"),
+        col("y", Float, false, "as x"),
+        col("z", Float, false, "as x"),
+        col("label", Float, false, "1 - exp(-lambda * max_d): 0 long-term stable, 1 dynamic"),
+        col(
+            "max_d",
+            Float,
+            false,
+            "largest distance to the nearest point of another covering session, metres (capped)",
+        ),
+        col(
+            "max_session",
+            Str,
+            true,
+            "the session that gave max_d; null when no other session covered the point",
+        ),
+        col("n_sessions", Integer, false, "how many other sessions covered the point"),
+    ],
+};
+
 /// Every table the lake holds.
-pub const ALL_TABLES: &[TableSpec] = &[POINTS, POSES, SESSIONS];
+pub const ALL_TABLES: &[TableSpec] = &[POINTS, POSES, SESSIONS, PREPARED, LABELS];
 
 impl TableSpec {
     /// The Delta columns, for table creation.

@@ -337,32 +337,37 @@ impl Lake {
     }
 
     /// Writes `record` as the catalog row of its session, replacing the old row in one commit.
-    ///
-    /// The new row goes into a new file; the file that held the old row is removed, and any other
-    /// rows it held are carried over into the new file. When the site's catalog changed between
-    /// reading it and committing, the whole step is redone on the new catalog.
     pub(crate) fn put_session_row(&self, record: &SessionRecord) -> Result<i64> {
-        let (site, session) = (&record.site, &record.session);
+        self.put_session_rows(&record.site, std::slice::from_ref(record))
+    }
+
+    /// Writes `records` (all of `site`) as their sessions' catalog rows in one commit.
+    ///
+    /// The new rows go into a new file; the files that held the old rows are removed, and any
+    /// other rows they held are carried over into the new file. When the site's catalog changed
+    /// between reading it and committing, the whole step is redone on the new catalog.
+    pub(crate) fn put_session_rows(&self, site: &SiteId, records: &[SessionRecord]) -> Result<i64> {
+        let targets: BTreeSet<&SessionId> = records.iter().map(|r| &r.session).collect();
         let mut last = String::new();
         for _ in 0..20 {
             let attempt = self.block_on(async {
                 let rows = self.session_rows(Some(site), None).await?;
                 let seen: BTreeSet<String> = rows.iter().map(|(f, _)| f.path.clone()).collect();
-                let old: Vec<&DataFile> = {
-                    let mut v: Vec<&DataFile> = rows
-                        .iter()
-                        .filter(|(_, r)| &r.session == session)
-                        .map(|(f, _)| f)
-                        .collect();
-                    v.dedup_by(|a, b| a.path == b.path);
-                    v
-                };
+                let mut old: Vec<&DataFile> = rows
+                    .iter()
+                    .filter(|(_, r)| targets.contains(&r.session))
+                    .map(|(f, _)| f)
+                    .collect();
+                old.sort_by(|a, b| a.path.cmp(&b.path));
+                old.dedup_by(|a, b| a.path == b.path);
                 let mut keep: Vec<SessionRecord> = rows
                     .iter()
-                    .filter(|(f, r)| &r.session != session && old.iter().any(|o| o.path == f.path))
+                    .filter(|(f, r)| {
+                        !targets.contains(&r.session) && old.iter().any(|o| o.path == f.path)
+                    })
                     .map(|(_, r)| r.clone())
                     .collect();
-                keep.push(record.clone());
+                keep.extend(records.iter().cloned());
                 let table = self.load(&SESSIONS, None).await?;
                 let mut w = RecordBatchWriter::for_table(&table)
                     .map_err(|e| LakeError::delta(SESSIONS.name, e))?
@@ -370,27 +375,20 @@ impl Lake {
                 w.write(to_batch(&keep)?)
                     .await
                     .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
-                let adds = w
-                    .flush()
-                    .await
-                    .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
-                let mut actions: Vec<Action> = old
-                    .iter()
-                    .map(|f| Action::Remove(f.remove.clone()))
-                    .collect();
+                let adds = w.flush().await.map_err(|e| LakeError::delta(SESSIONS.name, e))?;
+                let mut actions: Vec<Action> =
+                    old.iter().map(|f| Action::Remove(f.remove.clone())).collect();
                 actions.extend(adds.into_iter().map(Action::Add));
                 let mode = if old.is_empty() {
                     SaveMode::Append
                 } else {
                     SaveMode::Overwrite
                 };
-                let predicate = format!("site = '{site}' AND session = '{session}'");
-                self.commit(&SESSIONS, "catalog", |current| {
+                let predicate = format!("site = '{site}'");
+                self.commit(&SESSIONS, "catalog", &Default::default(), |current| {
                     let now: BTreeSet<String> = current
                         .iter()
-                        .filter(|f| {
-                            f.partition.get("site").map(String::as_str) == Some(site.as_str())
-                        })
+                        .filter(|f| f.partition.get("site").map(String::as_str) == Some(site.as_str()))
                         .map(|f| f.path.clone())
                         .collect();
                     if now != seen {
@@ -415,6 +413,29 @@ impl Lake {
             attempts: 20,
             message: last,
         })
+    }
+
+    /// Changes the catalog rows of several sessions of one site in one commit, under its lock.
+    pub fn update_sessions<F>(&self, site: &SiteId, sessions: &[SessionId], mut change: F) -> Result<i64>
+    where
+        F: FnMut(&mut SessionRecord),
+    {
+        let _lock = self.lock_site(site)?;
+        let all = self.sessions(Some(site))?;
+        let mut records = Vec::with_capacity(sessions.len());
+        for s in sessions {
+            let mut r = all
+                .iter()
+                .find(|r| &r.session == s)
+                .cloned()
+                .ok_or_else(|| LakeError::SessionNotFound {
+                    site: site.clone(),
+                    session: s.clone(),
+                })?;
+            change(&mut r);
+            records.push(r);
+        }
+        self.put_session_rows(site, &records)
     }
 
     /// Changes the catalog row of a session (for example to record a stage as done), in one

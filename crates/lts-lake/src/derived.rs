@@ -1,0 +1,284 @@
+//! Derived tables: prepared points and labels, rebuilt from the raw points by the stages.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, Float32Array, Int32Array, RecordBatch, StringArray,
+};
+use deltalake::kernel::{Action, Add};
+use deltalake::protocol::SaveMode;
+use deltalake::writer::{DeltaWriter, RecordBatchWriter};
+use lts_core::{LabelMap, PreparedMap, SessionId, SiteId};
+use serde_json::Value;
+
+use crate::error::{LakeError, Result};
+use crate::files::{self, DataFile};
+use crate::lake::Lake;
+use crate::schema::{LABELS, PREPARED, TableSpec};
+
+fn strings(v: &str, n: usize) -> ArrayRef {
+    Arc::new(StringArray::from_iter_values(std::iter::repeat_n(v, n)))
+}
+
+fn f32s(it: impl Iterator<Item = f32>) -> ArrayRef {
+    Arc::new(Float32Array::from_iter_values(it))
+}
+
+fn prepared_batch(site: &SiteId, session: &SessionId, m: &PreparedMap) -> Result<RecordBatch> {
+    let n = m.len();
+    if m.ground.len() != n || m.outlier.len() != n || m.normal.len() != n {
+        return Err(LakeError::corrupt(PREPARED.name, "prepared columns differ in length"));
+    }
+    RecordBatch::try_new(
+        PREPARED.arrow_schema(),
+        vec![
+            strings(site.as_str(), n),
+            strings(session.as_str(), n),
+            f32s(m.xyz.iter().map(|p| p[0])),
+            f32s(m.xyz.iter().map(|p| p[1])),
+            f32s(m.xyz.iter().map(|p| p[2])),
+            Arc::new(BooleanArray::from(m.ground.clone())),
+            Arc::new(BooleanArray::from(m.outlier.clone())),
+            f32s(m.normal.iter().map(|p| p[0])),
+            f32s(m.normal.iter().map(|p| p[1])),
+            f32s(m.normal.iter().map(|p| p[2])),
+        ],
+    )
+    .map_err(|e| LakeError::arrow(PREPARED.name, e))
+}
+
+fn labels_batch(site: &SiteId, session: &SessionId, m: &LabelMap, ids: &[SessionId]) -> Result<RecordBatch> {
+    let n = m.len();
+    let max_session: StringArray = m
+        .argmax
+        .iter()
+        .map(|&j| usize::try_from(j).ok().and_then(|j| ids.get(j)).map(|s| s.as_str()))
+        .collect();
+    RecordBatch::try_new(
+        LABELS.arrow_schema(),
+        vec![
+            strings(site.as_str(), n),
+            strings(session.as_str(), n),
+            f32s(m.xyz.iter().map(|p| p[0])),
+            f32s(m.xyz.iter().map(|p| p[1])),
+            f32s(m.xyz.iter().map(|p| p[2])),
+            f32s(m.label.iter().copied()),
+            f32s(m.max_d.iter().copied()),
+            Arc::new(max_session),
+            Arc::new(Int32Array::from_iter_values(m.n_sessions.iter().map(|v| *v as i32))),
+        ],
+    )
+    .map_err(|e| LakeError::arrow(LABELS.name, e))
+}
+
+fn column<'b, T: 'static>(spec: &TableSpec, file: &DataFile, b: &'b RecordBatch, name: &str) -> Result<&'b T> {
+    b.column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| LakeError::DataFile {
+            table: spec.name.into(),
+            file: file.path.clone(),
+            message: format!("column {name} missing or of the wrong type"),
+        })
+}
+
+impl Lake {
+    async fn write_files(&self, spec: &TableSpec, batches: Vec<RecordBatch>) -> Result<Vec<Add>> {
+        let table = self.load(spec, None).await?;
+        let mut w = RecordBatchWriter::for_table(&table)
+            .map_err(|e| LakeError::delta(spec.name, e))?
+            .with_writer_properties(crate::points::writer_properties());
+        let mut adds = Vec::new();
+        for b in batches {
+            if b.num_rows() == 0 {
+                continue;
+            }
+            w.write(b).await.map_err(|e| LakeError::delta(spec.name, e))?;
+            adds.extend(w.flush().await.map_err(|e| LakeError::delta(spec.name, e))?);
+        }
+        Ok(adds)
+    }
+
+    /// Replaces, in one commit, the files of `spec` for the given sessions of `site` (all of the
+    /// site's sessions when `whole_site`) by the files of `batches`.
+    fn replace_sessions(
+        &self,
+        spec: &TableSpec,
+        site: &SiteId,
+        sessions: &[SessionId],
+        whole_site: bool,
+        batches: Vec<RecordBatch>,
+        operation: &str,
+        meta: &HashMap<String, Value>,
+    ) -> Result<i64> {
+        self.block_on(async {
+            let adds = self.write_files(spec, batches).await?;
+            let predicate = format!("site = '{site}'");
+            self.commit(spec, operation, meta, |current| {
+                let mut actions: Vec<Action> = current
+                    .iter()
+                    .filter(|f| f.partition.get("site").map(String::as_str) == Some(site.as_str()))
+                    .filter(|f| {
+                        whole_site
+                            || f.partition
+                                .get("session")
+                                .is_some_and(|s| sessions.iter().any(|x| x.as_str() == s))
+                    })
+                    .map(|f| Action::Remove(f.remove.clone()))
+                    .collect();
+                let mode = if actions.is_empty() {
+                    SaveMode::Append
+                } else {
+                    SaveMode::Overwrite
+                };
+                actions.extend(adds.iter().cloned().map(Action::Add));
+                Ok((actions, mode, Some(predicate.clone())))
+            })
+            .await
+        })
+    }
+
+    async fn read_session(
+        &self,
+        spec: &TableSpec,
+        site: &SiteId,
+        session: &SessionId,
+        version: Option<i64>,
+    ) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
+        let table = self.load(spec, version).await?;
+        let list = files::list_files(
+            spec.name,
+            &table,
+            &[("site", site.as_str()), ("session", session.as_str())],
+        )
+        .await?;
+        let fetched = files::fetch(spec.name, &table, &list).await?;
+        let mut decoded = files::decode(spec.name, fetched)?;
+        decoded.sort_by(|a, b| a.0.path.cmp(&b.0.path));
+        Ok(decoded)
+    }
+
+    /// Stores the prepared points of a session (replacing earlier ones) in one commit.
+    pub fn write_prepared(&self, site: &SiteId, session: &SessionId, map: &PreparedMap) -> Result<i64> {
+        let batch = prepared_batch(site, session, map)?;
+        let mut meta = HashMap::new();
+        meta.insert("lts.session".into(), Value::from(session.as_str()));
+        self.replace_sessions(&PREPARED, site, std::slice::from_ref(session), false, vec![batch], "prep", &meta)
+    }
+
+    /// Reads the prepared points of a session (empty when it was not prepared).
+    pub fn read_prepared(&self, site: &SiteId, session: &SessionId) -> Result<PreparedMap> {
+        let decoded = self.block_on(self.read_session(&PREPARED, site, session, None))?;
+        let mut m = PreparedMap::default();
+        for (file, batches) in &decoded {
+            for b in batches {
+                let f = |n: &str| column::<Float32Array>(&PREPARED, file, b, n);
+                let flag = |n: &str| column::<BooleanArray>(&PREPARED, file, b, n);
+                let (x, y, z, nx, ny, nz) = (f("x")?, f("y")?, f("z")?, f("nx")?, f("ny")?, f("nz")?);
+                let (g, o) = (flag("ground")?, flag("outlier")?);
+                for r in 0..b.num_rows() {
+                    m.xyz.push([x.value(r), y.value(r), z.value(r)]);
+                    m.normal.push([nx.value(r), ny.value(r), nz.value(r)]);
+                    m.ground.push(g.value(r));
+                    m.outlier.push(o.value(r));
+                }
+            }
+        }
+        Ok(m)
+    }
+
+    /// Stores the labels of every session of a site in one commit, replacing the site's earlier
+    /// labels. `ids[j]` names session index `j` of the maps' `argmax`; `meta` goes into the
+    /// commit info (sessions used, lambda).
+    pub fn write_labels(
+        &self,
+        site: &SiteId,
+        ids: &[SessionId],
+        maps: &[LabelMap],
+        meta: &HashMap<String, Value>,
+    ) -> Result<i64> {
+        let batches = ids
+            .iter()
+            .zip(maps)
+            .map(|(s, m)| labels_batch(site, s, m, ids))
+            .collect::<Result<Vec<_>>>()?;
+        self.replace_sessions(&LABELS, site, ids, true, batches, "label", meta)
+    }
+
+    /// Reads the labels of a session at the latest labels version or at `version`.
+    pub fn read_labels(
+        &self,
+        site: &SiteId,
+        session: &SessionId,
+        ids: &[SessionId],
+        version: Option<i64>,
+    ) -> Result<LabelMap> {
+        let decoded = self.block_on(self.read_session(&LABELS, site, session, version))?;
+        let mut m = LabelMap::default();
+        for (file, batches) in &decoded {
+            for b in batches {
+                let f = |n: &str| column::<Float32Array>(&LABELS, file, b, n);
+                let (x, y, z, l, d) = (f("x")?, f("y")?, f("z")?, f("label")?, f("max_d")?);
+                let who = column::<StringArray>(&LABELS, file, b, "max_session")?;
+                let ns = column::<Int32Array>(&LABELS, file, b, "n_sessions")?;
+                for r in 0..b.num_rows() {
+                    m.xyz.push([x.value(r), y.value(r), z.value(r)]);
+                    m.label.push(l.value(r));
+                    m.max_d.push(d.value(r));
+                    m.argmax.push(if who.is_null(r) {
+                        -1
+                    } else {
+                        ids.iter()
+                            .position(|s| s.as_str() == who.value(r))
+                            .map(|p| p as i32)
+                            .unwrap_or(-1)
+                    });
+                    m.n_sessions.push(ns.value(r).clamp(0, u16::MAX as i32) as u16);
+                }
+            }
+        }
+        Ok(m)
+    }
+
+    /// The commit infos of the labels table, oldest first: (version, lts metadata).
+    pub fn label_commits(&self) -> Result<Vec<(i64, serde_json::Map<String, Value>)>> {
+        let Some(root) = self.local_root() else {
+            return Ok(Vec::new());
+        };
+        let log = root.join(LABELS.name).join("_delta_log");
+        let mut out = Vec::new();
+        let entries = std::fs::read_dir(&log).map_err(|e| LakeError::Io {
+            path: log.display().to_string(),
+            source: e,
+        })?;
+        for e in entries.flatten() {
+            let p = e.path();
+            let Some(v) = p
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .and_then(|s| s.parse::<i64>().ok())
+                .filter(|_| p.extension().is_some_and(|x| x == "json"))
+            else {
+                continue;
+            };
+            let text = std::fs::read_to_string(&p).map_err(|e| LakeError::Io {
+                path: p.display().to_string(),
+                source: e,
+            })?;
+            for line in text.lines() {
+                if let Ok(Value::Object(o)) = serde_json::from_str::<Value>(line)
+                    && let Some(Value::Object(ci)) = o.get("commitInfo")
+                {
+                    let lts: serde_json::Map<String, Value> = ci
+                        .iter()
+                        .filter(|(k, _)| k.starts_with("lts."))
+                        .map(|(k, v)| (k.clone(), v.clone()))
+                        .collect();
+                    out.push((v, lts));
+                }
+            }
+        }
+        out.sort_by_key(|(v, _)| *v);
+        Ok(out)
+    }
+}
