@@ -31,6 +31,16 @@ pub enum Command {
     Ingest(IngestArgs),
     /// List sites and sessions with date, point count and stages done.
     Sessions(SessionsArgs),
+    /// Ground removal (CSF), outlier removal (SOR) and normals, for every session not yet prepared.
+    Prep(PrepArgs),
+    /// Align every prepared session to the site's reference session (ICP with a global fallback).
+    Register(RegisterArgs),
+    /// Stability labels for all registered sessions of a site; incremental.
+    Label(LabelArgs),
+    /// Write a session's labels to a PLY, PCD or Parquet file.
+    Export(ExportArgs),
+    /// ROC AUC, G-mean-optimal threshold, mIoU and RMSE of scores against truth.
+    Eval(EvalArgs),
     /// List, and remove, data files that no table version references.
     Vacuum(VacuumArgs),
     /// Run the method end to end on a simulated site.
@@ -135,6 +145,118 @@ pub struct IngestArgs {
     /// Recording files: .mcap, .pcd, .ply, or KITTI .bin scans.
     #[arg(required = true)]
     pub files: Vec<PathBuf>,
+}
+
+/// `lts prep`.
+#[derive(Debug, clap::Args)]
+pub struct PrepArgs {
+    /// Site id.
+    #[arg(long)]
+    pub site: String,
+    /// Only this session (prepared again even if it was).
+    #[arg(long)]
+    pub session: Option<String>,
+    /// Prepare again sessions that were prepared with the same parameters.
+    #[arg(long)]
+    pub force: bool,
+    /// JSON file with the parameters ({"csf": {...}, "sor": {...}, "normals": {...}}); defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// `lts register`.
+#[derive(Debug, clap::Args)]
+pub struct RegisterArgs {
+    /// Site id.
+    #[arg(long)]
+    pub site: String,
+    /// The reference session (default: the first ingested).
+    #[arg(long)]
+    pub reference: Option<String>,
+    /// JSON file with the parameters ({"icp": {...}, "global": {...}}); defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Register again sessions whose registration is up to date.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// `lts label`.
+#[derive(Debug, clap::Args)]
+pub struct LabelArgs {
+    /// Site id.
+    #[arg(long)]
+    pub site: String,
+    /// Decay of the label with distance, per metre: label = 1 - exp(-lambda * max_d).
+    #[arg(long)]
+    pub lambda: Option<f32>,
+    /// Recompute every label instead of only the new work (same result, bit for bit).
+    #[arg(long)]
+    pub full: bool,
+}
+
+/// What `lts export` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ExportWhat {
+    /// The automatic stability labels.
+    Labels,
+    /// The network's predictions.
+    Prediction,
+}
+
+/// The frame of exported coordinates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ExportFrame {
+    /// The site's reference session (all sessions aligned).
+    Reference,
+    /// The session's own world frame, as ingested.
+    Session,
+}
+
+/// `lts export`.
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// Site id.
+    #[arg(long)]
+    pub site: String,
+    /// Session id.
+    #[arg(long)]
+    pub session: String,
+    /// Output file: .ply, .pcd or .parquet.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Coordinates in the reference frame or the session's own.
+    #[arg(long, value_enum, default_value_t = ExportFrame::Reference)]
+    pub frame: ExportFrame,
+    /// Labels or predictions.
+    #[arg(long, value_enum, default_value_t = ExportWhat::Labels)]
+    pub what: ExportWhat,
+    /// Keep only points scored below the threshold (a map of the long-term stable points).
+    #[arg(long)]
+    pub stable_only: bool,
+    /// Threshold for --stable-only (default 0.5).
+    #[arg(long)]
+    pub threshold: Option<f64>,
+}
+
+/// `lts eval`.
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Truth: a PLY or PCD with a `dynamic` property (1 dynamic, 0 stable), e.g. `s00.truth.ply`.
+    #[arg(long)]
+    pub truth: PathBuf,
+    /// Scores: a PLY with `scalar_stability` or a PCD with `stability` (as `lts export` writes).
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// Threshold for mIoU (default: the G-mean-optimal one).
+    #[arg(long)]
+    pub threshold: Option<f64>,
+    /// Points farther than this from any truth point are unmatched (metres).
+    #[arg(long, default_value_t = 0.05)]
+    pub max_match_m: f64,
+    /// JSON output.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `lts sessions`.

@@ -2,7 +2,11 @@
 
 mod bench;
 mod demo;
+mod eval;
+mod export;
 mod ingest;
+mod label;
+mod prep;
 mod sessions;
 mod simulate;
 mod vacuum;
@@ -19,6 +23,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(&ctx, a),
         Command::Ingest(a) => ingest::run(&ctx, a),
         Command::Sessions(a) => sessions::run(&ctx, a),
+        Command::Prep(a) => prep::run_prep(&ctx, a),
+        Command::Register(a) => prep::run_register(&ctx, a),
+        Command::Label(a) => label::run(&ctx, a),
+        Command::Export(a) => export::run(&ctx, a),
+        Command::Eval(a) => eval::run(&ctx, a),
         Command::Vacuum(a) => vacuum::run(&ctx, a),
         Command::Demo(a) => demo::run(&ctx, a),
         Command::Bench(a) => bench::run(&ctx, a),

@@ -37,7 +37,11 @@ impl Confusion {
     }
 
     fn ratio(a: u64, b: u64) -> f64 {
-        if b == 0 { f64::NAN } else { a as f64 / b as f64 }
+        if b == 0 {
+            f64::NAN
+        } else {
+            a as f64 / b as f64
+        }
     }
 
     /// IoU of the unstable (dynamic) class.
@@ -100,7 +104,15 @@ mod tests {
         let scores = [0.9, 0.6, 0.4, 0.2, 0.7, 0.1];
         let truth = [true, true, true, false, false, false];
         let c = Confusion::new(&scores, &truth, 0.5).unwrap();
-        assert_eq!(c, Confusion { tp: 2, fp: 1, tn: 2, fn_: 1 });
+        assert_eq!(
+            c,
+            Confusion {
+                tp: 2,
+                fp: 1,
+                tn: 2,
+                fn_: 1
+            }
+        );
         assert!((c.iou_unstable() - 0.5).abs() < 1e-12);
         assert!((c.iou_stable() - 0.5).abs() < 1e-12);
         assert!((c.miou() - 0.5).abs() < 1e-12);

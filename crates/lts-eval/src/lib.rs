@@ -4,8 +4,10 @@
 //!   threshold.
 //! - [`classes`]: confusion counts after thresholding, IoU per class and mIoU, the static /
 //!   dynamic / associated accuracy of stable-only maps, and RMSE of predictions against labels.
+//! - [`matching`]: pairing the points of two files by nearest neighbour within a distance.
 
 pub mod classes;
+pub mod matching;
 pub mod roc;
 
 pub use classes::{Confusion, rmse};
@@ -28,6 +30,9 @@ pub enum EvalError {
         /// Its index.
         index: usize,
     },
+    /// There is nothing to match against.
+    #[error("no truth points to match against")]
+    NoTruth,
     /// The truth has only one class, so a ROC curve does not exist.
     #[error("the truth has {positives} dynamic and {negatives} stable points: ROC needs both")]
     OneClass {

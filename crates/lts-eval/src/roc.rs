@@ -171,8 +171,17 @@ mod tests {
 
     #[test]
     fn refuses_bad_input() {
-        assert!(matches!(RocCurve::new(&[0.1], &[true, false]), Err(EvalError::LengthMismatch { .. })));
-        assert!(matches!(RocCurve::new(&[0.1, 0.2], &[true, true]), Err(EvalError::OneClass { .. })));
-        assert!(matches!(RocCurve::new(&[f32::NAN, 0.2], &[true, false]), Err(EvalError::NaN { index: 0 })));
+        assert!(matches!(
+            RocCurve::new(&[0.1], &[true, false]),
+            Err(EvalError::LengthMismatch { .. })
+        ));
+        assert!(matches!(
+            RocCurve::new(&[0.1, 0.2], &[true, true]),
+            Err(EvalError::OneClass { .. })
+        ));
+        assert!(matches!(
+            RocCurve::new(&[f32::NAN, 0.2], &[true, false]),
+            Err(EvalError::NaN { index: 0 })
+        ));
     }
 }

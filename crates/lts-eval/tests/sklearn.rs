@@ -59,19 +59,42 @@ fn roc_matches_scikit_learn_on_random_data() {
         {
             use std::io::Write;
             let mut stdin = child.stdin.take().expect("stdin");
-            stdin.write_all(input.to_string().as_bytes()).expect("write");
+            stdin
+                .write_all(input.to_string().as_bytes())
+                .expect("write");
         }
         let out = child.wait_with_output().expect("python");
         assert!(out.status.success());
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
         let curve = RocCurve::new(&scores, &truth).expect("curve");
         let sk_auc = v["auc"].as_f64().expect("auc");
-        assert!((curve.auc() - sk_auc).abs() < 1e-12, "{} vs {sk_auc}", curve.auc());
-        let fpr: Vec<f64> = v["fpr"].as_array().expect("fpr").iter().map(|x| x.as_f64().expect("f")).collect();
-        let tpr: Vec<f64> = v["tpr"].as_array().expect("tpr").iter().map(|x| x.as_f64().expect("f")).collect();
-        assert_eq!(fpr.len(), curve.points.len(), "one point per distinct score, plus the origin");
+        assert!(
+            (curve.auc() - sk_auc).abs() < 1e-12,
+            "{} vs {sk_auc}",
+            curve.auc()
+        );
+        let fpr: Vec<f64> = v["fpr"]
+            .as_array()
+            .expect("fpr")
+            .iter()
+            .map(|x| x.as_f64().expect("f"))
+            .collect();
+        let tpr: Vec<f64> = v["tpr"]
+            .as_array()
+            .expect("tpr")
+            .iter()
+            .map(|x| x.as_f64().expect("f"))
+            .collect();
+        assert_eq!(
+            fpr.len(),
+            curve.points.len(),
+            "one point per distinct score, plus the origin"
+        );
         for (k, p) in curve.points.iter().enumerate() {
-            assert!((p.fpr - fpr[k]).abs() < 1e-12 && (p.tpr - tpr[k]).abs() < 1e-12, "point {k}");
+            assert!(
+                (p.fpr - fpr[k]).abs() < 1e-12 && (p.tpr - tpr[k]).abs() < 1e-12,
+                "point {k}"
+            );
         }
     }
 }

@@ -28,7 +28,10 @@ fn f32s(it: impl Iterator<Item = f32>) -> ArrayRef {
 fn prepared_batch(site: &SiteId, session: &SessionId, m: &PreparedMap) -> Result<RecordBatch> {
     let n = m.len();
     if m.ground.len() != n || m.outlier.len() != n || m.normal.len() != n {
-        return Err(LakeError::corrupt(PREPARED.name, "prepared columns differ in length"));
+        return Err(LakeError::corrupt(
+            PREPARED.name,
+            "prepared columns differ in length",
+        ));
     }
     RecordBatch::try_new(
         PREPARED.arrow_schema(),
@@ -48,12 +51,22 @@ fn prepared_batch(site: &SiteId, session: &SessionId, m: &PreparedMap) -> Result
     .map_err(|e| LakeError::arrow(PREPARED.name, e))
 }
 
-fn labels_batch(site: &SiteId, session: &SessionId, m: &LabelMap, ids: &[SessionId]) -> Result<RecordBatch> {
+fn labels_batch(
+    site: &SiteId,
+    session: &SessionId,
+    m: &LabelMap,
+    ids: &[SessionId],
+) -> Result<RecordBatch> {
     let n = m.len();
     let max_session: StringArray = m
         .argmax
         .iter()
-        .map(|&j| usize::try_from(j).ok().and_then(|j| ids.get(j)).map(|s| s.as_str()))
+        .map(|&j| {
+            usize::try_from(j)
+                .ok()
+                .and_then(|j| ids.get(j))
+                .map(|s| s.as_str())
+        })
         .collect();
     RecordBatch::try_new(
         LABELS.arrow_schema(),
@@ -66,13 +79,20 @@ fn labels_batch(site: &SiteId, session: &SessionId, m: &LabelMap, ids: &[Session
             f32s(m.label.iter().copied()),
             f32s(m.max_d.iter().copied()),
             Arc::new(max_session),
-            Arc::new(Int32Array::from_iter_values(m.n_sessions.iter().map(|v| *v as i32))),
+            Arc::new(Int32Array::from_iter_values(
+                m.n_sessions.iter().map(|v| *v as i32),
+            )),
         ],
     )
     .map_err(|e| LakeError::arrow(LABELS.name, e))
 }
 
-fn column<'b, T: 'static>(spec: &TableSpec, file: &DataFile, b: &'b RecordBatch, name: &str) -> Result<&'b T> {
+fn column<'b, T: 'static>(
+    spec: &TableSpec,
+    file: &DataFile,
+    b: &'b RecordBatch,
+    name: &str,
+) -> Result<&'b T> {
     b.column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<T>())
         .ok_or_else(|| LakeError::DataFile {
@@ -93,14 +113,21 @@ impl Lake {
             if b.num_rows() == 0 {
                 continue;
             }
-            w.write(b).await.map_err(|e| LakeError::delta(spec.name, e))?;
-            adds.extend(w.flush().await.map_err(|e| LakeError::delta(spec.name, e))?);
+            w.write(b)
+                .await
+                .map_err(|e| LakeError::delta(spec.name, e))?;
+            adds.extend(
+                w.flush()
+                    .await
+                    .map_err(|e| LakeError::delta(spec.name, e))?,
+            );
         }
         Ok(adds)
     }
 
     /// Replaces, in one commit, the files of `spec` for the given sessions of `site` (all of the
     /// site's sessions when `whole_site`) by the files of `batches`.
+    #[allow(clippy::too_many_arguments)] // one commit's full description; a struct would only rename them
     fn replace_sessions(
         &self,
         spec: &TableSpec,
@@ -159,11 +186,24 @@ impl Lake {
     }
 
     /// Stores the prepared points of a session (replacing earlier ones) in one commit.
-    pub fn write_prepared(&self, site: &SiteId, session: &SessionId, map: &PreparedMap) -> Result<i64> {
+    pub fn write_prepared(
+        &self,
+        site: &SiteId,
+        session: &SessionId,
+        map: &PreparedMap,
+    ) -> Result<i64> {
         let batch = prepared_batch(site, session, map)?;
         let mut meta = HashMap::new();
         meta.insert("lts.session".into(), Value::from(session.as_str()));
-        self.replace_sessions(&PREPARED, site, std::slice::from_ref(session), false, vec![batch], "prep", &meta)
+        self.replace_sessions(
+            &PREPARED,
+            site,
+            std::slice::from_ref(session),
+            false,
+            vec![batch],
+            "prep",
+            &meta,
+        )
     }
 
     /// Reads the prepared points of a session (empty when it was not prepared).
@@ -174,7 +214,8 @@ impl Lake {
             for b in batches {
                 let f = |n: &str| column::<Float32Array>(&PREPARED, file, b, n);
                 let flag = |n: &str| column::<BooleanArray>(&PREPARED, file, b, n);
-                let (x, y, z, nx, ny, nz) = (f("x")?, f("y")?, f("z")?, f("nx")?, f("ny")?, f("nz")?);
+                let (x, y, z, nx, ny, nz) =
+                    (f("x")?, f("y")?, f("z")?, f("nx")?, f("ny")?, f("nz")?);
                 let (g, o) = (flag("ground")?, flag("outlier")?);
                 for r in 0..b.num_rows() {
                     m.xyz.push([x.value(r), y.value(r), z.value(r)]);
@@ -233,7 +274,8 @@ impl Lake {
                             .map(|p| p as i32)
                             .unwrap_or(-1)
                     });
-                    m.n_sessions.push(ns.value(r).clamp(0, u16::MAX as i32) as u16);
+                    m.n_sessions
+                        .push(ns.value(r).clamp(0, u16::MAX as i32) as u16);
                 }
             }
         }

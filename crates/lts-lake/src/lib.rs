@@ -18,8 +18,8 @@
 //!
 //! The schemas are in [`schema`] and, for people, in `schemas/*.json`.
 
-mod error;
 mod derived;
+mod error;
 mod files;
 mod lake;
 pub mod lock;

@@ -24,7 +24,8 @@ pub const DEFAULT_WAIT: Duration = Duration::from_secs(600);
 /// process that takes a site's lock while holding it already (a stage that locks the site for its
 /// whole run, then updates the catalog) gets a second guard on the same lock instead of waiting
 /// for itself.
-pub(crate) type HeldLocks = std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, (File, usize)>>>;
+pub(crate) type HeldLocks =
+    std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, (File, usize)>>>;
 
 /// A held site lock; released when the last guard of the process drops (or when it dies).
 #[derive(Debug)]
@@ -181,16 +182,29 @@ mod tests {
         drop(held);
         let other = {
             let p = lake.local_root().unwrap().join("_lts/locks/a.lock");
-            OpenOptions::new().read(true).write(true).open(p).unwrap().try_lock()
+            OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(p)
+                .unwrap()
+                .try_lock()
         };
-        assert!(matches!(other, Err(TryLockError::WouldBlock)), "still held by the nested guard");
+        assert!(
+            matches!(other, Err(TryLockError::WouldBlock)),
+            "still held by the nested guard"
+        );
         drop(nested);
         let again = lake.lock_site(&site).unwrap();
         assert!(start.elapsed() < Duration::from_secs(5));
         drop(again);
         let free = {
             let p = lake.local_root().unwrap().join("_lts/locks/a.lock");
-            OpenOptions::new().read(true).write(true).open(p).unwrap().try_lock()
+            OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(p)
+                .unwrap()
+                .try_lock()
         };
         assert!(free.is_ok());
     }

@@ -273,12 +273,32 @@ pub const PREPARED: TableSpec = TableSpec {
     columns: &[
         col("site", Str, false, "site id (partition)"),
         col("session", Str, false, "session id (partition)"),
-        col("x", Float, false, "metres, as points.x (the session's own frame)"),
+        col(
+            "x",
+            Float,
+            false,
+            "metres, as points.x (the session's own frame)",
+        ),
         col("y", Float, false, "metres, as points.y"),
         col("z", Float, false, "metres, as points.z"),
-        col("ground", Boolean, false, "true for ground points (Cloth Simulation Filter)"),
-        col("outlier", Boolean, false, "true for statistical outliers (SOR)"),
-        col("nx", Float, false, "unit normal x (PCA over neighbours, oriented to the sensor)"),
+        col(
+            "ground",
+            Boolean,
+            false,
+            "true for ground points (Cloth Simulation Filter)",
+        ),
+        col(
+            "outlier",
+            Boolean,
+            false,
+            "true for statistical outliers (SOR)",
+        ),
+        col(
+            "nx",
+            Float,
+            false,
+            "unit normal x (PCA over neighbours, oriented to the sensor)",
+        ),
         col("ny", Float, false, "unit normal y"),
         col("nz", Float, false, "unit normal z"),
     ],
@@ -292,10 +312,20 @@ pub const LABELS: TableSpec = TableSpec {
     columns: &[
         col("site", Str, false, "site id (partition)"),
         col("session", Str, false, "session id (partition)"),
-        col("x", Float, false, "metres, reference session's frame minus the site origin"),
+        col(
+            "x",
+            Float,
+            false,
+            "metres, reference session's frame minus the site origin",
+        ),
         col("y", Float, false, "as x"),
         col("z", Float, false, "as x"),
-        col("label", Float, false, "1 - exp(-lambda * max_d): 0 long-term stable, 1 dynamic"),
+        col(
+            "label",
+            Float,
+            false,
+            "1 - exp(-lambda * max_d): 0 long-term stable, 1 dynamic",
+        ),
         col(
             "max_d",
             Float,
@@ -308,7 +338,12 @@ pub const LABELS: TableSpec = TableSpec {
             true,
             "the session that gave max_d; null when no other session covered the point",
         ),
-        col("n_sessions", Integer, false, "how many other sessions covered the point"),
+        col(
+            "n_sessions",
+            Integer,
+            false,
+            "how many other sessions covered the point",
+        ),
     ],
 };
 

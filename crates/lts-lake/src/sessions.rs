@@ -375,9 +375,14 @@ impl Lake {
                 w.write(to_batch(&keep)?)
                     .await
                     .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
-                let adds = w.flush().await.map_err(|e| LakeError::delta(SESSIONS.name, e))?;
-                let mut actions: Vec<Action> =
-                    old.iter().map(|f| Action::Remove(f.remove.clone())).collect();
+                let adds = w
+                    .flush()
+                    .await
+                    .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
+                let mut actions: Vec<Action> = old
+                    .iter()
+                    .map(|f| Action::Remove(f.remove.clone()))
+                    .collect();
                 actions.extend(adds.into_iter().map(Action::Add));
                 let mode = if old.is_empty() {
                     SaveMode::Append
@@ -388,7 +393,9 @@ impl Lake {
                 self.commit(&SESSIONS, "catalog", &Default::default(), |current| {
                     let now: BTreeSet<String> = current
                         .iter()
-                        .filter(|f| f.partition.get("site").map(String::as_str) == Some(site.as_str()))
+                        .filter(|f| {
+                            f.partition.get("site").map(String::as_str) == Some(site.as_str())
+                        })
                         .map(|f| f.path.clone())
                         .collect();
                     if now != seen {
@@ -416,7 +423,12 @@ impl Lake {
     }
 
     /// Changes the catalog rows of several sessions of one site in one commit, under its lock.
-    pub fn update_sessions<F>(&self, site: &SiteId, sessions: &[SessionId], mut change: F) -> Result<i64>
+    pub fn update_sessions<F>(
+        &self,
+        site: &SiteId,
+        sessions: &[SessionId],
+        mut change: F,
+    ) -> Result<i64>
     where
         F: FnMut(&mut SessionRecord),
     {

@@ -107,7 +107,10 @@ mod tests {
 
     #[test]
     fn transform_round_trip() {
-        let p = Pose::new(nalgebra::Vector3::new(1.0, -2.0, 0.5), nalgebra::Vector3::z() * 0.3);
+        let p = Pose::new(
+            nalgebra::Vector3::new(1.0, -2.0, 0.5),
+            nalgebra::Vector3::z() * 0.3,
+        );
         let s = RegisterStage {
             done_at: String::new(),
             reference: "a".into(),

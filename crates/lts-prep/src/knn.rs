@@ -26,11 +26,6 @@ impl Tree {
         })
     }
 
-    /// Number of points in the tree.
-    pub(crate) fn len(&self) -> usize {
-        self.len
-    }
-
     /// The nearest point: (index, squared distance).
     pub(crate) fn nearest(&self, q: &[f32; 3]) -> (usize, f32) {
         let r = self

@@ -18,6 +18,7 @@ pub mod icp;
 mod knn;
 pub mod normals;
 pub mod sor;
+pub mod stage;
 pub mod synth;
 mod voxel;
 

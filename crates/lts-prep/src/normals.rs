@@ -39,7 +39,7 @@ pub(crate) fn pca_normal(
     order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
     let n = eig.eigenvectors.column(order[0]).into_owned();
     let norm = n.norm();
-    if !(norm > 0.0) || !norm.is_finite() {
+    if norm.is_nan() || norm <= 0.0 || !norm.is_finite() {
         return None;
     }
     let sum = eig.eigenvalues.sum();
@@ -147,4 +147,96 @@ pub fn estimate_normals(
             [n.x as f32, n.y as f32, n.z as f32]
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::Rng;
+
+    fn angle_deg(a: [f32; 3], b: [f64; 3]) -> f64 {
+        let d = f64::from(a[0]) * b[0] + f64::from(a[1]) * b[1] + f64::from(a[2]) * b[2];
+        d.clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn tilted_plane_normals_point_up() {
+        let mut rng = Rng::new(3);
+        // z = 0.3 x - 0.2 y: normal (-0.3, 0.2, 1) / |.|
+        let pts: Vec<[f32; 3]> = (0..4000)
+            .map(|_| {
+                let (x, y) = (rng.range(-5.0, 5.0), rng.range(-5.0, 5.0));
+                [x as f32, y as f32, (0.3 * x - 0.2 * y) as f32]
+            })
+            .collect();
+        let n0 = (0.09f64 + 0.04 + 1.0).sqrt();
+        let want = [-0.3 / n0, 0.2 / n0, 1.0 / n0];
+        for p in [
+            NormalParams::default(),
+            NormalParams {
+                k: 30,
+                radius_m: Some(0.5),
+            },
+        ] {
+            let n = estimate_normals(&pts, None, &p).unwrap();
+            for v in &n {
+                assert!(angle_deg(*v, want) < 0.5, "{v:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn sphere_normals_face_the_sensor_inside() {
+        let mut rng = Rng::new(4);
+        let r = 3.0;
+        let pts: Vec<[f32; 3]> = (0..20000)
+            .map(|_| {
+                let (a, b, c): (f64, f64, f64) = (rng.normal(), rng.normal(), rng.normal());
+                let l = (a * a + b * b + c * c).sqrt();
+                [(r * a / l) as f32, (r * b / l) as f32, (r * c / l) as f32]
+            })
+            .collect();
+        // sensor at the centre: normals point inward
+        let sensor = vec![[0.0f32; 3]; pts.len()];
+        let n = estimate_normals(&pts, Some(&sensor), &NormalParams::default()).unwrap();
+        for (p, v) in pts.iter().zip(&n) {
+            let inward = [
+                -f64::from(p[0]) / r,
+                -f64::from(p[1]) / r,
+                -f64::from(p[2]) / r,
+            ];
+            assert!(angle_deg(*v, inward) < 5.0, "{p:?} {v:?}");
+            let len = v.iter().map(|c| c * c).sum::<f32>().sqrt();
+            assert!((len - 1.0).abs() < 1e-4);
+        }
+        // a sensor far outside: outward
+        let sensor = vec![[0.0f32, 0.0, 100.0]; pts.len()];
+        let n = estimate_normals(&pts, Some(&sensor), &NormalParams::default()).unwrap();
+        let top = pts.iter().zip(&n).filter(|(p, _)| p[2] > 2.5);
+        for (p, v) in top {
+            let outward = [
+                f64::from(p[0]) / r,
+                f64::from(p[1]) / r,
+                f64::from(p[2]) / r,
+            ];
+            assert!(angle_deg(*v, outward) < 5.0);
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        assert!(estimate_normals(&[[0.0; 3]; 2], None, &NormalParams::default()).is_err());
+        let pts = vec![
+            [0.0f32, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [f32::NAN, 0.0, 0.0],
+        ];
+        assert!(matches!(
+            estimate_normals(&pts, None, &NormalParams::default()),
+            Err(PrepError::NonFinite { index: 3 })
+        ));
+        let s = vec![[0.0f32; 3]; 2];
+        assert!(estimate_normals(&pts[..3], Some(&s), &NormalParams::default()).is_err());
+    }
 }

@@ -20,7 +20,10 @@ pub struct SorParams {
 
 impl Default for SorParams {
     fn default() -> Self {
-        Self { k: 20, n_sigma: 2.0 }
+        Self {
+            k: 20,
+            n_sigma: 2.0,
+        }
     }
 }
 
@@ -75,4 +78,74 @@ pub fn sor_outliers(points: &[[f32; 3]], p: &SorParams) -> Result<Vec<bool>> {
     let limit = mean + p.n_sigma * var.sqrt();
     tracing::debug!(mean, std = var.sqrt(), limit, "statistical outlier removal");
     Ok(d.par_iter().map(|&v| v > limit).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::Rng;
+
+    #[test]
+    fn isolated_points_are_flagged() {
+        let mut rng = Rng::new(1);
+        let mut pts: Vec<[f32; 3]> = (0..5000)
+            .map(|_| {
+                [
+                    rng.range(0.0, 10.0) as f32,
+                    rng.range(0.0, 10.0) as f32,
+                    0.0,
+                ]
+            })
+            .collect();
+        let far = [[5.0, 5.0, 3.0], [20.0, 20.0, 0.0], [-8.0, 3.0, 1.0]];
+        pts.extend(far);
+        let out = sor_outliers(&pts, &SorParams::default()).unwrap();
+        assert!(out[5000..].iter().all(|&o| o));
+        let flagged = out[..5000].iter().filter(|&&o| o).count();
+        assert!(flagged < 100, "{flagged} plane points flagged");
+    }
+
+    #[test]
+    fn mean_knn_matches_brute_force() {
+        let mut rng = Rng::new(2);
+        let pts: Vec<[f32; 3]> = (0..300)
+            .map(|_| {
+                [
+                    rng.range(-1.0, 1.0) as f32,
+                    rng.range(-1.0, 1.0) as f32,
+                    rng.range(-1.0, 1.0) as f32,
+                ]
+            })
+            .collect();
+        let k = 7;
+        let got = mean_knn_distances(&pts, k).unwrap();
+        for (i, p) in pts.iter().enumerate() {
+            let mut d: Vec<f64> = pts
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, q)| ((0..3).map(|a| f64::from(p[a] - q[a]).powi(2)).sum::<f64>()).sqrt())
+                .collect();
+            d.sort_by(f64::total_cmp);
+            let want = d[..k].iter().sum::<f64>() / k as f64;
+            assert!((got[i] - want).abs() < 1e-5, "{i}: {} vs {want}", got[i]);
+        }
+        // the threshold statistics, by hand
+        let mean = got.iter().sum::<f64>() / got.len() as f64;
+        let std = (got.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / got.len() as f64).sqrt();
+        let flags = sor_outliers(&pts, &SorParams { k, n_sigma: 1.0 }).unwrap();
+        for (f, v) in flags.iter().zip(&got) {
+            assert_eq!(*f, *v > mean + std);
+        }
+    }
+
+    #[test]
+    fn too_few_points_is_an_error() {
+        let pts = vec![[0.0f32; 3]; 5];
+        assert!(matches!(
+            sor_outliers(&pts, &SorParams::default()),
+            Err(PrepError::TooFewPoints { .. })
+        ));
+        assert!(sor_outliers(&[], &SorParams::default()).is_err());
+    }
 }

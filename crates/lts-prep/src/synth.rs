@@ -105,9 +105,17 @@ fn layout(p: &SceneParams) -> Vec<Shape> {
     for i in 0..n_box {
         let big = i % 3 == 0;
         let (hx, hy, h) = if big {
-            (rng.range(3.0, 7.0), rng.range(2.0, 5.0), rng.range(3.0, 8.0))
+            (
+                rng.range(3.0, 7.0),
+                rng.range(2.0, 5.0),
+                rng.range(3.0, 8.0),
+            )
         } else {
-            (rng.range(0.8, 2.4), rng.range(0.8, 1.2), rng.range(1.2, 2.0))
+            (
+                rng.range(0.8, 2.4),
+                rng.range(0.8, 1.2),
+                rng.range(1.2, 2.0),
+            )
         };
         shapes.push(Shape::Box([
             rng.range(-half + 8.0, half - 8.0),
@@ -146,7 +154,7 @@ pub fn scene(p: &SceneParams, seed: u64) -> Scene {
     let total: f64 = areas.iter().sum();
     let mut out = Scene::default();
     let sloped = p.sloped;
-    let mut push = |out: &mut Scene, rng: &mut Rng, x: f64, y: f64, z: f64, g: bool| {
+    let push = |out: &mut Scene, rng: &mut Rng, x: f64, y: f64, z: f64, g: bool| {
         let n = p.noise_m;
         out.points.push([
             (x + n * rng.normal()) as f32,

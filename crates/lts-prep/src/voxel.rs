@@ -5,7 +5,7 @@ use std::collections::HashMap;
 /// One point per occupied voxel of edge `voxel_m` (the centroid of its points), in the
 /// lexicographic order of the voxel indices (deterministic, spatially coherent).
 pub(crate) fn downsample(points: &[[f32; 3]], voxel_m: f64) -> Vec<[f32; 3]> {
-    if !(voxel_m > 0.0) {
+    if voxel_m.is_nan() || voxel_m <= 0.0 {
         return points.to_vec();
     }
     let inv = 1.0 / voxel_m;

@@ -1,0 +1,323 @@
+//! The label stage on the lake: one commit of the labels table per run, incremental when
+//! sessions were only added since the last run.
+
+use std::collections::HashMap;
+
+use lts_core::{LabelMap, SessionId, SiteId};
+use lts_lake::stages::{LabelStage, PrepStage, RegisterStage};
+use lts_lake::{Lake, SessionRecord};
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::labels::{LabelParams, SessionInput, SessionLabels, add_session, label_all};
+
+/// Why labelling could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum LabelStageError {
+    /// The lake refused.
+    #[error(transparent)]
+    Lake(#[from] lts_lake::LakeError),
+    /// The algorithm refused.
+    #[error(transparent)]
+    Label(#[from] crate::labels::LabelError),
+    /// The site is not ready.
+    #[error("site {site}: {message}")]
+    NotReady {
+        /// Site.
+        site: SiteId,
+        /// Why.
+        message: String,
+    },
+}
+
+/// What a labelling run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct LabelReport {
+    /// Sessions used, in index order.
+    pub sessions: Vec<SessionId>,
+    /// `full` or `incremental`.
+    pub mode: String,
+    /// Sessions added incrementally (empty for a full run).
+    pub added: Vec<SessionId>,
+    /// Points labelled per session.
+    pub points: Vec<u64>,
+    /// The labels table version written.
+    pub labels_version: i64,
+    /// Seconds.
+    pub seconds: f64,
+}
+
+/// One session's inputs in the reference frame.
+struct Input {
+    id: SessionId,
+    fingerprint: String,
+    points: Vec<[f32; 3]>,
+    sensors: Vec<[f32; 3]>,
+}
+
+fn fingerprint(r: &SessionRecord, prep: &PrepStage, reg: &RegisterStage) -> String {
+    let m: Vec<String> = reg
+        .reference_from_session
+        .iter()
+        .map(|v| format!("{v:e}"))
+        .collect();
+    format!(
+        "points={} prepared={} ref={} T={}",
+        r.points_version,
+        prep.prepared_version,
+        reg.reference,
+        m.join(",")
+    )
+}
+
+fn load_input(
+    lake: &Lake,
+    r: &SessionRecord,
+    prep: &PrepStage,
+    reg: &RegisterStage,
+) -> Result<Input, LabelStageError> {
+    let t = reg.pose();
+    let m = lake.read_prepared(&r.site, &r.session)?;
+    let points = m
+        .kept()
+        .into_iter()
+        .map(|i| {
+            let p = t * nalgebra::Point3::new(
+                m.xyz[i][0] as f64,
+                m.xyz[i][1] as f64,
+                m.xyz[i][2] as f64,
+            );
+            [p.x as f32, p.y as f32, p.z as f32]
+        })
+        .collect();
+    let sensors = lake
+        .read_poses(&r.site, &r.session, None)?
+        .iter()
+        .map(|p| {
+            let q = t * p.local_from_sensor;
+            let v = q.translation.vector;
+            [v.x as f32, v.y as f32, v.z as f32]
+        })
+        .collect();
+    Ok(Input {
+        id: r.session.clone(),
+        fingerprint: fingerprint(r, prep, reg),
+        points,
+        sensors,
+    })
+}
+
+/// The previous run for `site`: its sessions (in index order), fingerprints and parameters.
+struct Previous {
+    sessions: Vec<String>,
+    fingerprints: Vec<String>,
+    params: Value,
+}
+
+fn previous_run(lake: &Lake, site: &SiteId) -> Result<Option<Previous>, LabelStageError> {
+    let commits = lake.label_commits()?;
+    let last = commits
+        .iter()
+        .rev()
+        .find(|(_, m)| m.get("lts.site").and_then(|v| v.as_str()) == Some(site.as_str()));
+    let Some((_, m)) = last else {
+        return Ok(None);
+    };
+    let strings = |k: &str| -> Vec<String> {
+        m.get(k)
+            .and_then(|v| v.as_array())
+            .map(|a| {
+                a.iter()
+                    .filter_map(|s| s.as_str().map(str::to_owned))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    Ok(Some(Previous {
+        sessions: strings("lts.sessions"),
+        fingerprints: strings("lts.fingerprints"),
+        params: m.get("lts.params").cloned().unwrap_or(Value::Null),
+    }))
+}
+
+/// Labels every prepared, registered session of `site`; incremental when the only change since
+/// the last run is sessions added after it (same parameters, same inputs for the others).
+/// `force_full` recomputes everything (the result is the same, bit for bit).
+pub fn label_site(
+    lake: &Lake,
+    site: &SiteId,
+    params: &LabelParams,
+    force_full: bool,
+) -> Result<LabelReport, LabelStageError> {
+    let start = std::time::Instant::now();
+    let _lock = lake.lock_site(site)?;
+    let records = lake.sessions(Some(site))?;
+    let mut ready: Vec<(SessionRecord, PrepStage, RegisterStage)> = Vec::new();
+    for r in &records {
+        let (Some(prep), Some(reg)) = (
+            r.stage::<PrepStage>("prep"),
+            r.stage::<RegisterStage>("register"),
+        ) else {
+            tracing::warn!(
+                "session {}: not prepared and registered; left out of the labels",
+                r.session
+            );
+            continue;
+        };
+        if !reg.converged {
+            tracing::warn!(
+                "session {}: its registration failed; left out of the labels",
+                r.session
+            );
+            continue;
+        }
+        ready.push((r.clone(), prep, reg));
+    }
+    if ready.len() < 2 {
+        return Err(LabelStageError::NotReady {
+            site: site.clone(),
+            message: format!(
+                "labelling needs at least two prepared and registered sessions, the site has {} (of {} sessions)",
+                ready.len(),
+                records.len()
+            ),
+        });
+    }
+    let params_json = serde_json::to_value(params).unwrap_or(Value::Null);
+    let prev = if force_full {
+        None
+    } else {
+        previous_run(lake, site)?
+    };
+    // Index order: the previous run's order, then new sessions by recording time.
+    let mut order: Vec<usize> = Vec::new();
+    if let Some(p) = &prev {
+        for id in &p.sessions {
+            if let Some(k) = ready.iter().position(|(r, _, _)| r.session.as_str() == id) {
+                order.push(k);
+            }
+        }
+    }
+    let mut rest: Vec<usize> = (0..ready.len()).filter(|k| !order.contains(k)).collect();
+    rest.sort_by_key(|&k| (ready[k].0.recorded_at, ready[k].0.session.clone()));
+    order.extend(rest);
+    let inputs: Vec<Input> = order
+        .iter()
+        .map(|&k| load_input(lake, &ready[k].0, &ready[k].1, &ready[k].2))
+        .collect::<Result<_, _>>()?;
+    let ids: Vec<SessionId> = inputs.iter().map(|i| i.id.clone()).collect();
+    let as_inputs: Vec<SessionInput<'_>> = inputs
+        .iter()
+        .map(|i| SessionInput {
+            id: i.id.as_str(),
+            points: &i.points,
+            coverage_points: &i.points,
+            sensor_positions: &i.sensors,
+        })
+        .collect();
+
+    // Incremental when the previous run's sessions are the first ones here, unchanged.
+    let reusable = prev.as_ref().filter(|p| {
+        p.params == params_json
+            && !p.sessions.is_empty()
+            && p.sessions.len() < inputs.len()
+            && p.sessions
+                .iter()
+                .zip(&p.fingerprints)
+                .zip(&inputs)
+                .all(|((s, f), i)| s == i.id.as_str() && *f == i.fingerprint)
+            && p.fingerprints.len() == p.sessions.len()
+    });
+    let (states, mode, added) = match reusable {
+        Some(p) => {
+            let n_old = p.sessions.len();
+            let old_ids = &ids[..n_old];
+            let mut states = Vec::with_capacity(inputs.len());
+            for id in old_ids {
+                let m = lake.read_labels(site, id, old_ids, None)?;
+                states.push(SessionLabels {
+                    max_d: m.max_d,
+                    argmax: m.argmax,
+                    n_sessions: m.n_sessions,
+                });
+            }
+            let mut ok = states
+                .iter()
+                .zip(&inputs)
+                .all(|(s, i)| s.len() == i.points.len());
+            if ok {
+                for k in n_old..inputs.len() {
+                    if add_session(&mut states, &as_inputs[..k], &as_inputs[k], params).is_err() {
+                        ok = false;
+                        break;
+                    }
+                }
+            }
+            if ok {
+                (states, "incremental", ids[n_old..].to_vec())
+            } else {
+                tracing::warn!("stored labels do not match their inputs; recomputing everything");
+                (label_all(&as_inputs, params)?, "full", Vec::new())
+            }
+        }
+        None => (label_all(&as_inputs, params)?, "full", Vec::new()),
+    };
+    let maps: Vec<LabelMap> = states
+        .iter()
+        .zip(&inputs)
+        .map(|(s, i)| LabelMap {
+            xyz: i.points.clone(),
+            label: s.label(params.lambda),
+            max_d: s.max_d.clone(),
+            argmax: s.argmax.clone(),
+            n_sessions: s.n_sessions.clone(),
+        })
+        .collect();
+    let mut meta: HashMap<String, Value> = HashMap::new();
+    meta.insert("lts.site".into(), Value::from(site.as_str()));
+    meta.insert(
+        "lts.sessions".into(),
+        Value::from(ids.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
+    );
+    meta.insert(
+        "lts.fingerprints".into(),
+        Value::from(
+            inputs
+                .iter()
+                .map(|i| i.fingerprint.clone())
+                .collect::<Vec<_>>(),
+        ),
+    );
+    meta.insert("lts.lambda".into(), Value::from(params.lambda as f64));
+    meta.insert("lts.params".into(), params_json);
+    meta.insert("lts.mode".into(), Value::from(mode));
+    meta.insert(
+        "lts.added".into(),
+        Value::from(added.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
+    );
+    let version = lake.write_labels(site, &ids, &maps, &meta)?;
+    let done_at = chrono::Utc::now().to_rfc3339();
+    let points: Vec<u64> = maps.iter().map(|m| m.len() as u64).collect();
+    lake.update_sessions(site, &ids, |r| {
+        if let Some(k) = ids.iter().position(|s| s == &r.session) {
+            r.set_stage(
+                "label",
+                &LabelStage {
+                    done_at: done_at.clone(),
+                    labels_version: version,
+                    sessions: ids.iter().map(|s| s.to_string()).collect(),
+                    lambda: params.lambda as f64,
+                    points: points[k],
+                },
+            );
+        }
+    })?;
+    Ok(LabelReport {
+        sessions: ids,
+        mode: mode.into(),
+        added,
+        points,
+        labels_version: version,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}

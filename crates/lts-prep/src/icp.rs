@@ -1,0 +1,798 @@
+//! Registration of a session to the site's reference session.
+//!
+//! [`register`]: coarse-to-fine (voxel pyramid) point-to-plane ICP or GICP, Gauss-Newton on SE(3)
+//! with a robust kernel, correspondences by nearest neighbour in parallel. [`global_align`]: a
+//! yaw + translation search over 2-D occupancy images, for sessions that start far apart.
+//! [`register_with_fallback`]: ICP from the recording's own guess, the global search when the
+//! result is poor.
+
+use nalgebra::{Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use lts_core::Pose;
+
+use crate::knn::Tree;
+use crate::normals::{covariance, pca_normal};
+use crate::voxel::downsample;
+use crate::{PrepError, Result, check_finite};
+
+/// A robust kernel on the residuals; its scale is in multiples of the level's voxel size.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum RobustKernel {
+    /// Plain least squares.
+    None,
+    /// Huber: weight 1 below the scale, scale / |r| above.
+    Huber {
+        /// Scale, in voxels of the current level.
+        scale_voxels: f64,
+    },
+    /// Geman-McClure: weight (c^2 / (c^2 + r^2))^2.
+    GemanMcClure {
+        /// Scale, in voxels of the current level.
+        scale_voxels: f64,
+    },
+}
+
+impl RobustKernel {
+    fn weight(self, r: f64, voxel: f64) -> f64 {
+        match self {
+            RobustKernel::None => 1.0,
+            RobustKernel::Huber { scale_voxels } => {
+                let c = scale_voxels * voxel;
+                if r.abs() <= c { 1.0 } else { c / r.abs() }
+            }
+            RobustKernel::GemanMcClure { scale_voxels } => {
+                let c2 = (scale_voxels * voxel).powi(2);
+                (c2 / (c2 + r * r)).powi(2)
+            }
+        }
+    }
+}
+
+/// The error that ICP minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum IcpMethod {
+    /// Point-to-plane, reference normals by PCA.
+    PointToPlane,
+    /// Generalized ICP (plane-to-plane, both clouds' covariances).
+    Gicp,
+}
+
+/// Parameters of [`register`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct IcpParams {
+    /// Voxel size of every level, coarse to fine, metres.
+    pub voxel_pyramid_m: Vec<f64>,
+    /// Correspondences farther than this many voxels of the level are dropped.
+    pub max_correspondence_voxels: f64,
+    /// Most Gauss-Newton iterations per level.
+    pub max_iterations: usize,
+    /// Robust kernel.
+    pub kernel: RobustKernel,
+    /// Point-to-plane or GICP.
+    pub method: IcpMethod,
+    /// Neighbours for normals / covariances on each level.
+    pub normal_k: usize,
+    /// A level has converged when an update translates less than this, metres...
+    pub translation_eps_m: f64,
+    /// ...and rotates less than this, radians.
+    pub rotation_eps_rad: f64,
+    /// Finest-level session points within this distance of the reference are inliers, metres.
+    pub inlier_distance_m: f64,
+    /// The registration succeeds only with at least this inlier ratio.
+    pub min_inlier_ratio: f64,
+}
+
+impl Default for IcpParams {
+    fn default() -> Self {
+        Self {
+            voxel_pyramid_m: vec![1.0, 0.5, 0.25, 0.1],
+            max_correspondence_voxels: 3.0,
+            max_iterations: 50,
+            kernel: RobustKernel::GemanMcClure { scale_voxels: 1.0 },
+            method: IcpMethod::PointToPlane,
+            normal_k: 10,
+            translation_eps_m: 1e-4,
+            rotation_eps_rad: 1e-5,
+            inlier_distance_m: 0.3,
+            min_inlier_ratio: 0.3,
+        }
+    }
+}
+
+/// The result of a registration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    /// The session's points in the reference frame: `reference_from_session * p`.
+    pub reference_from_session: Pose,
+    /// Fraction of the (finest-level) session points within `inlier_distance_m` of the reference.
+    pub inlier_ratio: f64,
+    /// Root mean square point-to-plane residual of the inliers, metres.
+    pub rmse_m: f64,
+    /// Gauss-Newton iterations over all levels.
+    pub iterations: usize,
+    /// The last level converged and the inlier ratio reached `min_inlier_ratio`.
+    pub converged: bool,
+}
+
+fn validate(p: &IcpParams) -> Result<()> {
+    let bad = |m: String| Err(PrepError::InvalidParam(m));
+    if p.voxel_pyramid_m.is_empty() {
+        return bad("empty voxel pyramid".into());
+    }
+    if let Some(v) = p
+        .voxel_pyramid_m
+        .iter()
+        .find(|v| !(**v > 0.0 && v.is_finite()))
+    {
+        return bad(format!("voxel size {v}"));
+    }
+    if !(p.max_correspondence_voxels > 0.0 && p.inlier_distance_m > 0.0) {
+        return bad("correspondence and inlier distances must be positive".into());
+    }
+    if p.normal_k < 3 {
+        return bad("normal_k must be at least 3".into());
+    }
+    Ok(())
+}
+
+/// One level's reference: points, tree, normals (point-to-plane) or covariances (GICP).
+struct RefLevel {
+    points: Vec<[f32; 3]>,
+    tree: Tree,
+    normals: Vec<Vector3<f64>>,
+    covs: Vec<Matrix3<f64>>,
+}
+
+fn v3(p: &[f32; 3]) -> Vector3<f64> {
+    Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
+}
+
+/// Plane-regularised covariance (GICP): eigenvalues replaced by (1, 1, 1e-3), scaled by `s2`.
+fn regularised_cov(points: &[[f32; 3]], idx: &[(usize, f32)]) -> Matrix3<f64> {
+    match covariance(points, idx.iter().map(|&(j, _)| j)) {
+        Some(c) => {
+            let e = c.symmetric_eigen();
+            let mut order = [0usize, 1, 2];
+            order.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
+            let mut d = Vector3::zeros();
+            d[order[0]] = 1e-3;
+            d[order[1]] = 1.0;
+            d[order[2]] = 1.0;
+            e.eigenvectors * Matrix3::from_diagonal(&d) * e.eigenvectors.transpose()
+        }
+        None => Matrix3::identity(),
+    }
+}
+
+fn build_ref(points: Vec<[f32; 3]>, p: &IcpParams) -> Result<RefLevel> {
+    let tree = Tree::new(&points)?;
+    let k = p.normal_k;
+    let (normals, covs) = match p.method {
+        IcpMethod::PointToPlane => (
+            points
+                .par_iter()
+                .map(|q| {
+                    let nn = tree.knn(q, k);
+                    pca_normal(&points, nn.iter().map(|&(j, _)| j))
+                        .map(|(n, _)| n)
+                        .unwrap_or_else(Vector3::zeros)
+                })
+                .collect(),
+            Vec::new(),
+        ),
+        IcpMethod::Gicp => (
+            Vec::new(),
+            points
+                .par_iter()
+                .map(|q| regularised_cov(&points, &tree.knn(q, k)))
+                .collect(),
+        ),
+    };
+    Ok(RefLevel {
+        points,
+        tree,
+        normals,
+        covs,
+    })
+}
+
+fn session_covs(points: &[[f32; 3]], k: usize) -> Result<Vec<Matrix3<f64>>> {
+    let tree = Tree::new(points)?;
+    Ok(points
+        .par_iter()
+        .map(|q| regularised_cov(points, &tree.knn(q, k)))
+        .collect())
+}
+
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Normal equations of one iteration: H, g, count, sum of squared residuals.
+type Normal = (Matrix6<f64>, Vector6<f64>, usize, f64);
+
+fn zero() -> Normal {
+    (Matrix6::zeros(), Vector6::zeros(), 0, 0.0)
+}
+
+fn add(a: Normal, b: Normal) -> Normal {
+    (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3)
+}
+
+fn linearise(
+    rf: &RefLevel,
+    src: &[[f32; 3]],
+    src_covs: &[Matrix3<f64>],
+    t: &Pose,
+    voxel: f64,
+    p: &IcpParams,
+) -> Normal {
+    let max_d2 = (p.max_correspondence_voxels * voxel).powi(2);
+    let rot = t.rotation.to_rotation_matrix().into_inner();
+    src.par_iter()
+        .enumerate()
+        .fold(zero, |mut acc, (i, s)| {
+            let x = t * Point3::from(v3(s));
+            let q32 = [x.x as f32, x.y as f32, x.z as f32];
+            let (j, d2) = rf.tree.nearest(&q32);
+            if f64::from(d2) > max_d2 {
+                return acc;
+            }
+            let q = v3(&rf.points[j]);
+            let x = x.coords;
+            match p.method {
+                IcpMethod::PointToPlane => {
+                    let n = rf.normals[j];
+                    if n == Vector3::zeros() {
+                        return acc;
+                    }
+                    let r = n.dot(&(x - q));
+                    let w = p.kernel.weight(r, voxel);
+                    let mut jac = Vector6::zeros();
+                    jac.fixed_rows_mut::<3>(0).copy_from(&x.cross(&n));
+                    jac.fixed_rows_mut::<3>(3).copy_from(&n);
+                    acc.0 += w * jac * jac.transpose();
+                    acc.1 += w * r * jac;
+                    acc.2 += 1;
+                    acc.3 += r * r;
+                }
+                IcpMethod::Gicp => {
+                    let c = rf.covs[j] + rot * src_covs[i] * rot.transpose();
+                    let Some(m) = c.try_inverse() else {
+                        return acc;
+                    };
+                    let e = x - q;
+                    let w = p.kernel.weight(e.norm(), voxel);
+                    // d(x)/d(xi) = [-[x]x | I]
+                    let mut jac = nalgebra::Matrix3x6::zeros();
+                    jac.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&x)));
+                    jac.fixed_view_mut::<3, 3>(0, 3)
+                        .copy_from(&Matrix3::identity());
+                    acc.0 += w * jac.transpose() * m * jac;
+                    acc.1 += w * jac.transpose() * m * e;
+                    acc.2 += 1;
+                    acc.3 += e.norm_squared();
+                }
+            }
+            acc
+        })
+        .reduce(zero, add)
+}
+
+fn exp_update(delta: &Vector6<f64>) -> Pose {
+    let w = Vector3::new(delta[0], delta[1], delta[2]);
+    let v = Vector3::new(delta[3], delta[4], delta[5]);
+    Pose::from_parts(Translation3::from(v), UnitQuaternion::from_scaled_axis(w))
+}
+
+/// Registers `session` to `reference` starting from `initial` (a guess of
+/// `reference_from_session`). A registration that does not converge comes back with
+/// `converged: false`; errors are for inputs that cannot be registered at all.
+pub fn register(
+    reference: &[[f32; 3]],
+    session: &[[f32; 3]],
+    initial: Pose,
+    p: &IcpParams,
+) -> Result<Registration> {
+    validate(p)?;
+    for (what, c) in [("reference", reference), ("session", session)] {
+        if c.len() < 6 {
+            return Err(PrepError::TooFewPoints {
+                got: c.len(),
+                need: 6,
+                what,
+            });
+        }
+        check_finite(c)?;
+    }
+    let mut t = initial;
+    let mut iterations = 0usize;
+    let mut last_converged = false;
+    let mut finest: Option<(RefLevel, Vec<[f32; 3]>, f64)> = None;
+    let levels = p.voxel_pyramid_m.len();
+    for (li, &voxel) in p.voxel_pyramid_m.iter().enumerate() {
+        let src = downsample(session, voxel);
+        let rpts = downsample(reference, voxel);
+        if (src.len() < 6 || rpts.len() < p.normal_k) && li + 1 < levels {
+            continue;
+        }
+        if src.len() < 6 || rpts.len() < 3 {
+            return Err(PrepError::TooFewPoints {
+                got: src.len().min(rpts.len()),
+                need: 6,
+                what: "ICP finest level",
+            });
+        }
+        let rf = build_ref(rpts, p)?;
+        let src_covs = match p.method {
+            IcpMethod::Gicp => session_covs(&src, p.normal_k)?,
+            IcpMethod::PointToPlane => Vec::new(),
+        };
+        last_converged = false;
+        for _ in 0..p.max_iterations {
+            iterations += 1;
+            let (h, g, n, _) = linearise(&rf, &src, &src_covs, &t, voxel, p);
+            if n < 6 {
+                break;
+            }
+            let hd = h + Matrix6::identity() * 1e-9 * h.trace().max(1e-12);
+            let Some(delta) = hd.cholesky().map(|c| c.solve(&(-g))) else {
+                break;
+            };
+            if !delta.iter().all(|v| v.is_finite()) {
+                break;
+            }
+            t = exp_update(&delta) * t;
+            let dr = Vector3::new(delta[0], delta[1], delta[2]).norm();
+            let dt = Vector3::new(delta[3], delta[4], delta[5]).norm();
+            if dr < p.rotation_eps_rad && dt < p.translation_eps_m {
+                last_converged = true;
+                break;
+            }
+        }
+        tracing::debug!(voxel, iterations, points = src.len(), "ICP level done");
+        finest = Some((rf, src, voxel));
+    }
+    let Some((rf, src, _)) = finest else {
+        return Err(PrepError::TooFewPoints {
+            got: session.len(),
+            need: 6,
+            what: "ICP: no usable level",
+        });
+    };
+    let (inlier_ratio, rmse_m) = fitness(&rf, &src, &t, p.inlier_distance_m, p.method);
+    let converged = last_converged && inlier_ratio >= p.min_inlier_ratio && rmse_m.is_finite();
+    Ok(Registration {
+        reference_from_session: t,
+        inlier_ratio,
+        rmse_m,
+        iterations,
+        converged,
+    })
+}
+
+fn fitness(rf: &RefLevel, src: &[[f32; 3]], t: &Pose, dist: f64, method: IcpMethod) -> (f64, f64) {
+    let (inl, sq) = src
+        .par_iter()
+        .map(|s| {
+            let x = t * Point3::from(v3(s));
+            let (j, d2) = rf.tree.nearest(&[x.x as f32, x.y as f32, x.z as f32]);
+            if f64::from(d2) > dist * dist {
+                return (0usize, 0.0);
+            }
+            let e = x.coords - v3(&rf.points[j]);
+            let r2 = match method {
+                IcpMethod::PointToPlane if rf.normals[j] != Vector3::zeros() => {
+                    rf.normals[j].dot(&e).powi(2)
+                }
+                _ => e.norm_squared(),
+            };
+            (1usize, r2)
+        })
+        .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let ratio = inl as f64 / src.len().max(1) as f64;
+    let rmse = if inl > 0 {
+        (sq / inl as f64).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    (ratio, rmse)
+}
+
+/// Parameters of [`global_align`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct GlobalParams {
+    /// Cell of the coarse occupancy images (the exhaustive yaw x translation vote), metres.
+    pub coarse_cell_m: f64,
+    /// Cell of the refinement images, metres.
+    pub fine_cell_m: f64,
+    /// Yaw step of the coarse search, degrees.
+    pub yaw_step_deg: f64,
+    /// Best coarse hypotheses refined.
+    pub candidates: usize,
+    /// Session cells that vote in the coarse search (an even subsample when there are more).
+    pub max_voting_cells: usize,
+    /// Session points scored in the refinement (an even subsample when there are more).
+    pub max_refine_points: usize,
+}
+
+impl Default for GlobalParams {
+    fn default() -> Self {
+        Self {
+            coarse_cell_m: 2.0,
+            fine_cell_m: 0.5,
+            yaw_step_deg: 2.0,
+            candidates: 6,
+            max_voting_cells: 600,
+            max_refine_points: 3000,
+        }
+    }
+}
+
+/// A dense occupancy image of points in plan.
+struct Occupancy {
+    min: [i64; 2],
+    w: i64,
+    h: i64,
+    occ: Vec<bool>,
+}
+
+fn cell_of(x: f64, cell: f64) -> i64 {
+    (x / cell).floor() as i64
+}
+
+impl Occupancy {
+    fn new(points: &[[f32; 3]], cell: f64, dilate: i64) -> Self {
+        let cells: Vec<[i64; 2]> = points
+            .iter()
+            .map(|q| {
+                [
+                    cell_of(f64::from(q[0]), cell),
+                    cell_of(f64::from(q[1]), cell),
+                ]
+            })
+            .collect();
+        let mut min = [i64::MAX; 2];
+        let mut max = [i64::MIN; 2];
+        for c in &cells {
+            for k in 0..2 {
+                min[k] = min[k].min(c[k]);
+                max[k] = max[k].max(c[k]);
+            }
+        }
+        min = [min[0] - dilate, min[1] - dilate];
+        let w = max[0] + dilate - min[0] + 1;
+        let h = max[1] + dilate - min[1] + 1;
+        let mut occ = vec![false; (w * h) as usize];
+        for c in &cells {
+            for dy in -dilate..=dilate {
+                for dx in -dilate..=dilate {
+                    let (x, y) = (c[0] + dx - min[0], c[1] + dy - min[1]);
+                    occ[(y * w + x) as usize] = true;
+                }
+            }
+        }
+        Self { min, w, h, occ }
+    }
+
+    fn get(&self, c: [i64; 2]) -> bool {
+        let (x, y) = (c[0] - self.min[0], c[1] - self.min[1]);
+        x >= 0 && y >= 0 && x < self.w && y < self.h && self.occ[(y * self.w + x) as usize]
+    }
+
+    fn cells(&self) -> Vec<[i64; 2]> {
+        let mut v = Vec::new();
+        for y in 0..self.h {
+            for x in 0..self.w {
+                if self.occ[(y * self.w + x) as usize] {
+                    v.push([x + self.min[0], y + self.min[1]]);
+                }
+            }
+        }
+        v
+    }
+}
+
+fn even_subsample<T: Copy>(v: &[T], n: usize) -> Vec<T> {
+    if v.len() <= n || n == 0 {
+        return v.to_vec();
+    }
+    (0..n).map(|i| v[i * v.len() / n]).collect()
+}
+
+fn median_z(points: &[[f32; 3]]) -> f64 {
+    let mut z: Vec<f32> = points.iter().map(|p| p[2]).collect();
+    let mid = z.len() / 2;
+    z.select_nth_unstable_by(mid, f32::total_cmp);
+    f64::from(z[mid])
+}
+
+/// A coarse `reference_from_session` with no prior: the yaw and plan translation that best
+/// overlay the session's occupancy image on the reference's (an exhaustive yaw x translation vote
+/// on coarse cells, then a local refinement of the best hypotheses on fine cells); z from the
+/// medians. Give it off-ground points (the ground's occupancy carries no shape). Refine with
+/// [`register`].
+pub fn global_align(
+    reference: &[[f32; 3]],
+    session: &[[f32; 3]],
+    p: &GlobalParams,
+) -> Result<Pose> {
+    if !(p.coarse_cell_m > 0.0 && p.fine_cell_m > 0.0 && p.yaw_step_deg > 0.0) {
+        return Err(PrepError::InvalidParam(
+            "global search cells and yaw step must be positive".into(),
+        ));
+    }
+    for (what, c) in [("reference", reference), ("session", session)] {
+        if c.is_empty() {
+            return Err(PrepError::Empty { what });
+        }
+        check_finite(c)?;
+    }
+    let cc = p.coarse_cell_m;
+    let rcoarse = Occupancy::new(reference, cc, 0);
+    let rcells = rcoarse.cells();
+    let sess_pts = downsample(session, cc / 2.0);
+    let n_yaw = (360.0 / p.yaw_step_deg).round().max(1.0) as usize;
+    // coarse: per yaw, vote over translations (cell units) of session cells onto reference cells
+    let mut hyps: Vec<(f64, f64, [i64; 2])> = (0..n_yaw)
+        .into_par_iter()
+        .map(|k| {
+            let yaw = (k as f64 * 360.0 / n_yaw as f64).to_radians();
+            let (s, c) = yaw.sin_cos();
+            let rotated: Vec<[f32; 3]> = sess_pts
+                .iter()
+                .map(|q| {
+                    let (x, y) = (f64::from(q[0]), f64::from(q[1]));
+                    [(c * x - s * y) as f32, (s * x + c * y) as f32, q[2]]
+                })
+                .collect();
+            let socc = Occupancy::new(&rotated, cc, 0);
+            let scells = even_subsample(&socc.cells(), p.max_voting_cells);
+            // shift t = r - s lies in [rmin - smax, rmax - smin]
+            let tmin = [
+                rcoarse.min[0] - (socc.min[0] + socc.w - 1),
+                rcoarse.min[1] - (socc.min[1] + socc.h - 1),
+            ];
+            let tw = rcoarse.w + socc.w - 1;
+            let th = rcoarse.h + socc.h - 1;
+            let mut votes = vec![0u32; (tw * th) as usize];
+            for sc in &scells {
+                for rc in &rcells {
+                    let x = rc[0] - sc[0] - tmin[0];
+                    let y = rc[1] - sc[1] - tmin[1];
+                    votes[(y * tw + x) as usize] += 1;
+                }
+            }
+            // 3x3 box smoothing tolerates the yaw quantisation; take the peak
+            let mut best = (0u32, [0i64; 2]);
+            for y in 1..th - 1 {
+                for x in 1..tw - 1 {
+                    let mut sum = 0;
+                    for dy in -1..=1 {
+                        for dx in -1..=1 {
+                            sum += votes[((y + dy) * tw + x + dx) as usize];
+                        }
+                    }
+                    if sum > best.0 {
+                        best = (sum, [x + tmin[0], y + tmin[1]]);
+                    }
+                }
+            }
+            (f64::from(best.0), yaw, best.1)
+        })
+        .collect();
+    hyps.sort_by(|a, b| b.0.total_cmp(&a.0));
+    hyps.truncate(p.candidates.max(1));
+
+    // fine: local yaw x translation search scoring hits in a dilated fine image
+    let fc = p.fine_cell_m;
+    let rfine = Occupancy::new(reference, fc, 1);
+    let sample = even_subsample(&downsample(session, fc), p.max_refine_points);
+    let step = p.yaw_step_deg.to_radians();
+    let reach = (1.5 * cc / fc).ceil() as i64;
+    let best = hyps
+        .par_iter()
+        .map(|&(_, yaw0, shift)| {
+            let t0 = [shift[0] as f64 * cc, shift[1] as f64 * cc];
+            let mut best = (0usize, yaw0, t0);
+            for ky in -4i32..=4 {
+                let yaw = yaw0 + f64::from(ky) * step / 4.0;
+                let (s, c) = yaw.sin_cos();
+                let rot: Vec<[f64; 2]> = sample
+                    .iter()
+                    .map(|q| {
+                        let (x, y) = (f64::from(q[0]), f64::from(q[1]));
+                        [c * x - s * y, s * x + c * y]
+                    })
+                    .collect();
+                for dy in -reach..=reach {
+                    for dx in -reach..=reach {
+                        let t = [t0[0] + dx as f64 * fc, t0[1] + dy as f64 * fc];
+                        let score = rot
+                            .iter()
+                            .filter(|r| {
+                                rfine.get([cell_of(r[0] + t[0], fc), cell_of(r[1] + t[1], fc)])
+                            })
+                            .count();
+                        if score > best.0 {
+                            best = (score, yaw, t);
+                        }
+                    }
+                }
+            }
+            best
+        })
+        .reduce(|| (0, 0.0, [0.0; 2]), |a, b| if b.0 > a.0 { b } else { a });
+    let tz = median_z(reference) - median_z(session);
+    tracing::debug!(
+        score = best.0,
+        yaw_deg = best.1.to_degrees(),
+        "global alignment"
+    );
+    Ok(Pose::from_parts(
+        Translation3::new(best.2[0], best.2[1], tz),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), best.1),
+    ))
+}
+
+/// [`register`] from `initial`; when that fails or fits poorly (below `icp.min_inlier_ratio`),
+/// [`global_align`] and [`register`] again from its guess, keeping the better of the two (a
+/// converged one first, then the higher inlier ratio).
+pub fn register_with_fallback(
+    reference: &[[f32; 3]],
+    session: &[[f32; 3]],
+    initial: Pose,
+    icp: &IcpParams,
+    global: &GlobalParams,
+) -> Result<Registration> {
+    let first = register(reference, session, initial, icp)?;
+    if first.converged {
+        return Ok(first);
+    }
+    tracing::info!(
+        inlier_ratio = first.inlier_ratio,
+        "registration from the initial guess failed, trying the global search"
+    );
+    let guess = global_align(reference, session, global)?;
+    let second = register(reference, session, guess, icp)?;
+    let better = match (first.converged, second.converged) {
+        (false, true) => second,
+        (true, false) => first,
+        _ if second.inlier_ratio > first.inlier_ratio => second,
+        _ => first,
+    };
+    Ok(better)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{SceneParams, scene, transform};
+
+    fn errors(est: &Pose, truth: &Pose) -> (f64, f64) {
+        let d = est.inverse() * truth;
+        (d.translation.vector.norm(), d.rotation.angle().to_degrees())
+    }
+
+    fn pose(x: f64, y: f64, z: f64, yaw_deg: f64) -> Pose {
+        Pose::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(0.01, -0.008, yaw_deg.to_radians()),
+        )
+    }
+
+    fn sessions(truth: &Pose, n: usize) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+        let sp = SceneParams {
+            points: n,
+            ..SceneParams::default()
+        };
+        let a = scene(&sp, 1);
+        let b = scene(&sp, 2);
+        // session points: the scene seen from the session's frame
+        let sess = transform(&truth.inverse(), &b.points);
+        (a.points, sess)
+    }
+
+    #[test]
+    fn point_to_plane_recovers_a_known_offset() {
+        for truth in [pose(1.4, -1.2, 0.3, 10.0), pose(-0.5, 0.8, -0.2, -7.0)] {
+            let (reference, session) = sessions(&truth, 80_000);
+            let r = register(
+                &reference,
+                &session,
+                Pose::identity(),
+                &IcpParams::default(),
+            )
+            .unwrap();
+            let (et, er) = errors(&r.reference_from_session, &truth);
+            println!(
+                "ICP synthetic: {:.2} mm, {:.4} deg, inliers {:.3}, rmse {:.4} m, {} iterations",
+                et * 1000.0,
+                er,
+                r.inlier_ratio,
+                r.rmse_m,
+                r.iterations
+            );
+            assert!(r.converged);
+            assert!(et < 0.01 && er < 0.05, "{et} m {er} deg");
+        }
+    }
+
+    #[test]
+    fn gicp_recovers_a_known_offset() {
+        let truth = pose(1.0, 0.5, 0.1, 5.0);
+        let (reference, session) = sessions(&truth, 50_000);
+        let p = IcpParams {
+            method: IcpMethod::Gicp,
+            ..IcpParams::default()
+        };
+        let r = register(&reference, &session, Pose::identity(), &p).unwrap();
+        let (et, er) = errors(&r.reference_from_session, &truth);
+        println!("GICP synthetic: {:.2} mm, {:.4} deg", et * 1000.0, er);
+        assert!(r.converged);
+        assert!(et < 0.01 && er < 0.05, "{et} m {er} deg");
+    }
+
+    #[test]
+    fn global_fallback_recovers_a_large_offset() {
+        let truth = pose(8.0, -3.0, 0.2, 30.0);
+        let (reference, session) = sessions(&truth, 60_000);
+        let off = |c: &[[f32; 3]]| c.iter().filter(|p| p[2] > 0.5).copied().collect::<Vec<_>>();
+        // off-ground in the session frame: the truth's tilt is tiny, z offset 0.2 m
+        let (r_off, s_off) = (off(&reference), off(&session));
+        let g = global_align(&r_off, &s_off, &GlobalParams::default()).unwrap();
+        let (gt, gr) = errors(&g, &truth);
+        println!("global search: {gt:.3} m, {gr:.3} deg");
+        let r = register_with_fallback(
+            &r_off,
+            &s_off,
+            Pose::identity(),
+            &IcpParams::default(),
+            &GlobalParams::default(),
+        )
+        .unwrap();
+        let (et, er) = errors(&r.reference_from_session, &truth);
+        println!(
+            "fallback: {:.2} mm, {:.4} deg, inliers {:.3}",
+            et * 1000.0,
+            er,
+            r.inlier_ratio
+        );
+        assert!(r.converged);
+        assert!(et < 0.01 && er < 0.05, "{et} m {er} deg");
+    }
+
+    #[test]
+    fn far_start_without_fallback_is_reported_failed() {
+        let truth = pose(8.0, -3.0, 0.2, 30.0);
+        let (reference, session) = sessions(&truth, 30_000);
+        let r = register(
+            &reference,
+            &session,
+            Pose::identity(),
+            &IcpParams::default(),
+        )
+        .unwrap();
+        let (et, _) = errors(&r.reference_from_session, &truth);
+        assert!(
+            !r.converged || et < 0.05,
+            "a wrong result reported converged"
+        );
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let p = IcpParams::default();
+        assert!(register(&[], &[[0.0; 3]; 10], Pose::identity(), &p).is_err());
+        let bad = IcpParams {
+            voxel_pyramid_m: vec![],
+            ..IcpParams::default()
+        };
+        assert!(register(&[[0.0; 3]; 10], &[[0.0; 3]; 10], Pose::identity(), &bad).is_err());
+        assert!(global_align(&[], &[[0.0; 3]], &GlobalParams::default()).is_err());
+    }
+}

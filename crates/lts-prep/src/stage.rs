@@ -1,0 +1,332 @@
+//! The prep and register stages on the lake: read a session, run the algorithms, store the
+//! derived table and the catalog record, each as one commit.
+
+use lts_core::{Pose, PreparedMap, SessionId, SiteId};
+use lts_lake::stages::{PrepStage, RegisterStage};
+use lts_lake::{Lake, SessionRecord};
+use serde::{Deserialize, Serialize};
+
+use crate::csf::{CsfParams, csf_ground};
+use crate::icp::{GlobalParams, IcpParams, register_with_fallback};
+use crate::normals::{NormalParams, estimate_normals};
+use crate::sor::{SorParams, sor_outliers};
+
+/// Why a stage could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// The lake refused.
+    #[error(transparent)]
+    Lake(#[from] lts_lake::LakeError),
+    /// An algorithm refused its input.
+    #[error("session {session}: {source}")]
+    Prep {
+        /// The session.
+        session: SessionId,
+        /// What went wrong.
+        source: crate::PrepError,
+    },
+    /// The inputs are not ready or not usable.
+    #[error("{0}")]
+    Input(String),
+}
+
+/// Parameters of `lts prep`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PrepConfig {
+    /// Cloth Simulation Filter.
+    pub csf: CsfParams,
+    /// A point near the cloth stays ground only if its normal is this close to vertical
+    /// (|n_z| at least this): the feet of walls, fences, wheels and legs are within the cloth's
+    /// class threshold but stand upright. 0 turns the check off.
+    pub ground_min_normal_z: f32,
+    /// Statistical outlier removal.
+    pub sor: SorParams,
+    /// Normals.
+    pub normals: NormalParams,
+}
+
+impl Default for PrepConfig {
+    fn default() -> Self {
+        Self {
+            csf: CsfParams::default(),
+            ground_min_normal_z: 0.5,
+            sor: SorParams::default(),
+            normals: NormalParams::default(),
+        }
+    }
+}
+
+/// Parameters of `lts register`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RegisterConfig {
+    /// Coarse-to-fine ICP.
+    pub icp: IcpParams,
+    /// The global search used when ICP from the initial guess fails.
+    pub global: GlobalParams,
+}
+
+/// What prep did for one session.
+#[derive(Debug, Clone, Serialize)]
+pub struct PrepReport {
+    /// Session.
+    pub session: SessionId,
+    /// Points.
+    pub points: usize,
+    /// Ground points.
+    pub ground: usize,
+    /// Outliers.
+    pub outliers: usize,
+    /// Seconds.
+    pub seconds: f64,
+}
+
+fn now() -> String {
+    chrono::Utc::now().to_rfc3339()
+}
+
+/// Whether a session needs preparing: never prepared, or prepared from older points, or with
+/// other parameters.
+pub fn needs_prep(r: &SessionRecord, cfg: &PrepConfig) -> bool {
+    match r.stage::<PrepStage>("prep") {
+        Some(p) => {
+            p.points_version != r.points_version
+                || p.params != serde_json::to_value(cfg).unwrap_or_default()
+        }
+        None => true,
+    }
+}
+
+/// Prepares one session: normals oriented towards the sensor of each point's scan, CSF ground
+/// (kept only where the normal is near vertical), SOR outliers among the off-ground points.
+pub fn prep_session(
+    lake: &Lake,
+    site: &SiteId,
+    session: &SessionId,
+    cfg: &PrepConfig,
+) -> Result<PrepReport, StageError> {
+    let start = std::time::Instant::now();
+    let _lock = lake.lock_site(site)?;
+    let record = lake.session(site, session)?.ok_or_else(|| {
+        StageError::Input(format!(
+            "session {session} of site {site} is not in the lake"
+        ))
+    })?;
+    let map = lake.read_points(site, session, None)?;
+    let poses = lake.read_poses(site, session, None)?;
+    let err = |source| StageError::Prep {
+        session: session.clone(),
+        source,
+    };
+    if map.is_empty() {
+        return Err(StageError::Input(format!(
+            "session {session} has no points"
+        )));
+    }
+    let sensor_of = |i: usize| -> [f32; 3] {
+        poses
+            .get(map.scan[i] as usize)
+            .map(|p| {
+                let t = p.local_from_sensor.translation.vector;
+                [t.x as f32, t.y as f32, t.z as f32]
+            })
+            .unwrap_or([map.xyz[i][0], map.xyz[i][1], map.xyz[i][2] + 10.0])
+    };
+    let mut ground = csf_ground(&map.xyz, &cfg.csf).map_err(err)?;
+    // Normals of every point (the ground check needs them), oriented towards the sensor.
+    let sensor: Vec<[f32; 3]> = (0..map.len()).map(sensor_of).collect();
+    let k_needed = cfg.sor.k.max(cfg.normals.k);
+    let mut normal = vec![[0.0, 0.0, 1.0]; map.len()];
+    if map.len() > k_needed {
+        normal = estimate_normals(&map.xyz, Some(&sensor), &cfg.normals).map_err(err)?;
+        if cfg.ground_min_normal_z > 0.0 {
+            for (g, n) in ground.iter_mut().zip(&normal) {
+                *g = *g && n[2].abs() >= cfg.ground_min_normal_z;
+            }
+        }
+    }
+    // Outliers among the off-ground points: the ground is not labelled.
+    let off: Vec<usize> = (0..map.len()).filter(|&i| !ground[i]).collect();
+    let off_pts: Vec<[f32; 3]> = off.iter().map(|&i| map.xyz[i]).collect();
+    let mut outlier = vec![false; map.len()];
+    if off_pts.len() > k_needed {
+        let o = sor_outliers(&off_pts, &cfg.sor).map_err(err)?;
+        for (k, &i) in off.iter().enumerate() {
+            outlier[i] = o[k];
+        }
+    }
+    let prepared = PreparedMap {
+        xyz: map.xyz,
+        ground,
+        outlier,
+        normal,
+    };
+    let n_ground = prepared.ground.iter().filter(|g| **g).count();
+    let n_out = prepared.outlier.iter().filter(|o| **o).count();
+    let version = lake.write_prepared(site, session, &prepared)?;
+    let stage = PrepStage {
+        done_at: now(),
+        points_version: record.points_version,
+        prepared_version: version,
+        ground_points: n_ground as u64,
+        outliers: n_out as u64,
+        params: serde_json::to_value(cfg).unwrap_or_default(),
+    };
+    lake.update_session(site, session, |r| {
+        r.set_stage("prep", &stage);
+        // Registration and labels rest on the prepared points: they must be redone.
+        r.stages.remove("register");
+    })?;
+    Ok(PrepReport {
+        session: session.clone(),
+        points: prepared.len(),
+        ground: n_ground,
+        outliers: n_out,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// The points registration uses: every point but the outliers. The ground stays in: without it
+/// nothing but facades and poles constrains height, roll and pitch (the facades are vertical,
+/// roofs are rarely seen from the street), and the ground is long-term stable.
+pub fn registration_points(m: &PreparedMap) -> Vec<[f32; 3]> {
+    (0..m.len())
+        .filter(|&i| !m.outlier[i])
+        .map(|i| m.xyz[i])
+        .collect()
+}
+
+/// What register did for one session.
+#[derive(Debug, Clone, Serialize)]
+pub struct RegisterReport {
+    /// Session.
+    pub session: SessionId,
+    /// The stored record.
+    pub stage: RegisterStage,
+    /// True when an earlier registration was kept (nothing changed since).
+    pub kept: bool,
+}
+
+/// The reference session: `reference` if given, else the first ingested session of the site.
+pub fn reference_of(
+    records: &[SessionRecord],
+    reference: Option<&SessionId>,
+) -> Result<SessionRecord, StageError> {
+    match reference {
+        Some(id) => records
+            .iter()
+            .find(|r| &r.session == id)
+            .cloned()
+            .ok_or_else(|| StageError::Input(format!("reference session {id} is not in the lake"))),
+        None => records
+            .iter()
+            .min_by_key(|r| (r.ingested_at, r.session.clone()))
+            .cloned()
+            .ok_or_else(|| StageError::Input("the site has no session".into())),
+    }
+}
+
+/// Registers every prepared session of `site` to the reference; sessions whose registration
+/// does not converge are recorded as failed (and reported), not as good.
+///
+/// A session already registered to the same reference from the same prepared points keeps its
+/// transform unless `force` (registration is deterministic only up to the order of parallel
+/// sums, and labels computed from a transform stay valid only while it does not change).
+pub fn register_site(
+    lake: &Lake,
+    site: &SiteId,
+    reference: Option<&SessionId>,
+    cfg: &RegisterConfig,
+    force: bool,
+) -> Result<Vec<RegisterReport>, StageError> {
+    let _lock = lake.lock_site(site)?;
+    let records = lake.sessions(Some(site))?;
+    let reference = reference_of(&records, reference)?;
+    let ref_prep = reference.stage::<PrepStage>("prep").ok_or_else(|| {
+        StageError::Input(format!(
+            "reference session {} is not prepared (run lts prep)",
+            reference.session
+        ))
+    })?;
+    let ref_pts = registration_points(&lake.read_prepared(site, &reference.session)?);
+    let mut reports = Vec::new();
+    for r in &records {
+        let Some(prep) = r.stage::<PrepStage>("prep") else {
+            tracing::warn!("session {} is not prepared; run lts prep first", r.session);
+            continue;
+        };
+        if !force
+            && let Some(old) = r.stage::<RegisterStage>("register")
+            && old.reference == reference.session.as_str()
+            && old.prepared_version == prep.prepared_version
+            && (old.converged || r.session == reference.session)
+        {
+            reports.push(RegisterReport {
+                session: r.session.clone(),
+                stage: old,
+                kept: true,
+            });
+            continue;
+        }
+        let stage = if r.session == reference.session {
+            RegisterStage {
+                done_at: now(),
+                reference: reference.session.to_string(),
+                reference_from_session: RegisterStage::matrix_of(&Pose::identity()),
+                inlier_ratio: 1.0,
+                rmse_m: 0.0,
+                converged: true,
+                prepared_version: ref_prep.prepared_version,
+                method: "reference".into(),
+            }
+        } else {
+            let pts = registration_points(&lake.read_prepared(site, &r.session)?);
+            // The recordings' own poses put every session in the shared site frame already:
+            // the initial guess is the identity there.
+            let reg =
+                register_with_fallback(&ref_pts, &pts, Pose::identity(), &cfg.icp, &cfg.global)
+                    .map_err(|source| StageError::Prep {
+                        session: r.session.clone(),
+                        source,
+                    })?;
+            RegisterStage {
+                done_at: now(),
+                reference: reference.session.to_string(),
+                reference_from_session: RegisterStage::matrix_of(&reg.reference_from_session),
+                inlier_ratio: reg.inlier_ratio,
+                rmse_m: reg.rmse_m,
+                converged: reg.converged,
+                prepared_version: prep.prepared_version,
+                method: "icp".into(),
+            }
+        };
+        if !stage.converged {
+            tracing::warn!(
+                "session {}: registration did not converge (inlier ratio {:.2}, rmse {:.3} m); it will not be labelled",
+                r.session,
+                stage.inlier_ratio,
+                stage.rmse_m
+            );
+        }
+        reports.push(RegisterReport {
+            session: r.session.clone(),
+            stage,
+            kept: false,
+        });
+    }
+    let ids: Vec<SessionId> = reports
+        .iter()
+        .filter(|r| !r.kept)
+        .map(|r| r.session.clone())
+        .collect();
+    if ids.is_empty() {
+        return Ok(reports);
+    }
+    lake.update_sessions(site, &ids, |rec| {
+        if let Some(rep) = reports.iter().find(|x| x.session == rec.session) {
+            rec.set_stage("register", &rep.stage);
+        }
+    })?;
+    Ok(reports)
+}
