@@ -2,6 +2,7 @@
 //! and registration of every session to the site's reference session.
 //!
 //! - [`csf`]: Cloth Simulation Filter (Zhang et al. 2016), a ground / off-ground flag per point.
+//! - [`ground`]: CSF followed by an upright-surface check: the ground flag lts stores.
 //! - [`sor`]: statistical outlier removal (mean distance to the k nearest neighbours).
 //! - [`normals`]: PCA normals over k nearest neighbours or a radius, consistently oriented.
 //! - [`icp`]: coarse-to-fine point-to-plane ICP (and GICP) on SE(3), a global yaw + translation
@@ -14,6 +15,7 @@
 
 pub mod csf;
 mod error;
+pub mod ground;
 pub mod icp;
 mod knn;
 pub mod normals;

@@ -6,9 +6,9 @@ use lts_lake::stages::{PrepStage, RegisterStage};
 use lts_lake::{Lake, SessionRecord};
 use serde::{Deserialize, Serialize};
 
-use crate::csf::{CsfParams, csf_ground};
+use crate::ground::{GroundParams, ground_filter};
 use crate::icp::{GlobalParams, IcpParams, register_with_fallback};
-use crate::normals::{NormalParams, estimate_normals};
+use crate::normals::NormalParams;
 use crate::sor::{SorParams, sor_outliers};
 
 /// Why a stage could not run.
@@ -34,12 +34,8 @@ pub enum StageError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PrepConfig {
-    /// Cloth Simulation Filter.
-    pub csf: CsfParams,
-    /// A point near the cloth stays ground only if its normal is this close to vertical
-    /// (|n_z| at least this): the feet of walls, fences, wheels and legs are within the cloth's
-    /// class threshold but stand upright. 0 turns the check off.
-    pub ground_min_normal_z: f32,
+    /// Cloth Simulation Filter and the upright-surface check after it.
+    pub ground: GroundParams,
     /// Statistical outlier removal.
     pub sor: SorParams,
     /// Normals.
@@ -49,8 +45,7 @@ pub struct PrepConfig {
 impl Default for PrepConfig {
     fn default() -> Self {
         Self {
-            csf: CsfParams::default(),
-            ground_min_normal_z: 0.5,
+            ground: GroundParams::default(),
             sor: SorParams::default(),
             normals: NormalParams::default(),
         }
@@ -98,8 +93,9 @@ pub fn needs_prep(r: &SessionRecord, cfg: &PrepConfig) -> bool {
     }
 }
 
-/// Prepares one session: normals oriented towards the sensor of each point's scan, CSF ground
-/// (kept only where the normal is near vertical), SOR outliers among the off-ground points.
+/// Prepares one session: normals oriented towards the sensor of each point's scan, the ground
+/// (CSF, kept only where the normal is near vertical: [`crate::ground`]), SOR outliers among the
+/// off-ground points.
 pub fn prep_session(
     lake: &Lake,
     site: &SiteId,
@@ -133,19 +129,11 @@ pub fn prep_session(
             })
             .unwrap_or([map.xyz[i][0], map.xyz[i][1], map.xyz[i][2] + 10.0])
     };
-    let mut ground = csf_ground(&map.xyz, &cfg.csf).map_err(err)?;
     // Normals of every point (the ground check needs them), oriented towards the sensor.
     let sensor: Vec<[f32; 3]> = (0..map.len()).map(sensor_of).collect();
     let k_needed = cfg.sor.k.max(cfg.normals.k);
-    let mut normal = vec![[0.0, 0.0, 1.0]; map.len()];
-    if map.len() > k_needed {
-        normal = estimate_normals(&map.xyz, Some(&sensor), &cfg.normals).map_err(err)?;
-        if cfg.ground_min_normal_z > 0.0 {
-            for (g, n) in ground.iter_mut().zip(&normal) {
-                *g = *g && n[2].abs() >= cfg.ground_min_normal_z;
-            }
-        }
-    }
+    let (ground, normal) =
+        ground_filter(&map.xyz, Some(&sensor), &cfg.ground, &cfg.normals).map_err(err)?;
     // Outliers among the off-ground points: the ground is not labelled.
     let off: Vec<usize> = (0..map.len()).filter(|&i| !ground[i]).collect();
     let off_pts: Vec<[f32; 3]> = off.iter().map(|&i| map.xyz[i]).collect();

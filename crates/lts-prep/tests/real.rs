@@ -154,3 +154,63 @@ fn csf_on_kitti_scans_runs() {
         );
     }
 }
+
+/// The ground flag lts stores (CSF, then normals near vertical) on the SemanticKITTI frames.
+#[test]
+fn ground_filter_on_semantickitti_frames() {
+    let Some(dir) = lts_core::testdata::real_data_dir("ground_filter_on_semantickitti_frames")
+    else {
+        return;
+    };
+    let dir = dir.join("semantickitti_frames");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .expect("list")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "ply"))
+        .collect();
+    files.sort();
+    let (mut g_all, mut g_ok, mut a_all, mut a_ok) = (0usize, 0usize, 0usize, 0usize);
+    for f in &files {
+        let ps = lts_formats::ply::read_ply(f).expect("ply");
+        let class = ps.scalar("class").expect("class").values.clone();
+        let pts = xyz(&ps.xyz);
+        // The frames are in the sensor frame: the sensor is at the origin.
+        let sensor = vec![[0.0f32; 3]; pts.len()];
+        let (ground, _) = lts_prep::ground::ground_filter(
+            &pts,
+            Some(&sensor),
+            &lts_prep::ground::GroundParams::default(),
+            &lts_prep::normals::NormalParams::default(),
+        )
+        .expect("ground");
+        let (mut gn, mut gk, mut an, mut ak) = (0, 0, 0, 0);
+        for (c, g) in class.iter().zip(&ground) {
+            let c = *c as i64;
+            if GROUND.contains(&c) {
+                gn += 1;
+                gk += usize::from(*g);
+            } else if ABOVE.contains(&c) {
+                an += 1;
+                ak += usize::from(!*g);
+            }
+        }
+        println!(
+            "{}: ground side {:.2} % of {gn}, above {:.2} % of {an}",
+            f.file_name().and_then(|n| n.to_str()).unwrap_or("?"),
+            100.0 * gk as f64 / gn.max(1) as f64,
+            100.0 * ak as f64 / an.max(1) as f64,
+        );
+        g_all += gn;
+        g_ok += gk;
+        a_all += an;
+        a_ok += ak;
+    }
+    let (g, a) = (g_ok as f64 / g_all as f64, a_ok as f64 / a_all as f64);
+    println!(
+        "all frames: ground side {:.2} %, above {:.2} %",
+        100.0 * g,
+        100.0 * a
+    );
+    assert!(g >= 0.95, "ground side {g}");
+    assert!(a >= 0.95, "above {a}");
+}
