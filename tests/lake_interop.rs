@@ -303,3 +303,33 @@ fn concurrent_ingests_of_the_same_session_land_once() {
         .unwrap();
     assert_eq!(m.len(), 400);
 }
+
+#[test]
+fn verify_names_damaged_files_and_changed_sources() {
+    let env = Env::new();
+    let a = grid_ply(&env, "a.ply", 0.0);
+    env.ok(&["ingest", "--site", "lot", "--session", "s1", s(&a)]);
+    let out = env.ok(&["verify"]);
+    assert!(
+        out.contains("0 problems") && out.contains("1 source recordings"),
+        "{out}"
+    );
+    // A source recording changed after ingest.
+    std::fs::write(&a, b"changed").unwrap();
+    let line = env.fails(&["verify"]);
+    assert!(line.contains("SHA-256") && line.contains("a.ply"), "{line}");
+    assert!(env.ok(&["verify", "--no-sources"]).contains("0 problems"));
+    // A data file cut short.
+    let dir = env.lake().join("points/site=lot/session=s1");
+    let file = std::fs::read_dir(&dir)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let bytes = std::fs::read(&file).unwrap();
+    std::fs::write(&file, &bytes[..bytes.len() / 2]).unwrap();
+    let line = env.fails(&["verify", "--no-sources"]);
+    let name = file.file_name().unwrap().to_str().unwrap();
+    assert!(line.contains(name), "{line}");
+}

@@ -41,6 +41,8 @@ pub enum Command {
     Export(ExportArgs),
     /// ROC AUC, G-mean-optimal threshold, mIoU and RMSE of scores against truth.
     Eval(EvalArgs),
+    /// Check every data file the lake's tables reference; non-zero exit when any is damaged.
+    Verify(VerifyArgs),
     /// List, and remove, data files that no table version references.
     Vacuum(VacuumArgs),
     /// Run the method end to end on a simulated site.
@@ -266,6 +268,20 @@ pub struct SessionsArgs {
     #[arg(long)]
     pub site: Option<String>,
     /// JSON output (one array of session objects).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `lts verify`.
+#[derive(Debug, clap::Args)]
+pub struct VerifyArgs {
+    /// Only this site.
+    #[arg(long)]
+    pub site: Option<String>,
+    /// Do not hash the source recordings (faster).
+    #[arg(long)]
+    pub no_sources: bool,
+    /// JSON output.
     #[arg(long)]
     pub json: bool,
 }

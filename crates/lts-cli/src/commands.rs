@@ -10,6 +10,7 @@ mod prep;
 mod sessions;
 mod simulate;
 mod vacuum;
+mod verify;
 
 use crate::cli::{Cli, Command};
 
@@ -28,6 +29,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Label(a) => label::run(&ctx, a),
         Command::Export(a) => export::run(&ctx, a),
         Command::Eval(a) => eval::run(&ctx, a),
+        Command::Verify(a) => verify::run(&ctx, a),
         Command::Vacuum(a) => vacuum::run(&ctx, a),
         Command::Demo(a) => demo::run(&ctx, a),
         Command::Bench(a) => bench::run(&ctx, a),

@@ -7,7 +7,6 @@
 //! until every input has been read; bad input leaves the lake as it was.
 
 pub mod binner;
-pub mod hash;
 pub mod source;
 
 use std::path::{Path, PathBuf};
@@ -409,7 +408,7 @@ pub fn ingest(
             Ok(SourceFile {
                 path: absolute(f).display().to_string(),
                 size_bytes: std::fs::metadata(f).map(|m| m.len()).unwrap_or(0),
-                sha256: hash::sha256_file(f).map_err(|e| IngestError::Io {
+                sha256: lts_lake::hash::sha256_file(f).map_err(|e| IngestError::Io {
                     path: f.clone(),
                     source: e,
                 })?,

@@ -21,6 +21,7 @@
 mod derived;
 mod error;
 mod files;
+pub mod hash;
 mod lake;
 pub mod lock;
 mod points;
@@ -29,6 +30,7 @@ pub mod schema;
 mod sessions;
 pub mod stages;
 mod vacuum;
+mod verify;
 
 pub use error::{LakeError, Result};
 pub use lake::{CommitReport, Lake, TableVersions};
@@ -36,3 +38,4 @@ pub use points::{PendingPoints, PointsWriter};
 pub use poses::PoseRow;
 pub use sessions::{SessionRecord, SkippedScan, SourceFile};
 pub use vacuum::VacuumReport;
+pub use verify::VerifyReport;
