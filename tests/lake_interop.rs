@@ -176,7 +176,12 @@ fn replace_is_one_commit_per_table_and_old_files_are_kept_for_time_travel() {
         s(&b),
     ]);
     let v2 = versions(&env.open_lake());
-    assert_eq!(v2, v1.iter().map(|v| v + 1).collect::<Vec<_>>());
+    // points, poses, sessions: one commit each; the derived tables are untouched.
+    assert_eq!(
+        &v2[..3],
+        &v1[..3].iter().map(|v| v + 1).collect::<Vec<_>>()[..]
+    );
+    assert_eq!(&v2[3..], &v1[3..]);
     let lake = env.open_lake();
     let rec = lake
         .session(&SiteId::new("lot").unwrap(), &SessionId::new("s1").unwrap())

@@ -306,6 +306,17 @@ pub fn ingest(
             path: spill_root.clone(),
             source: e,
         })?;
+    // Held while the spill folder is in use: `lts vacuum` removes spill folders of dead ingests
+    // only (the kernel drops the lock with its holder).
+    let spill_lock_path = spill.path().join(".lock");
+    let spill_lock = std::fs::File::create(&spill_lock_path).map_err(|e| IngestError::Io {
+        path: spill_lock_path.clone(),
+        source: e,
+    })?;
+    spill_lock.lock().map_err(|e| IngestError::Io {
+        path: spill_lock_path,
+        source: e,
+    })?;
     let mut acc = Accumulator {
         frame: site_frame,
         binner: Binner::new(spill.path(), opts.memory_budget_points, opts.voxel_m),
@@ -450,6 +461,7 @@ pub fn ingest(
     };
     progress.phase("committing");
     let commit = lake.commit_session(record, pending.clone(), &acc.poses, opts.replace)?;
+    drop(spill_lock);
     drop(spill);
     Ok(IngestSummary {
         site: opts.site.clone(),

@@ -3,7 +3,7 @@
 //! A data file is needed when the latest snapshot references it or when any commit still in the
 //! log added it (time travel to that version reads it). Files that no commit ever added were left
 //! by interrupted jobs (or commits that lost a race) and are invisible to every reader: those are
-//! what vacuum removes.
+//! what vacuum removes, with the spill folders (`_lts/tmp`) of ingests that died.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -115,6 +115,36 @@ impl Lake {
                     })?;
                 }
                 report.unreferenced.push(p);
+            }
+        }
+        // Spill folders of ingests that died (their lock is free).
+        let tmp = root.join("_lts").join("tmp");
+        if let Ok(entries) = std::fs::read_dir(&tmp) {
+            for e in entries.flatten() {
+                let dir = e.path();
+                if !dir.is_dir() {
+                    continue;
+                }
+                let in_use = std::fs::File::open(dir.join(".lock"))
+                    .map(|f| matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock)))
+                    .unwrap_or(false);
+                if in_use {
+                    continue;
+                }
+                let mut files = Vec::new();
+                let _ = walk(&dir, &mut files);
+                report.bytes += files
+                    .iter()
+                    .filter_map(|f| std::fs::metadata(f).ok())
+                    .map(|m| m.len())
+                    .sum::<u64>();
+                if !dry_run {
+                    std::fs::remove_dir_all(&dir).map_err(|e| LakeError::Io {
+                        path: dir.display().to_string(),
+                        source: e,
+                    })?;
+                }
+                report.unreferenced.push(dir);
             }
         }
         report.unreferenced.sort();
