@@ -41,6 +41,8 @@ pub enum Command {
     Export(ExportArgs),
     /// ROC AUC, G-mean-optimal threshold, mIoU and RMSE of scores against truth.
     Eval(EvalArgs),
+    /// Stability of each tile of an area for every session, in time order.
+    History(HistoryArgs),
     /// Check every data file the lake's tables reference; non-zero exit when any is damaged.
     Verify(VerifyArgs),
     /// List, and remove, data files that no table version references.
@@ -270,6 +272,37 @@ pub struct SessionsArgs {
     /// JSON output (one array of session objects).
     #[arg(long)]
     pub json: bool,
+}
+
+/// Output formats of `history`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TableFormat {
+    /// Aligned columns.
+    Table,
+    /// Comma-separated values with a header.
+    Csv,
+    /// A JSON array.
+    Json,
+}
+
+/// `lts history`.
+#[derive(Debug, clap::Args)]
+pub struct HistoryArgs {
+    /// Site id.
+    #[arg(long)]
+    pub site: String,
+    /// Area as XMIN,YMIN,XMAX,YMAX (world coordinates of the reference session).
+    #[arg(long, value_delimiter = ',', num_args = 4)]
+    pub bbox: Option<Vec<f64>>,
+    /// Tile side, metres.
+    #[arg(long, default_value_t = 10.0)]
+    pub tile_size: f64,
+    /// Labels at or above this are counted as unstable.
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f64,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = TableFormat::Table)]
+    pub format: TableFormat,
 }
 
 /// `lts verify`.

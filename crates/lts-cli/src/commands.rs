@@ -4,6 +4,7 @@ mod bench;
 mod demo;
 mod eval;
 mod export;
+mod history;
 mod ingest;
 mod label;
 mod prep;
@@ -29,6 +30,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Label(a) => label::run(&ctx, a),
         Command::Export(a) => export::run(&ctx, a),
         Command::Eval(a) => eval::run(&ctx, a),
+        Command::History(a) => history::run(&ctx, a),
         Command::Verify(a) => verify::run(&ctx, a),
         Command::Vacuum(a) => vacuum::run(&ctx, a),
         Command::Demo(a) => demo::run(&ctx, a),

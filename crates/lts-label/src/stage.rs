@@ -9,7 +9,10 @@ use lts_lake::{Lake, SessionRecord};
 use serde::Serialize;
 use serde_json::Value;
 
-use crate::labels::{LabelParams, SessionInput, SessionLabels, add_session, label_all};
+use crate::labels::{
+    LabelParams, PreparedSession, SessionInput, SessionLabels, add_session_prepared,
+    label_all_prepared,
+};
 
 /// Why labelling could not run.
 #[derive(Debug, thiserror::Error)]
@@ -51,7 +54,11 @@ pub struct LabelReport {
 struct Input {
     id: SessionId,
     fingerprint: String,
+    /// Off-ground, non-outlier points: what is labelled, and the nearest-neighbour targets.
     points: Vec<[f32; 3]>,
+    /// Every non-outlier point, ground included: where the session saw something. A new
+    /// building stands where the other sessions saw only ground; those sessions covered the place.
+    observed: Vec<[f32; 3]>,
     sensors: Vec<[f32; 3]>,
 }
 
@@ -78,17 +85,15 @@ fn load_input(
 ) -> Result<Input, LabelStageError> {
     let t = reg.pose();
     let m = lake.read_prepared(&r.site, &r.session)?;
-    let points = m
-        .kept()
-        .into_iter()
-        .map(|i| {
-            let p = t * nalgebra::Point3::new(
-                m.xyz[i][0] as f64,
-                m.xyz[i][1] as f64,
-                m.xyz[i][2] as f64,
-            );
-            [p.x as f32, p.y as f32, p.z as f32]
-        })
+    let to_ref = |i: usize| {
+        let p =
+            t * nalgebra::Point3::new(m.xyz[i][0] as f64, m.xyz[i][1] as f64, m.xyz[i][2] as f64);
+        [p.x as f32, p.y as f32, p.z as f32]
+    };
+    let points = m.kept().into_iter().map(to_ref).collect();
+    let observed = (0..m.len())
+        .filter(|&i| !m.outlier[i])
+        .map(to_ref)
         .collect();
     let sensors = lake
         .read_poses(&r.site, &r.session, None)?
@@ -103,6 +108,7 @@ fn load_input(
         id: r.session.clone(),
         fingerprint: fingerprint(r, prep, reg),
         points,
+        observed,
         sensors,
     })
 }
@@ -216,6 +222,13 @@ pub fn label_site(
         })
         .collect();
 
+    params.validate()?;
+    let prepared: Vec<PreparedSession> = as_inputs
+        .iter()
+        .zip(&inputs)
+        .map(|(s, i)| PreparedSession::with_observed(s, &i.observed, params))
+        .collect();
+
     // Incremental when the previous run's sessions are the first ones here, unchanged.
     let reusable = prev.as_ref().filter(|p| {
         p.params == params_json
@@ -247,7 +260,15 @@ pub fn label_site(
                 .all(|(s, i)| s.len() == i.points.len());
             if ok {
                 for k in n_old..inputs.len() {
-                    if add_session(&mut states, &as_inputs[..k], &as_inputs[k], params).is_err() {
+                    if add_session_prepared(
+                        &mut states,
+                        &as_inputs[..k],
+                        &prepared[..k],
+                        &as_inputs[k],
+                        &prepared[k],
+                    )
+                    .is_err()
+                    {
                         ok = false;
                         break;
                     }
@@ -257,10 +278,18 @@ pub fn label_site(
                 (states, "incremental", ids[n_old..].to_vec())
             } else {
                 tracing::warn!("stored labels do not match their inputs; recomputing everything");
-                (label_all(&as_inputs, params)?, "full", Vec::new())
+                (
+                    label_all_prepared(&as_inputs, &prepared),
+                    "full",
+                    Vec::new(),
+                )
             }
         }
-        None => (label_all(&as_inputs, params)?, "full", Vec::new()),
+        None => (
+            label_all_prepared(&as_inputs, &prepared),
+            "full",
+            Vec::new(),
+        ),
     };
     let maps: Vec<LabelMap> = states
         .iter()

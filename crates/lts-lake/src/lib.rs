@@ -22,6 +22,7 @@ mod derived;
 mod error;
 mod files;
 pub mod hash;
+mod history;
 mod lake;
 pub mod lock;
 mod points;
@@ -33,6 +34,7 @@ mod vacuum;
 mod verify;
 
 pub use error::{LakeError, Result};
+pub use history::{HistoryQuery, HistoryRow};
 pub use lake::{CommitReport, Lake, TableVersions};
 pub use points::{PendingPoints, PointsWriter};
 pub use poses::PoseRow;

@@ -7,6 +7,8 @@ use crate::cli::SessionsArgs;
 use crate::commands::Context;
 
 pub fn run(ctx: &Context, a: SessionsArgs) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    let mut out = std::io::stdout().lock();
     let site = a
         .site
         .as_deref()
@@ -16,22 +18,24 @@ pub fn run(ctx: &Context, a: SessionsArgs) -> anyhow::Result<()> {
     let lake = ctx.open_lake()?;
     let rows = lake.sessions(site.as_ref())?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&rows)?)?;
         return Ok(());
     }
     if rows.is_empty() {
-        println!("no sessions in {}", lake.root());
+        writeln!(out, "no sessions in {}", lake.root())?;
         return Ok(());
     }
-    println!(
+    writeln!(
+        out,
         "{:<16} {:<16} {:<20} {:>10} {:>6}  stages",
         "site", "session", "recorded_at", "points", "scans"
-    );
+    )?;
     for r in rows {
         let stages: Vec<&str> = std::iter::once("ingest")
             .chain(r.stages.keys().map(String::as_str))
             .collect();
-        println!(
+        writeln!(
+            out,
             "{:<16} {:<16} {:<20} {:>10} {:>6}  {}",
             r.site.as_str(),
             r.session.as_str(),
@@ -39,7 +43,7 @@ pub fn run(ctx: &Context, a: SessionsArgs) -> anyhow::Result<()> {
             r.num_points,
             r.num_scans,
             stages.join(",")
-        );
+        )?;
     }
     Ok(())
 }
