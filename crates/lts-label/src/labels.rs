@@ -205,6 +205,29 @@ impl PreparedSession {
     }
 }
 
+impl PreparedSession {
+    /// Like [`PreparedSession::new`], with the coverage taken from `observed` (for example every
+    /// point the session saw, ground included) instead of the nearest-neighbour targets: a
+    /// structure that is new in another session stands where this one saw only ground, and this
+    /// session did observe that place.
+    pub fn with_observed(s: &SessionInput<'_>, observed: &[[f32; 3]], p: &LabelParams) -> Self {
+        let sensors =
+            (!s.sensor_positions.is_empty()).then_some((s.sensor_positions, p.sensor_range_m));
+        let (index, coverage) = rayon::join(
+            || GridIndex::build(s.coverage_points, p.max_distance_m, p.nn_cell_m),
+            || {
+                Coverage::from_points(
+                    observed,
+                    p.coverage_cell_m,
+                    p.coverage_dilate_cells,
+                    sensors,
+                )
+            },
+        );
+        Self { index, coverage }
+    }
+}
+
 fn coverage_of(s: &SessionInput<'_>, p: &LabelParams) -> Coverage {
     let sensors =
         (!s.sensor_positions.is_empty()).then_some((s.sensor_positions, p.sensor_range_m));

@@ -470,6 +470,8 @@ pub struct Blocks<'a> {
     zs: Vec<f32>,
     /// Margin gathered around a block's box (metres).
     reach: f32,
+    /// Queries per block.
+    block: usize,
 }
 
 impl<'a> Blocks<'a> {
@@ -481,12 +483,23 @@ impl<'a> Blocks<'a> {
             ys: Vec::new(),
             zs: Vec::new(),
             reach: index.cell.min(index.cap),
+            block: BLOCK,
         }
+    }
+
+    /// Changes the block size (queries) and the margin gathered around a block (metres).
+    pub fn with_shape(mut self, block: usize, reach: f32) -> Self {
+        self.block = block.max(1);
+        if reach.is_finite() && reach > 0.0 {
+            self.reach = reach.min(self.index.cap);
+        }
+        self
     }
 
     /// Writes `min(nearest distance, cap)` of every query to `out` (same length).
     pub fn nearest_into(&mut self, queries: &[[f32; 3]], out: &mut [f32]) {
-        for (q, o) in queries.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
+        let b = self.block;
+        for (q, o) in queries.chunks(b).zip(out.chunks_mut(b)) {
             self.block(q, o);
         }
     }
@@ -531,22 +544,14 @@ impl<'a> Blocks<'a> {
             ch[a] = h.clamp(-1.0, ix.dims[a] as f32) as i32;
         }
         // The gathered region's box; points outside it are at least the margin away.
-        // Beyond the grid's first or last cell there is no point at all.
-        let bl = [0, 1, 2].map(|a| {
-            if cl[a] <= 0 {
-                f32::NEG_INFINITY
-            } else {
-                ix.origin[a] + cl[a] as f32 * ix.cell + ix.eps
-            }
-        });
-        let bh = [0, 1, 2].map(|a| {
-            if ch[a] >= ix.dims[a] - 1 {
-                f32::INFINITY
-            } else {
-                ix.origin[a] + (ch[a] + 1) as f32 * ix.cell - ix.eps
-            }
-        });
-        self.gather(cl, ch);
+        // Only points inside the block's box grown by the reach are kept; every point within
+        // that box is kept, so a query whose best distance is at most its distance to the
+        // box's boundary is exact.
+        let bl = [0, 1, 2].map(|a| lo[a] - r);
+        let bh = [0, 1, 2].map(|a| hi[a] + r);
+        self.gather(cl, ch, bl, bh);
+        let bl = bl.map(|v| v + ix.eps);
+        let bh = bh.map(|v| v - ix.eps);
         let n = self.xs.len();
         let cap2 = ix.cap2;
         for (q, o) in qs.iter().zip(out.iter_mut()) {
@@ -584,7 +589,7 @@ impl<'a> Blocks<'a> {
 
     /// Copies the points of cells `cl..=ch` (clamped to the grid) into the scan arrays,
     /// padded to a multiple of [`LANES`] with far points.
-    fn gather(&mut self, cl: [i32; 3], ch: [i32; 3]) {
+    fn gather(&mut self, cl: [i32; 3], ch: [i32; 3], bl: [f32; 3], bh: [f32; 3]) {
         let ix = self.index;
         self.xs.clear();
         self.ys.clear();
@@ -622,9 +627,21 @@ impl<'a> Blocks<'a> {
                             let rank = (full & ((1u64 << bit) - 1)).count_ones() as usize;
                             let s = ix.cell_start[first + rank] as usize;
                             let e = ix.cell_start[first + rank + run as usize] as usize;
-                            self.xs.extend_from_slice(&ix.xs[s..e]);
-                            self.ys.extend_from_slice(&ix.ys[s..e]);
-                            self.zs.extend_from_slice(&ix.zs[s..e]);
+                            for ((x, y), z) in
+                                ix.xs[s..e].iter().zip(&ix.ys[s..e]).zip(&ix.zs[s..e])
+                            {
+                                if *x >= bl[0]
+                                    && *x <= bh[0]
+                                    && *y >= bl[1]
+                                    && *y <= bh[1]
+                                    && *z >= bl[2]
+                                    && *z <= bh[2]
+                                {
+                                    self.xs.push(*x);
+                                    self.ys.push(*y);
+                                    self.zs.push(*z);
+                                }
+                            }
                         }
                     }
                 }
