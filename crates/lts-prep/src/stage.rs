@@ -31,7 +31,7 @@ pub enum StageError {
 }
 
 /// Parameters of `lts prep`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PrepConfig {
     /// Cloth Simulation Filter and the upright-surface check after it.
@@ -42,15 +42,6 @@ pub struct PrepConfig {
     pub normals: NormalParams,
 }
 
-impl Default for PrepConfig {
-    fn default() -> Self {
-        Self {
-            ground: GroundParams::default(),
-            sor: SorParams::default(),
-            normals: NormalParams::default(),
-        }
-    }
-}
 
 /// Parameters of `lts register`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
