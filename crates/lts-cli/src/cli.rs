@@ -76,6 +76,13 @@ pub enum BenchWhat {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Ground filter, SOR and registration on two simulated 1 M-point sessions, next to the
+    /// `cloth-simulation-filter` and `small_gicp` Python packages on the same points.
+    Prep {
+        /// Where to write the sessions and arrays (default: a temporary folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 /// Output formats of `simulate`.

@@ -14,14 +14,127 @@ use lts_ingest::{IngestOptions, NoProgress};
 use crate::cli::{BenchArgs, BenchWhat};
 use crate::commands::Context;
 
-pub fn run(_ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
+pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
     match a.what {
         BenchWhat::Ingest {
             points,
             scan_points,
             out,
         } => bench_ingest(points, scan_points, out.as_deref()),
+        BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
     }
+}
+
+/// The Python side of `lts bench prep`: the same points through the `cloth-simulation-filter`
+/// and `small_gicp` packages, timed the same way.
+const PREP_PY: &str = r#"
+import sys, time, json
+import numpy as np
+d = sys.argv[1]
+ref = np.load(f"{d}/ref.npy").astype(np.float64)
+ses = np.load(f"{d}/ses.npy").astype(np.float64)
+out = {}
+try:
+    import CSF
+    c = CSF.CSF()
+    c.params.bSloopSmooth = True
+    c.params.cloth_resolution = 0.5
+    c.params.rigidness = 3
+    c.params.time_step = 0.65
+    c.params.class_threshold = 0.5
+    c.params.interations = 500
+    t = time.perf_counter()
+    c.setPointCloud(ref)
+    g, ng = CSF.VecInt(), CSF.VecInt()
+    c.do_filtering(g, ng, exportCloth=False)
+    out["csf_s"] = time.perf_counter() - t
+    out["csf_ground"] = len(g)
+except ImportError:
+    pass
+try:
+    import small_gicp
+    t = time.perf_counter()
+    r = small_gicp.align(ref, ses, registration_type="PLANE_ICP", downsampling_resolution=0.25, num_threads=2)
+    out["icp_s"] = time.perf_counter() - t
+    out["icp_t"] = np.asarray(r.T_target_source).tolist()
+except ImportError:
+    pass
+print(json.dumps(out))
+"#;
+
+fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
+    use lts_prep::ground::{GroundParams, ground_filter};
+    use lts_prep::icp::{GlobalParams, IcpParams, register_with_fallback};
+    use lts_prep::normals::NormalParams;
+    use lts_prep::sor::{SorParams, sor_outliers};
+    let tmp = tempfile::tempdir().context("temporary folder")?;
+    let dir = out.unwrap_or(tmp.path());
+    std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+    // Two sessions of the default 70 x 90 m simulated lot (about 1 M points each), as maps.
+    let mut cfg = lts_sim::SimConfig::default();
+    cfg.sessions = 2;
+    cfg.write_images = false;
+    let sim_dir = dir.join("sim");
+    let manifest = crate::commands::simulate::simulate(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Ply)?;
+    let load = |k: usize| -> anyhow::Result<Vec<[f32; 3]>> {
+        let set = lts_formats::ply::read_ply(&sim_dir.join(&manifest.sessions[k].recording))?;
+        Ok(set.xyz.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect())
+    };
+    let (reference, session) = (load(0)?, load(1)?);
+    println!("prep and registration benchmark: simulated sessions of {} and {} points", reference.len(), session.len());
+    let t = Instant::now();
+    let csf = lts_prep::csf::csf_ground(&reference, &lts_prep::csf::CsfParams::default())?;
+    let csf_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let (ground, _normals) = ground_filter(&reference, None, &GroundParams::default(), &NormalParams::default())?;
+    let ground_s = t.elapsed().as_secs_f64();
+    let off: Vec<[f32; 3]> = reference.iter().zip(&ground).filter(|(_, g)| !**g).map(|(p, _)| *p).collect();
+    let t = Instant::now();
+    let outliers = sor_outliers(&off, &SorParams::default())?;
+    let sor_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let reg = register_with_fallback(&reference, &session, Pose::identity(), &IcpParams::default(), &GlobalParams::default())?;
+    let icp_s = t.elapsed().as_secs_f64();
+    lts_label::bench::write_npy_f32(&dir.join("ref.npy"), &reference)?;
+    lts_label::bench::write_npy_f32(&dir.join("ses.npy"), &session)?;
+    let py = std::process::Command::new("python3")
+        .args(["-c", PREP_PY])
+        .arg(dir)
+        .output();
+    let py: serde_json::Value = match py {
+        Ok(o) if o.status.success() => serde_json::from_slice(&o.stdout).unwrap_or_default(),
+        Ok(o) => {
+            eprintln!("python reference failed: {}", String::from_utf8_lossy(&o.stderr));
+            serde_json::Value::Null
+        }
+        Err(e) => {
+            eprintln!("python3 not available: {e}");
+            serde_json::Value::Null
+        }
+    };
+    let ratio = |ours: f64, key: &str| {
+        py.get(key)
+            .and_then(|v| v.as_f64())
+            .map(|theirs| format!("{theirs:>8.2} s   {:.2}x", theirs / ours))
+            .unwrap_or_else(|| "   (package not installed)".into())
+    };
+    println!("{:<44} {:>8}   {:>8}   ratio (reference / lts)", "step", "lts", "reference");
+    println!("{:<44} {:>8.2} s {}", "CSF (cloth-simulation-filter)", csf_s, ratio(csf_s, "csf_s"));
+    println!("{:<44} {:>8.2} s", "ground filter (CSF + normals check)", ground_s);
+    println!("{:<44} {:>8.2} s", format!("SOR on {} off-ground points", off.len()), sor_s);
+    println!("{:<44} {:>8.2} s {}", "registration (small_gicp PLANE_ICP, 0.25 m)", icp_s, ratio(icp_s, "icp_s"));
+    println!(
+        "lts: {} ground by CSF ({} after the normals check), {} outliers; registration converged {} (inliers {:.1} %)",
+        csf.iter().filter(|g| **g).count(),
+        ground.iter().filter(|g| **g).count(),
+        outliers.iter().filter(|o| **o).count(),
+        reg.converged,
+        100.0 * reg.inlier_ratio
+    );
+    if let Some(g) = py.get("csf_ground") {
+        println!("cloth-simulation-filter: {g} ground points");
+    }
+    Ok(())
 }
 
 /// Resident anonymous memory (heap, not file-backed pages) of this process, bytes.
