@@ -6,7 +6,12 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 /// Long-term stability of LiDAR archives: which points of a site's map stay put over months.
 #[derive(Debug, Parser)]
-#[command(name = "lts", version, about, long_about = None)]
+#[command(
+    name = "lts",
+    version,
+    about = "Long-term stability of LiDAR archives: which points of a site's map stay put over months",
+    long_about = None
+)]
 pub struct Cli {
     /// The lake (a folder or file:// URL); created when missing.
     #[arg(long, global = true, env = "LTS_LAKE", default_value = "./lake")]

@@ -75,25 +75,50 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
     cfg.sessions = 2;
     cfg.write_images = false;
     let sim_dir = dir.join("sim");
-    let manifest = crate::commands::simulate::simulate(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Ply)?;
+    let manifest =
+        crate::commands::simulate::simulate(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Ply)?;
     let load = |k: usize| -> anyhow::Result<Vec<[f32; 3]>> {
         let set = lts_formats::ply::read_ply(&sim_dir.join(&manifest.sessions[k].recording))?;
-        Ok(set.xyz.iter().map(|p| [p[0] as f32, p[1] as f32, p[2] as f32]).collect())
+        Ok(set
+            .xyz
+            .iter()
+            .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+            .collect())
     };
     let (reference, session) = (load(0)?, load(1)?);
-    println!("prep and registration benchmark: simulated sessions of {} and {} points", reference.len(), session.len());
+    println!(
+        "prep and registration benchmark: simulated sessions of {} and {} points",
+        reference.len(),
+        session.len()
+    );
     let t = Instant::now();
     let csf = lts_prep::csf::csf_ground(&reference, &lts_prep::csf::CsfParams::default())?;
     let csf_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let (ground, _normals) = ground_filter(&reference, None, &GroundParams::default(), &NormalParams::default())?;
+    let (ground, _normals) = ground_filter(
+        &reference,
+        None,
+        &GroundParams::default(),
+        &NormalParams::default(),
+    )?;
     let ground_s = t.elapsed().as_secs_f64();
-    let off: Vec<[f32; 3]> = reference.iter().zip(&ground).filter(|(_, g)| !**g).map(|(p, _)| *p).collect();
+    let off: Vec<[f32; 3]> = reference
+        .iter()
+        .zip(&ground)
+        .filter(|(_, g)| !**g)
+        .map(|(p, _)| *p)
+        .collect();
     let t = Instant::now();
     let outliers = sor_outliers(&off, &SorParams::default())?;
     let sor_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let reg = register_with_fallback(&reference, &session, Pose::identity(), &IcpParams::default(), &GlobalParams::default())?;
+    let reg = register_with_fallback(
+        &reference,
+        &session,
+        Pose::identity(),
+        &IcpParams::default(),
+        &GlobalParams::default(),
+    )?;
     let icp_s = t.elapsed().as_secs_f64();
     lts_label::bench::write_npy_f32(&dir.join("ref.npy"), &reference)?;
     lts_label::bench::write_npy_f32(&dir.join("ses.npy"), &session)?;
@@ -102,9 +127,18 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         .arg(dir)
         .output();
     let py: serde_json::Value = match py {
-        Ok(o) if o.status.success() => serde_json::from_slice(&o.stdout).unwrap_or_default(),
+        // The CSF package prints its progress to stdout: the JSON is the last line.
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .rev()
+            .find(|l| l.starts_with('{'))
+            .and_then(|l| serde_json::from_str(l).ok())
+            .unwrap_or_default(),
         Ok(o) => {
-            eprintln!("python reference failed: {}", String::from_utf8_lossy(&o.stderr));
+            eprintln!(
+                "python reference failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
             serde_json::Value::Null
         }
         Err(e) => {
@@ -118,11 +152,31 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
             .map(|theirs| format!("{theirs:>8.2} s   {:.2}x", theirs / ours))
             .unwrap_or_else(|| "   (package not installed)".into())
     };
-    println!("{:<44} {:>8}   {:>8}   ratio (reference / lts)", "step", "lts", "reference");
-    println!("{:<44} {:>8.2} s {}", "CSF (cloth-simulation-filter)", csf_s, ratio(csf_s, "csf_s"));
-    println!("{:<44} {:>8.2} s", "ground filter (CSF + normals check)", ground_s);
-    println!("{:<44} {:>8.2} s", format!("SOR on {} off-ground points", off.len()), sor_s);
-    println!("{:<44} {:>8.2} s {}", "registration (small_gicp PLANE_ICP, 0.25 m)", icp_s, ratio(icp_s, "icp_s"));
+    println!(
+        "{:<44} {:>8}   {:>8}   ratio (reference / lts)",
+        "step", "lts", "reference"
+    );
+    println!(
+        "{:<44} {:>8.2} s {}",
+        "CSF (cloth-simulation-filter)",
+        csf_s,
+        ratio(csf_s, "csf_s")
+    );
+    println!(
+        "{:<44} {:>8.2} s",
+        "ground filter (CSF + normals check)", ground_s
+    );
+    println!(
+        "{:<44} {:>8.2} s",
+        format!("SOR on {} off-ground points", off.len()),
+        sor_s
+    );
+    println!(
+        "{:<44} {:>8.2} s {}",
+        "registration (small_gicp PLANE_ICP, 0.25 m)",
+        icp_s,
+        ratio(icp_s, "icp_s")
+    );
     println!(
         "lts: {} ground by CSF ({} after the normals check), {} outliers; registration converged {} (inliers {:.1} %)",
         csf.iter().filter(|g| **g).count(),

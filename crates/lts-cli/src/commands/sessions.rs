@@ -31,8 +31,16 @@ pub fn run(ctx: &Context, a: SessionsArgs) -> anyhow::Result<()> {
         "site", "session", "recorded_at", "points", "scans"
     )?;
     for r in rows {
+        // Pipeline order first, then anything else recorded.
+        const ORDER: [&str; 5] = ["prep", "register", "label", "train", "predict"];
         let stages: Vec<&str> = std::iter::once("ingest")
-            .chain(r.stages.keys().map(String::as_str))
+            .chain(ORDER.iter().copied().filter(|s| r.stages.contains_key(*s)))
+            .chain(
+                r.stages
+                    .keys()
+                    .map(String::as_str)
+                    .filter(|k| !ORDER.contains(k)),
+            )
             .collect();
         writeln!(
             out,
