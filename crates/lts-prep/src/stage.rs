@@ -42,7 +42,6 @@ pub struct PrepConfig {
     pub normals: NormalParams,
 }
 
-
 /// Parameters of `lts register`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
