@@ -227,3 +227,67 @@ fn prep_register_label_on_a_simulated_site() {
     assert_eq!(ev["unmatched"], 0);
     assert!(ev["roc_auc"].as_f64().unwrap() > 0.85, "{ev}");
 }
+
+#[test]
+fn registration_recovers_offsets_of_up_to_2_m_and_10_degrees() {
+    let env = Env::new();
+    let base = std::fs::read_to_string(tiny_config()).unwrap();
+    let mut cfg: serde_json::Value = serde_json::from_str(&base).unwrap();
+    cfg["max_offset_yaw_deg"] = serde_json::json!(10.0);
+    cfg["max_offset_translation_m"] = serde_json::json!(2.0);
+    let cfg_path = env.path("config.json");
+    std::fs::write(&cfg_path, cfg.to_string()).unwrap();
+    let out = env.path("sim");
+    env.ok(&[
+        "simulate",
+        "--out",
+        s(&out),
+        "--sessions",
+        "5",
+        "--seed",
+        "4",
+        "--config",
+        s(&cfg_path),
+    ]);
+    for k in 0..5 {
+        let id = format!("s{k:02}");
+        env.ok(&[
+            "ingest",
+            "--site",
+            "lot",
+            "--session",
+            &id,
+            s(&out.join(format!("{id}.mcap"))),
+        ]);
+    }
+    env.ok(&["prep", "--site", "lot"]);
+    env.ok(&["register", "--site", "lot"]);
+    let truth_t = manifest_transforms(&out);
+    let lake = env.open_lake();
+    let mut largest_yaw: f64 = 0.0;
+    for r in lake.sessions(Some(&SiteId::new("lot").unwrap())).unwrap() {
+        let reg: RegisterStage = r.stage("register").unwrap();
+        let want = truth_t["s00"] * truth_t[r.session.as_str()].try_inverse().unwrap();
+        largest_yaw = largest_yaw.max(want[(1, 0)].atan2(want[(0, 0)]).to_degrees().abs());
+        let got = reg.pose().to_homogeneous();
+        let dt = (got.fixed_view::<3, 1>(0, 3) - want.fixed_view::<3, 1>(0, 3)).norm();
+        let dr = got.fixed_view::<3, 3>(0, 0).transpose() * want.fixed_view::<3, 3>(0, 0);
+        let angle = ((dr.trace() - 1.0) / 2.0)
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        eprintln!(
+            "{}: registration error {:.4} m, {:.4} deg",
+            r.session, dt, angle
+        );
+        assert!(
+            reg.converged && dt < 0.03 && angle < 0.1,
+            "{}: {dt} m {angle} deg",
+            r.session
+        );
+    }
+    assert!(
+        largest_yaw > 5.0,
+        "the offsets were meant to be large: {largest_yaw} deg"
+    );
+}
