@@ -81,6 +81,16 @@ pub enum BenchWhat {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Labelling of synthetic sessions against each other and an added one, next to SciPy's
+    /// cKDTree on the same queries.
+    Label {
+        /// Sessions labelled against each other.
+        #[arg(long, default_value_t = 5)]
+        sessions: usize,
+        /// Points per session.
+        #[arg(long, default_value_t = 1_000_000)]
+        points: usize,
+    },
     /// Ground filter, SOR and registration on two simulated 1 M-point sessions, next to the
     /// `cloth-simulation-filter` and `small_gicp` Python packages on the same points.
     Prep {

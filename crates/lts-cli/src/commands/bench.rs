@@ -22,7 +22,63 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
             out,
         } => bench_ingest(points, scan_points, out.as_deref()),
         BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
+        BenchWhat::Label { sessions, points } => bench_label(sessions, points),
     }
+}
+
+/// Labelling of `sessions` synthetic sessions against each other, then a further one added,
+/// next to SciPy's cKDTree answering the same queries on the same (Morton-sorted) points.
+fn bench_label(sessions: usize, points: usize) -> anyhow::Result<()> {
+    use lts_label::bench::{BenchConfig, run_label_bench, run_scipy};
+    let dir = tempfile::tempdir().context("temporary folder")?;
+    let cfg = BenchConfig {
+        sessions,
+        points_per_session: points,
+        npy_dir: Some(dir.path().to_path_buf()),
+        ..BenchConfig::default()
+    };
+    let r = run_label_bench(&cfg)?;
+    println!(
+        "lts: {} sessions x {} points, {} queries: build {:.3} s + query {:.3} s = {:.3} s; {:.2} M points/s, {:.2} M queries/s",
+        r.sessions,
+        r.points_per_session,
+        r.queries,
+        r.build_s,
+        r.query_s,
+        r.full_s,
+        r.points_per_s / 1e6,
+        r.queries_per_s / 1e6
+    );
+    println!(
+        "lts: adding session {} took {:.3} s against {:.3} s for a full recompute of all {}: {:.1} % (bit exact: {})",
+        r.sessions + 1,
+        r.add_s,
+        r.full_plus_one_s,
+        r.sessions + 1,
+        100.0 * r.add_ratio,
+        r.add_bit_exact
+    );
+    match run_scipy(dir.path(), cfg.sessions, Some(cfg.params.max_distance_m)) {
+        Ok(t) => {
+            println!(
+                "SciPy cKDTree(workers=-1) on the same queries: build {:.3} s + query {:.3} s = {:.3} s",
+                t.build_s,
+                t.query_s,
+                t.total_s()
+            );
+            println!("ratio cKDTree / lts: {:.2}x", t.total_s() / r.full_s);
+            if let Some(ub) = t.upper_bound_total_s {
+                println!(
+                    "cKDTree with distance_upper_bound = {} m: {:.3} s, ratio {:.2}x",
+                    cfg.params.max_distance_m,
+                    ub,
+                    ub / r.full_s
+                );
+            }
+        }
+        Err(e) => println!("SciPy reference not run: {e} (pip install scipy numpy)"),
+    }
+    Ok(())
 }
 
 /// The Python side of `lts bench prep`: the same points through the `cloth-simulation-filter`
