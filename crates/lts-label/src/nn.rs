@@ -332,7 +332,7 @@ impl GridIndex {
             let h = ((q[a] + r - self.origin[a]) * self.inv_cell)
                 .floor()
                 .min((self.dims[a] - 1) as f32);
-            if !(l <= h) {
+            if l.is_nan() || h.is_nan() || l > h {
                 return (best2, best_i);
             }
             lo[a] = l as i32;
@@ -452,7 +452,7 @@ impl Cursor<'_> {
 }
 
 /// Queries per block of [`Blocks`].
-const BLOCK: usize = 32;
+const BLOCK: usize = 16;
 /// Lanes of the brute-force scan (independent running minima).
 const LANES: usize = 8;
 
@@ -482,7 +482,7 @@ impl<'a> Blocks<'a> {
             xs: Vec::new(),
             ys: Vec::new(),
             zs: Vec::new(),
-            reach: index.cell.min(index.cap),
+            reach: (0.6 * index.cell).min(index.cap),
             block: BLOCK,
         }
     }
@@ -521,7 +521,7 @@ impl<'a> Blocks<'a> {
         let span = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
         // NaN or a block spread over a large region: halve it (Morton order keeps halves
         // compact) down to single queries, which use the cursor search.
-        if !(span <= 4.0 * self.reach) {
+        if span.is_nan() || span > 4.0 * self.reach {
             if qs.len() == 1 {
                 let mut c = ix.cursor();
                 out[0] = c.nearest(qs[0]);
@@ -579,7 +579,7 @@ impl<'a> Blocks<'a> {
                 g = g.min(q[a] - bl[a]).min(bh[a] - q[a]);
             }
             let g2 = if g > 0.0 { g * g } else { 0.0 };
-            if !(best2 <= g2 || g2 >= cap2) {
+            if best2 > g2 && g2 < cap2 {
                 let start = if n > 0 && best2 < cap2 { best2 } else { cap2 };
                 best2 = ix.search(*q, start, NONE).0;
             }
