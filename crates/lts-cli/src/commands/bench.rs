@@ -127,9 +127,11 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
     let dir = out.unwrap_or(tmp.path());
     std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
     // Two sessions of the default 70 x 90 m simulated lot (about 1 M points each), as maps.
-    let mut cfg = lts_sim::SimConfig::default();
-    cfg.sessions = 2;
-    cfg.write_images = false;
+    let cfg = lts_sim::SimConfig {
+        sessions: 2,
+        write_images: false,
+        ..Default::default()
+    };
     let sim_dir = dir.join("sim");
     let manifest =
         crate::commands::simulate::simulate(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Ply)?;
