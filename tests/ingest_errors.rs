@@ -63,7 +63,10 @@ fn write(env: &Env, name: &str, bytes: &[u8]) -> PathBuf {
 #[test]
 fn a_good_recording_ingests() {
     let (env, v) = env_with_a_session();
-    assert!(v[..3].iter().all(|v| *v >= 1), "points, poses and sessions were committed: {v:?}");
+    assert!(
+        v[..3].iter().all(|v| *v >= 1),
+        "points, poses and sessions were committed: {v:?}"
+    );
     let out = env.ok(&["sessions", "--site", "lot"]);
     assert!(out.contains("good") && out.contains("150"), "{out}");
 }
