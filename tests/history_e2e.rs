@@ -8,7 +8,7 @@ mod util;
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use util::{Env, s};
+use util::{Env, manifest_transforms, s};
 
 #[test]
 fn a_building_that_appears_in_session_3_shows_in_its_tiles_only() {
@@ -65,15 +65,8 @@ fn a_building_that_appears_in_session_3_shows_in_its_tiles_only() {
     // into the reference frame (s00's) with the simulator's transforms.
     let manifest: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
-    let w = |k: usize| {
-        let v: Vec<f64> = manifest["sessions"][k]["world_from_site"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .flat_map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
-            .collect();
-        nalgebra::Matrix4::from_row_slice(&v)
-    };
+    let transforms = manifest_transforms(&out);
+    let w = |k: usize| transforms[&format!("s{k:02}")];
     let site_pts = |k: usize| -> Vec<[f64; 3]> {
         let t = lts_formats::ply::read_ply(&out.join(format!("s{k:02}.truth.ply"))).unwrap();
         let class = &t.scalar("class").unwrap().values;

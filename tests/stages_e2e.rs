@@ -11,7 +11,7 @@ use std::collections::HashMap;
 
 use lts_core::{SessionId, SiteId};
 use lts_lake::stages::RegisterStage;
-use util::{Env, s};
+use util::{Env, manifest_transforms, s, transform_error};
 
 fn tiny_config() -> String {
     concat!(
@@ -19,29 +19,6 @@ fn tiny_config() -> String {
         "/../../fixtures/sim/tiny-config.json"
     )
     .to_owned()
-}
-
-/// 4x4 row-major matrices of the manifest, by session.
-fn manifest_transforms(dir: &std::path::Path) -> HashMap<String, nalgebra::Matrix4<f64>> {
-    let m: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
-    m["sessions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| {
-            let rows: Vec<f64> = s["world_from_site"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .flat_map(|r| r.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()))
-                .collect();
-            (
-                s["id"].as_str().unwrap().to_owned(),
-                nalgebra::Matrix4::from_row_slice(&rows),
-            )
-        })
-        .collect()
 }
 
 #[test]

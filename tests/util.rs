@@ -138,3 +138,43 @@ pub fn assert_same_points(expected: &[[f64; 3]], got: &[[f64; 3]], tol: f64) {
         expected.len()
     );
 }
+
+/// `world_from_site` of every session of a simulator manifest, by session id.
+pub fn manifest_transforms(dir: &Path) -> HashMap<String, nalgebra::Matrix4<f64>> {
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).expect("manifest"))
+            .expect("json");
+    m["sessions"]
+        .as_array()
+        .expect("sessions")
+        .iter()
+        .map(|s| {
+            let rows: Vec<f64> = s["world_from_site"]
+                .as_array()
+                .expect("matrix")
+                .iter()
+                .flat_map(|r| {
+                    r.as_array()
+                        .expect("row")
+                        .iter()
+                        .map(|v| v.as_f64().expect("number"))
+                })
+                .collect();
+            (
+                s["id"].as_str().expect("id").to_owned(),
+                nalgebra::Matrix4::from_row_slice(&rows),
+            )
+        })
+        .collect()
+}
+
+/// Translation (m) and rotation (deg) between two rigid transforms.
+pub fn transform_error(got: &nalgebra::Matrix4<f64>, want: &nalgebra::Matrix4<f64>) -> (f64, f64) {
+    let dt = (got.fixed_view::<3, 1>(0, 3) - want.fixed_view::<3, 1>(0, 3)).norm();
+    let dr = got.fixed_view::<3, 3>(0, 0).transpose() * want.fixed_view::<3, 3>(0, 0);
+    let angle = ((dr.trace() - 1.0) / 2.0)
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    (dt, angle)
+}
