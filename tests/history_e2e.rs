@@ -63,8 +63,6 @@ fn a_building_that_appears_in_session_3_shows_in_its_tiles_only() {
 
     // Where the new building is: building points of s03's truth that s02's truth lacks, moved
     // into the reference frame (s00's) with the simulator's transforms.
-    let manifest: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
     let transforms = manifest_transforms(&out);
     let w = |k: usize| transforms[&format!("s{k:02}")];
     let site_pts = |k: usize| -> Vec<[f64; 3]> {
