@@ -62,13 +62,7 @@ fn prep_register_label_on_a_simulated_site() {
             assert!(reg.converged, "{}", r.session);
             // The local frames share their origin, so reference_from_session = W_ref * W_s^-1.
             let want = truth_t["s00"] * truth_t[r.session.as_str()].try_inverse().unwrap();
-            let got = reg.pose().to_homogeneous();
-            let dt = (got.fixed_view::<3, 1>(0, 3) - want.fixed_view::<3, 1>(0, 3)).norm();
-            let dr = got.fixed_view::<3, 3>(0, 0).transpose() * want.fixed_view::<3, 3>(0, 0);
-            let angle = ((dr.trace() - 1.0) / 2.0)
-                .clamp(-1.0, 1.0)
-                .acos()
-                .to_degrees();
+            let (dt, angle) = transform_error(&reg.pose().to_homogeneous(), &want);
             eprintln!(
                 "{}: registration error {:.4} m, {:.4} deg",
                 r.session, dt, angle
@@ -246,13 +240,7 @@ fn registration_recovers_offsets_of_up_to_2_m_and_10_degrees() {
         let reg: RegisterStage = r.stage("register").unwrap();
         let want = truth_t["s00"] * truth_t[r.session.as_str()].try_inverse().unwrap();
         largest_yaw = largest_yaw.max(want[(1, 0)].atan2(want[(0, 0)]).to_degrees().abs());
-        let got = reg.pose().to_homogeneous();
-        let dt = (got.fixed_view::<3, 1>(0, 3) - want.fixed_view::<3, 1>(0, 3)).norm();
-        let dr = got.fixed_view::<3, 3>(0, 0).transpose() * want.fixed_view::<3, 3>(0, 0);
-        let angle = ((dr.trace() - 1.0) / 2.0)
-            .clamp(-1.0, 1.0)
-            .acos()
-            .to_degrees();
+        let (dt, angle) = transform_error(&reg.pose().to_homogeneous(), &want);
         eprintln!(
             "{}: registration error {:.4} m, {:.4} deg",
             r.session, dt, angle
