@@ -165,7 +165,6 @@ struct Accumulator<'p> {
     first_stamp: Option<i64>,
     sensor_frame: Option<String>,
     progress: &'p dyn IngestProgress,
-    next_skip_index: u64,
 }
 
 impl ScanSink for Accumulator<'_> {
@@ -213,7 +212,6 @@ impl ScanSink for Accumulator<'_> {
             stamp_ns: u.stamp_ns,
             reason: format!("{}: {}", u.file.display(), u.reason),
         });
-        self.next_skip_index += 1;
         self.progress.scan(0, 0);
         Ok(())
     }
@@ -326,7 +324,6 @@ pub fn ingest(
         first_stamp: None,
         sensor_frame: None,
         progress,
-        next_skip_index: 0,
     };
 
     let mut frame_id = String::from("map");

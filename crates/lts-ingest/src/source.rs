@@ -89,11 +89,9 @@ pub struct Unplaced {
     pub reason: String,
 }
 
-/// Frames and counts that describe a source before its scans are read.
+/// Counts and the first pose of a source, known before its scans are read.
 #[derive(Debug, Clone, Default)]
 pub struct SourcePlan {
-    /// The fixed frame.
-    pub frame_id: String,
     /// Clouds expected (for progress), when known.
     pub clouds: Option<u64>,
     /// The first pose (to choose a local frame before any point arrives).
@@ -223,11 +221,10 @@ impl McapSource {
                 "--pose-topic",
             )?
         };
-        let (poses, frame_id, first_pose) = match pose_topic {
+        let (poses, first_pose) = match pose_topic {
             Some(t) => {
                 let series = file.read_poses(&t.name)?;
                 let first = series.poses.first().map(|p| p.pose);
-                let frame = series.frame_id.clone();
                 (
                     PoseSource::Topic {
                         track: PoseTrack::new(series.poses),
@@ -235,11 +232,10 @@ impl McapSource {
                         child_frame_id: series.child_frame_id,
                         topic: t.name.clone(),
                     },
-                    frame,
                     first,
                 )
             }
-            None if has_tf => (PoseSource::Tf, String::new(), None),
+            None if has_tf => (PoseSource::Tf, None),
             None => {
                 return Err(IngestError::input(
                     path,
@@ -248,7 +244,6 @@ impl McapSource {
             }
         };
         let plan = SourcePlan {
-            frame_id,
             clouds: Some(cloud.message_count),
             first_pose,
         };

@@ -165,7 +165,8 @@ impl Lake {
         })
     }
 
-    async fn read_session(
+    /// The decoded data files of one session's partition of `spec`, in path order.
+    pub(crate) async fn read_session(
         &self,
         spec: &TableSpec,
         site: &SiteId,

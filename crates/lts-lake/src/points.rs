@@ -11,7 +11,6 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 
 use crate::error::{LakeError, Result};
-use crate::files;
 use crate::lake::Lake;
 use crate::schema::POINTS;
 
@@ -158,18 +157,7 @@ impl Lake {
         session: &SessionId,
         version: Option<i64>,
     ) -> Result<SessionMap> {
-        let fetched = self.block_on(async {
-            let table = self.load(&POINTS, version).await?;
-            let list = files::list_files(
-                POINTS.name,
-                &table,
-                &[("site", site.as_str()), ("session", session.as_str())],
-            )
-            .await?;
-            files::fetch(POINTS.name, &table, &list).await
-        })?;
-        let mut decoded = files::decode(POINTS.name, fetched)?;
-        decoded.sort_by(|a, b| a.0.path.cmp(&b.0.path));
+        let decoded = self.block_on(self.read_session(&POINTS, site, session, version))?;
         let mut out = SessionMap::default();
         let mut all_intensity = true;
         let mut intensity = Vec::new();

@@ -11,7 +11,6 @@ use lts_core::{Pose, SessionId, SiteId};
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
 use crate::error::{LakeError, Result};
-use crate::files;
 use crate::lake::Lake;
 use crate::schema::POSES;
 
@@ -96,18 +95,8 @@ impl Lake {
         session: &SessionId,
         version: Option<i64>,
     ) -> Result<Vec<PoseRow>> {
-        let fetched = self.block_on(async {
-            let table = self.load(&POSES, version).await?;
-            let list = files::list_files(
-                POSES.name,
-                &table,
-                &[("site", site.as_str()), ("session", session.as_str())],
-            )
-            .await?;
-            files::fetch(POSES.name, &table, &list).await
-        })?;
         let mut rows = Vec::new();
-        for (file, batches) in files::decode(POSES.name, fetched)? {
+        for (file, batches) in self.block_on(self.read_session(&POSES, site, session, version))? {
             for b in batches {
                 let missing = |c: &str| LakeError::DataFile {
                     table: POSES.name.into(),

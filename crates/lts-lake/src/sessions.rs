@@ -109,7 +109,6 @@ fn to_batch(rows: &[SessionRecord]) -> Result<RecordBatch> {
             TimestampMicrosecondArray::from_iter_values(rows.iter().map(f)).with_timezone("UTC"),
         )
     };
-    let json = |v: &dyn erased::Json| v.to_json();
     RecordBatch::try_new(
         SESSIONS.arrow_schema(),
         vec![
@@ -141,9 +140,9 @@ fn to_batch(rows: &[SessionRecord]) -> Result<RecordBatch> {
             d(&|r| r.bbox.max[0]),
             d(&|r| r.bbox.max[1]),
             d(&|r| r.bbox.max[2]),
-            s(&|r| json(&r.sources)),
-            s(&|r| json(&r.skipped)),
-            s(&|r| json(&r.stages)),
+            s(&|r| to_json(&r.sources)),
+            s(&|r| to_json(&r.skipped)),
+            s(&|r| to_json(&r.stages)),
             Arc::new(Int64Array::from_iter_values(
                 rows.iter().map(|r| r.points_version),
             )),
@@ -152,16 +151,9 @@ fn to_batch(rows: &[SessionRecord]) -> Result<RecordBatch> {
     .map_err(|e| LakeError::arrow(SESSIONS.name, e))
 }
 
-/// Serialising the JSON columns without a generic closure.
-mod erased {
-    pub trait Json {
-        fn to_json(&self) -> String;
-    }
-    impl<T: serde::Serialize> Json for T {
-        fn to_json(&self) -> String {
-            serde_json::to_string(self).unwrap_or_else(|_| "null".into())
-        }
-    }
+/// A JSON column's text.
+fn to_json<T: Serialize>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_else(|_| "null".into())
 }
 
 fn from_batch(file: &DataFile, b: &RecordBatch) -> Result<Vec<SessionRecord>> {
