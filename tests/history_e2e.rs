@@ -8,43 +8,17 @@ mod util;
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use util::{Env, manifest_transforms, s};
+use util::{Env, manifest_transforms, simulated_site};
 
 #[test]
 fn a_building_that_appears_in_session_3_shows_in_its_tiles_only() {
     let env = Env::new();
-    let base = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../fixtures/sim/tiny-config.json"
-    ))
-    .unwrap();
-    let mut cfg: serde_json::Value = serde_json::from_str(&base).unwrap();
-    cfg["added_building_session"] = serde_json::json!(3);
-    let cfg_path = env.path("config.json");
-    std::fs::write(&cfg_path, cfg.to_string()).unwrap();
-    let out = env.path("sim");
-    env.ok(&[
-        "simulate",
-        "--out",
-        s(&out),
-        "--sessions",
-        "5",
-        "--seed",
-        "21",
-        "--config",
-        s(&cfg_path),
-    ]);
-    for k in 0..5 {
-        let id = format!("s{k:02}");
-        env.ok(&[
-            "ingest",
-            "--site",
-            "lot",
-            "--session",
-            &id,
-            s(&out.join(format!("{id}.mcap"))),
-        ]);
-    }
+    let out = simulated_site(
+        &env,
+        serde_json::json!({"added_building_session": 3}),
+        5,
+        21,
+    );
     env.ok(&["prep", "--site", "lot"]);
     env.ok(&["register", "--site", "lot"]);
     env.ok(&["label", "--site", "lot"]);

@@ -11,7 +11,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use lts_core::{SessionId, SiteId};
-use util::{Env, s};
+use util::{Env, s, tiny_config};
 
 /// Kills per job in this test (the delays spread over the job's own duration).
 const KILLS: usize = 8;
@@ -53,10 +53,8 @@ fn fingerprint(lake: &lts_lake::Lake, site: &SiteId, session: &SessionId) -> Vec
 fn killed_ingests_and_preps_leave_a_consistent_lake() {
     let env = Env::new();
     let out = env.path("sim");
-    let cfg = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../fixtures/sim/tiny-config.json"
-    );
+    let cfg = tiny_config();
+    let cfg = s(&cfg);
     env.ok(&[
         "simulate",
         "--out",

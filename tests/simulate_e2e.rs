@@ -8,15 +8,7 @@ mod util;
 
 use std::process::Command;
 
-use util::{Env, assert_same_points, s};
-
-fn tiny_config() -> String {
-    concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../fixtures/sim/tiny-config.json"
-    )
-    .to_owned()
-}
+use util::{Env, assert_same_points, s, tiny_config};
 
 fn manifest(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap()
@@ -27,6 +19,7 @@ fn simulated_mcap_sessions_ingest_with_the_manifest_counts() {
     let env = Env::new();
     let out = env.path("sim");
     let cfg = tiny_config();
+    let cfg = s(&cfg);
     env.ok(&[
         "simulate",
         "--out",
@@ -36,7 +29,7 @@ fn simulated_mcap_sessions_ingest_with_the_manifest_counts() {
         "--seed",
         "7",
         "--config",
-        &cfg,
+        cfg,
     ]);
     let m = manifest(&out);
     let sessions = m["sessions"].as_array().unwrap();
@@ -81,6 +74,7 @@ fn simulated_mcap_sessions_ingest_with_the_manifest_counts() {
 fn same_seed_same_bytes() {
     let env = Env::new();
     let cfg = tiny_config();
+    let cfg = s(&cfg);
     let (a, b) = (env.path("a"), env.path("b"));
     for d in [&a, &b] {
         env.ok(&[
@@ -92,7 +86,7 @@ fn same_seed_same_bytes() {
             "--seed",
             "3",
             "--config",
-            &cfg,
+            cfg,
         ]);
     }
     for f in [
@@ -131,7 +125,7 @@ fn the_official_rerun_tool_decodes_the_simulated_mcap() {
         "--sessions",
         "1",
         "--config",
-        &tiny_config(),
+        s(&tiny_config()),
     ]);
     let rrd = env.path("s00.rrd");
     let conv = Command::new("rerun")

@@ -11,15 +11,7 @@ use std::collections::HashMap;
 
 use lts_core::{SessionId, SiteId};
 use lts_lake::stages::RegisterStage;
-use util::{Env, manifest_transforms, s, transform_error};
-
-fn tiny_config() -> String {
-    concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../fixtures/sim/tiny-config.json"
-    )
-    .to_owned()
-}
+use util::{Env, manifest_transforms, s, simulated_site, tiny_config, transform_error};
 
 #[test]
 fn prep_register_label_on_a_simulated_site() {
@@ -34,7 +26,7 @@ fn prep_register_label_on_a_simulated_site() {
         "--seed",
         "11",
         "--config",
-        &tiny_config(),
+        s(&tiny_config()),
     ]);
     for id in ["s00", "s01", "s02"] {
         env.ok(&[
@@ -202,35 +194,8 @@ fn prep_register_label_on_a_simulated_site() {
 #[test]
 fn registration_recovers_offsets_of_up_to_2_m_and_10_degrees() {
     let env = Env::new();
-    let base = std::fs::read_to_string(tiny_config()).unwrap();
-    let mut cfg: serde_json::Value = serde_json::from_str(&base).unwrap();
-    cfg["max_offset_yaw_deg"] = serde_json::json!(10.0);
-    cfg["max_offset_translation_m"] = serde_json::json!(2.0);
-    let cfg_path = env.path("config.json");
-    std::fs::write(&cfg_path, cfg.to_string()).unwrap();
-    let out = env.path("sim");
-    env.ok(&[
-        "simulate",
-        "--out",
-        s(&out),
-        "--sessions",
-        "5",
-        "--seed",
-        "4",
-        "--config",
-        s(&cfg_path),
-    ]);
-    for k in 0..5 {
-        let id = format!("s{k:02}");
-        env.ok(&[
-            "ingest",
-            "--site",
-            "lot",
-            "--session",
-            &id,
-            s(&out.join(format!("{id}.mcap"))),
-        ]);
-    }
+    let changes = serde_json::json!({"max_offset_yaw_deg": 10.0, "max_offset_translation_m": 2.0});
+    let out = simulated_site(&env, changes, 5, 4);
     env.ok(&["prep", "--site", "lot"]);
     env.ok(&["register", "--site", "lot"]);
     let truth_t = manifest_transforms(&out);

@@ -178,3 +178,54 @@ pub fn transform_error(got: &nalgebra::Matrix4<f64>, want: &nalgebra::Matrix4<f6
         .to_degrees();
     (dt, angle)
 }
+
+/// The tiny simulator configuration of `fixtures/sim`.
+pub fn tiny_config() -> PathBuf {
+    PathBuf::from(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../fixtures/sim/tiny-config.json"
+    ))
+}
+
+/// Simulates `sessions` sessions of the tiny site with `changes` applied to its configuration
+/// (a JSON object of fields), and ingests every one as session `sNN` of site `lot`. Returns the
+/// simulator's output folder.
+pub fn simulated_site(
+    env: &Env,
+    changes: serde_json::Value,
+    sessions: usize,
+    seed: u64,
+) -> PathBuf {
+    let base = std::fs::read_to_string(tiny_config()).expect("tiny config");
+    let mut cfg: serde_json::Value = serde_json::from_str(&base).expect("json");
+    for (k, v) in changes.as_object().expect("an object of config fields") {
+        cfg[k] = v.clone();
+    }
+    let cfg_path = env.path("config.json");
+    std::fs::write(&cfg_path, cfg.to_string()).expect("write config");
+    let out = env.path("sim");
+    let (n, seed) = (sessions.to_string(), seed.to_string());
+    env.ok(&[
+        "simulate",
+        "--out",
+        s(&out),
+        "--sessions",
+        &n,
+        "--seed",
+        &seed,
+        "--config",
+        s(&cfg_path),
+    ]);
+    for k in 0..sessions {
+        let id = format!("s{k:02}");
+        env.ok(&[
+            "ingest",
+            "--site",
+            "lot",
+            "--session",
+            &id,
+            s(&out.join(format!("{id}.mcap"))),
+        ]);
+    }
+    out
+}
