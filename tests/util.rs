@@ -229,3 +229,30 @@ pub fn simulated_site(
     }
     out
 }
+
+/// Simulates `sessions` sessions of the tiny site (with `changes` to its configuration) into
+/// `env/sim` without ingesting them; returns that folder.
+pub fn simulate_tiny(env: &Env, changes: serde_json::Value, sessions: usize, seed: u64) -> PathBuf {
+    let base = std::fs::read_to_string(tiny_config()).expect("tiny config");
+    let mut cfg: serde_json::Value = serde_json::from_str(&base).expect("json");
+    for (k, v) in changes.as_object().expect("an object of config fields") {
+        cfg[k] = v.clone();
+    }
+    let cfg_path = env.path("config.json");
+    std::fs::write(&cfg_path, cfg.to_string()).expect("write config");
+    let out = env.path("sim");
+    let (n, seed) = (sessions.to_string(), seed.to_string());
+    env.ok(&[
+        "simulate",
+        "--out",
+        s(&out),
+        "--sessions",
+        &n,
+        "--seed",
+        &seed,
+        "--config",
+        s(&cfg_path),
+        "--no-images",
+    ]);
+    out
+}

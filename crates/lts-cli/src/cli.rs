@@ -42,16 +42,24 @@ pub enum Command {
     Register(RegisterArgs),
     /// Stability labels for all registered sessions of a site; incremental.
     Label(LabelArgs),
+    /// Train LTS-NET (or the classifier baseline) on the labelled sessions of sites.
+    Train(TrainArgs),
+    /// Score a session (or a point-cloud file) with a trained model: tiled, overlaps averaged.
+    Predict(PredictArgs),
     /// Write a session's labels to a PLY, PCD or Parquet file.
     Export(ExportArgs),
     /// ROC AUC, G-mean-optimal threshold, mIoU and RMSE of scores against truth.
     Eval(EvalArgs),
     /// Stability of each tile of an area for every session, in time order.
     History(HistoryArgs),
+    /// Stream a site to Rerun: sessions on a timeline, labels, predictions, trajectories, history.
+    View(ViewArgs),
     /// Check every data file the lake's tables reference; non-zero exit when any is damaged.
     Verify(VerifyArgs),
     /// List, and remove, data files that no table version references.
     Vacuum(VacuumArgs),
+    /// Run a pipeline file, doing only the stages whose inputs changed.
+    Run(RunArgs),
     /// Run the method end to end on a simulated site.
     Demo(DemoArgs),
     /// Measure throughput (ingest...) and print the figures.
@@ -90,6 +98,16 @@ pub enum BenchWhat {
         /// Points per session.
         #[arg(long, default_value_t = 1_000_000)]
         points: usize,
+    },
+    /// Training (submaps/s) and inference (points/s) throughput of network configurations on a
+    /// synthetic lot.
+    Model {
+        /// Configurations to measure (names or files), comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = vec!["small".to_string(), "paper".to_string()])]
+        config: Vec<String>,
+        /// Training batches timed per configuration (after one warm-up batch).
+        #[arg(long, default_value_t = 3)]
+        batches: usize,
     },
     /// Ground filter, SOR and registration on two simulated 1 M-point sessions, next to the
     /// `cloth-simulation-filter` and `small_gicp` Python packages on the same points.
@@ -260,9 +278,82 @@ pub struct ExportArgs {
     /// Keep only points scored below the threshold (a map of the long-term stable points).
     #[arg(long)]
     pub stable_only: bool,
-    /// Threshold for --stable-only (default 0.5).
+    /// Threshold for --stable-only (default 0.5 for labels, the model's for predictions).
     #[arg(long)]
     pub threshold: Option<f64>,
+    /// With --what prediction: which model's predictions (default: the only one).
+    #[arg(long)]
+    pub model_id: Option<String>,
+}
+
+/// What a model learns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum KindArg {
+    /// LTS-NET: regression of the stability label (weighted RMSE).
+    Regression,
+    /// The paper's baseline: binary classifier on thresholded labels (class-weighted NLL).
+    Classifier,
+}
+
+/// `lts train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Sites to train on, comma-separated; every labelled session of each (see --sessions).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub site: Vec<String>,
+    /// Only these sessions (comma-separated ids, looked up in every --site).
+    #[arg(long, value_delimiter = ',')]
+    pub sessions: Vec<String>,
+    /// Held-out maps for validation and model selection, as SITE/SESSION, comma-separated
+    /// (default: none; the epoch with the lowest training loss is kept).
+    #[arg(long, value_delimiter = ',')]
+    pub validate: Vec<String>,
+    /// The model folder (weights, config, threshold, training log, checkpoints).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Regression (LTS-NET) or the classifier baseline.
+    #[arg(long, value_enum, default_value_t = KindArg::Regression)]
+    pub kind: KindArg,
+    /// Epochs (default: the configuration's).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Network configuration: a .toml/.json file, or `paper`, `small`, `tiny`.
+    #[arg(long, default_value = "paper")]
+    pub config: String,
+    /// Continue an interrupted training from the folder's last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Validate every N epochs.
+    #[arg(long, default_value_t = 1)]
+    pub validate_every: usize,
+}
+
+/// `lts predict`.
+#[derive(Debug, clap::Args)]
+pub struct PredictArgs {
+    /// A model folder written by `lts train`.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Site of the session to score.
+    #[arg(long, requires = "session", conflicts_with = "input")]
+    pub site: Option<String>,
+    /// Session to score (its prepared points, in the reference frame).
+    #[arg(long, requires = "site")]
+    pub session: Option<String>,
+    /// A point cloud file (.ply, .pcd, .bin) to score instead: it is prepared first (ground,
+    /// outliers, normals) and its off-ground points are scored.
+    #[arg(long, required_unless_present = "site")]
+    pub input: Option<PathBuf>,
+    /// Write the scored points to this .ply, .pcd or .parquet; without it a session's
+    /// predictions go to the lake's predictions table.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Name of the model in the lake (default: the model folder's name).
+    #[arg(long)]
+    pub model_id: Option<String>,
+    /// Submaps per forward pass.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
 }
 
 /// `lts eval`.
@@ -327,6 +418,41 @@ pub struct HistoryArgs {
     pub format: TableFormat,
 }
 
+/// `lts view`.
+#[derive(Debug, clap::Args)]
+#[command(group(
+    clap::ArgGroup::new("target").required(true).args(["save", "spawn", "connect", "png"]).multiple(true)
+))]
+pub struct ViewArgs {
+    /// Site id.
+    #[arg(long)]
+    pub site: String,
+    /// Only this session (the stability history still covers every session).
+    #[arg(long)]
+    pub session: Option<String>,
+    /// Write the recording to this .rrd file (atomically), e.g. for `rerun FILE.rrd`.
+    #[arg(long, conflicts_with_all = ["spawn", "connect"])]
+    pub save: Option<PathBuf>,
+    /// Start a Rerun viewer (the `rerun` binary of version 0.36.3 on PATH) and stream to it.
+    #[arg(long, conflicts_with = "connect")]
+    pub spawn: bool,
+    /// Stream to a running viewer or server, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long)]
+    pub connect: Option<String>,
+    /// At most this many points per entity (evenly decimated, the same points every run).
+    #[arg(long, default_value_t = 500_000)]
+    pub max_points: usize,
+    /// Send every point (no decimation).
+    #[arg(long)]
+    pub full: bool,
+    /// Tile side of the per-tile stability history, metres.
+    #[arg(long, default_value_t = 10.0)]
+    pub tile_size: f64,
+    /// Also draw a top-down PNG of the same colouring (one panel per session shown).
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+}
+
 /// `lts verify`.
 #[derive(Debug, clap::Args)]
 pub struct VerifyArgs {
@@ -349,6 +475,20 @@ pub struct VacuumArgs {
     pub dry_run: bool,
 }
 
+/// `lts run`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// The pipeline file (TOML; see pipelines/README.md).
+    pub pipeline: PathBuf,
+    /// Ignore the state of earlier runs: every stage checks the lake again (sessions already in
+    /// the lake with the same content and parameters are still not redone).
+    #[arg(long)]
+    pub force: bool,
+    /// Only say which stages would run and why; change nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
 /// `lts demo`.
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
@@ -358,4 +498,11 @@ pub struct DemoArgs {
     /// A smaller site that finishes quickly.
     #[arg(long)]
     pub quick: bool,
+    /// Training epochs of each network (default: 12 with --quick, 30 without).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Also run the paper's Exp. 2 (train on the second area, test on the first); default
+    /// without --quick.
+    #[arg(long)]
+    pub exp2: bool,
 }

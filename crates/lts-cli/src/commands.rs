@@ -3,15 +3,19 @@
 mod bench;
 mod demo;
 mod eval;
-mod export;
-mod history;
-mod ingest;
+pub(crate) mod export;
+pub(crate) mod history;
+pub(crate) mod ingest;
 mod label;
+pub(crate) mod predict;
 mod prep;
+mod run;
 mod sessions;
 mod simulate;
+pub(crate) mod train;
 mod vacuum;
 mod verify;
+pub(crate) mod view;
 
 use crate::cli::{Cli, Command};
 
@@ -28,11 +32,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Prep(a) => prep::run_prep(&ctx, a),
         Command::Register(a) => prep::run_register(&ctx, a),
         Command::Label(a) => label::run(&ctx, a),
+        Command::Train(a) => train::run(&ctx, a),
+        Command::Predict(a) => predict::run(&ctx, a),
         Command::Export(a) => export::run(&ctx, a),
         Command::Eval(a) => eval::run(&ctx, a),
         Command::History(a) => history::run(&ctx, a),
+        Command::View(a) => view::run(&ctx, a),
         Command::Verify(a) => verify::run(&ctx, a),
         Command::Vacuum(a) => vacuum::run(&ctx, a),
+        Command::Run(a) => run::run(&ctx, a),
         Command::Demo(a) => demo::run(&ctx, a),
         Command::Bench(a) => bench::run(&ctx, a),
     }

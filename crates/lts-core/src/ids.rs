@@ -113,6 +113,12 @@ id_type!(
     "A validated session identifier (one recording of a site at one date)."
 );
 
+id_type!(
+    ModelId,
+    "model",
+    "A validated model identifier (a trained network whose predictions the lake keeps)."
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;

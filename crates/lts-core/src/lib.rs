@@ -17,7 +17,9 @@ pub mod pose;
 pub mod spatial;
 pub mod testdata;
 
-pub use ids::{IdError, SessionId, SiteId};
-pub use points::{LabelMap, PointSet, PreparedMap, ScalarField, ScalarKind, Scan, SessionMap};
+pub use ids::{IdError, ModelId, SessionId, SiteId};
+pub use points::{
+    LabelMap, PointSet, PredictionMap, PreparedMap, ScalarField, ScalarKind, Scan, SessionMap,
+};
 pub use pose::{Pose, PoseTrack, StampedPose};
 pub use spatial::{Aabb, LocalFrame};

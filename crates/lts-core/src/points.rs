@@ -215,3 +215,26 @@ impl LabelMap {
         self.xyz.is_empty()
     }
 }
+
+/// A trained model's stability predictions for one session's points.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PredictionMap {
+    /// x, y, z per scored point, in the reference session's local frame.
+    pub xyz: Vec<[f32; 3]>,
+    /// Predicted stability averaged over the submaps that held the point: 0 stable, 1 dynamic.
+    pub score: Vec<f32>,
+    /// How many submaps scored the point.
+    pub votes: Vec<u32>,
+}
+
+impl PredictionMap {
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+
+    /// True when there is no point.
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+}

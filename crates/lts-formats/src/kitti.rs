@@ -17,7 +17,13 @@ const RECORD: usize = 16;
 /// non-finite coordinates are dropped.
 pub fn read_kitti_bin(path: &Path) -> Result<Scan> {
     let bytes = crate::read_file(path)?;
-    if bytes.len() % RECORD != 0 {
+    parse_kitti_bin(&bytes, path)
+}
+
+/// Parses the bytes of a KITTI Velodyne scan (see [`read_kitti_bin`]); `path` only names the
+/// file in errors.
+pub fn parse_kitti_bin(bytes: &[u8], path: &Path) -> Result<Scan> {
+    if !bytes.len().is_multiple_of(RECORD) {
         return Err(FormatError::invalid(
             path,
             format!(
@@ -85,7 +91,31 @@ pub fn write_kitti_bin(path: &Path, scan: &Scan) -> Result<()> {
 /// starting with `#` are skipped. The rotation part is orthonormalised.
 pub fn read_kitti_poses(path: &Path) -> Result<Vec<Pose>> {
     let bytes = crate::read_file(path)?;
-    let text = std::str::from_utf8(&bytes)
+    parse_kitti_poses(&bytes, path)
+}
+
+/// Largest deviation of `R^T R` from the identity accepted in a pose line (the same tolerance
+/// as the determinant check of [`pose_from_3x4`]).
+const ORTHONORMAL_TOLERANCE: f64 = 0.05;
+
+/// True when the 3x3 part of a 3x4 row-major `[R | t]` is close to a rotation: every entry of
+/// `R^T R - I` within [`ORTHONORMAL_TOLERANCE`] (which also refuses values whose products
+/// overflow).
+fn is_near_rotation(m: &[f64; 12]) -> bool {
+    let r = |i: usize, j: usize| m[4 * i + j];
+    (0..3).all(|a| {
+        (0..3).all(|b| {
+            let dot: f64 = (0..3).map(|k| r(k, a) * r(k, b)).sum();
+            let want = if a == b { 1.0 } else { 0.0 };
+            (dot - want).abs() <= ORTHONORMAL_TOLERANCE
+        })
+    })
+}
+
+/// Parses the bytes of a KITTI pose file (see [`read_kitti_poses`]); `path` only names the file
+/// in errors.
+pub fn parse_kitti_poses(bytes: &[u8], path: &Path) -> Result<Vec<Pose>> {
+    let text = std::str::from_utf8(bytes)
         .map_err(|e| FormatError::invalid(path, format!("KITTI pose file is not text: {e}")))?;
     let mut poses = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -111,14 +141,18 @@ pub fn read_kitti_poses(path: &Path) -> Result<Vec<Pose>> {
                 format!("line {line_no}: {count} numbers, a KITTI pose has 12 (3x4 row-major)"),
             ));
         }
-        let pose = pose_from_3x4(&m).ok_or_else(|| {
-            FormatError::invalid(
-                path,
-                format!(
-                    "line {line_no}: the 3x3 part is not a rotation (or a value is not finite)"
-                ),
-            )
-        })?;
+        let pose = Some(&m)
+            .filter(|m| is_near_rotation(m))
+            .and_then(pose_from_3x4)
+            .filter(|p| p.to_homogeneous().iter().all(|v| v.is_finite()))
+            .ok_or_else(|| {
+                FormatError::invalid(
+                    path,
+                    format!(
+                        "line {line_no}: the 3x3 part is not a rotation (or a value is not finite)"
+                    ),
+                )
+            })?;
         poses.push(pose);
     }
     Ok(poses)
@@ -282,6 +316,15 @@ mod tests {
             &["line 2", "\"one\""],
         );
         check("2 0 0 0 0 2 0 0 0 0 2 0\n", &["line 1", "not a rotation"]);
+        // Determinant 1 but a shear; entries whose products overflow (a NaN determinant).
+        check(
+            "1 1000 0 0 0 1 0 0 0 0 1 0\n",
+            &["line 1", "not a rotation"],
+        );
+        check(
+            "1e200 1e200 0 0 1e200 1e200 0 0 0 0 1 0\n",
+            &["line 1", "not a rotation"],
+        );
         check("1 0 0 nan 0 1 0 0 0 0 1 0\n", &["line 1"]);
         check("\u{feff}\u{0}\u{1}", &["line 1"]);
         std::fs::write(&f, [0xff, 0xfe, 0x00]).unwrap();

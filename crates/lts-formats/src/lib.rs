@@ -7,13 +7,18 @@
 //!   `nav_msgs/msg/Odometry`, `tf2_msgs/msg/TFMessage`) and a transform buffer for `/tf`.
 //! - [`mcap_ros2`]: reading ROS 2 recordings from MCAP files, and writing them.
 //! - [`raster`]: PNG images (top-down maps, figures).
+//! - [`exercise`]: every reader driven over untrusted bytes, for the fuzz targets and the
+//!   hostile-input tests.
 //!
 //! Every reader returns a [`FormatError`] that names the file and the problem; none panics on bad
-//! input, and none allocates more than the input's size justifies. Every writer writes atomically
-//! (temporary file, fsync, rename).
+//! input, and none allocates more than the input's size justifies (claimed counts and lengths are
+//! checked against the bytes that follow them first). `tests/hostile_input.rs` checks this with
+//! thousands of mutated inputs per reader, and `fuzz/` holds cargo-fuzz targets for longer runs.
+//! Every writer writes atomically (temporary file, fsync, rename).
 
 use std::path::{Path, PathBuf};
 
+pub mod exercise;
 pub mod kitti;
 pub mod lzf;
 pub mod mcap_ros2;

@@ -1,9 +1,12 @@
 //! ROS 2 recordings in MCAP files: listing topics, reading poses, transforms and point clouds,
 //! and writing clouds and poses that ROS 2 tools, Foxglove and the Rerun viewer read.
 //!
-//! Files are memory-mapped and read with the `mcap` crate. Clouds are streamed: one message is
-//! decoded at a time, so memory stays at one decompressed chunk plus one cloud. Only the `cdr`
-//! message encoding is read.
+//! Files are memory-mapped and read by a bounds-checked record reader of this crate (`read.rs`;
+//! the `mcap` crate's readers trust lengths read from the file); zstd and lz4 chunks are
+//! decompressed one at a time, checked against their announced size and CRC. Clouds are
+//! streamed: one message is decoded at a time, in place, so memory stays at one decompressed
+//! chunk plus one cloud. Only the `cdr` message encoding is read. Recordings are written with
+//! the `mcap` crate.
 //!
 //! Written files are deterministic (same calls, same bytes), zstd-compressed in chunks, with a
 //! summary, and appear atomically: they are written under a temporary name beside the target,
@@ -76,18 +79,38 @@ pub struct CloudMessage {
     pub index: u64,
 }
 
-/// An MCAP file, memory-mapped.
+/// The bytes of a recording: memory-mapped from a file, or owned.
+enum Data {
+    Mapped(Mmap),
+    Owned(Vec<u8>),
+}
+
+impl Data {
+    fn bytes(&self) -> &[u8] {
+        match self {
+            Data::Mapped(m) => m,
+            Data::Owned(v) => v,
+        }
+    }
+}
+
+/// An MCAP file, memory-mapped (or held in memory, see [`McapFile::from_bytes`]).
+///
+/// Reading never trusts the file: every record, string and chunk length is checked against the
+/// bytes that follow it before anything is sliced or allocated (see `read.rs`), so a corrupt or
+/// hostile recording gives an error naming the file, never a panic or an allocation of a claimed
+/// size.
 pub struct McapFile {
     path: PathBuf,
-    map: Mmap,
-    summary: Option<mcap::Summary>,
+    data: Data,
+    summary: Option<read::Summary>,
 }
 
 impl fmt::Debug for McapFile {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("McapFile")
             .field("path", &self.path)
-            .field("size_bytes", &self.map.len())
+            .field("size_bytes", &self.data.bytes().len())
             .field("has_summary", &self.summary.is_some())
             .finish()
     }
@@ -141,20 +164,42 @@ impl McapFile {
                 "empty file, not an MCAP recording",
             ));
         }
-        if len < mcap::MAGIC.len() as u64 {
+        if len < read::MAGIC.len() as u64 {
             return Err(FormatError::invalid(
                 path,
                 format!("not an MCAP file: {len} bytes, shorter than the MCAP magic"),
             ));
         }
         let map = map_file(&file).map_err(|e| FormatError::io(path, e))?;
-        if !map.starts_with(mcap::MAGIC) {
+        Self::from_data(Data::Mapped(map), path)
+    }
+
+    /// A recording held in memory (fuzzing, tests, data that is not a file); `path` only names
+    /// it in errors. Checks the same as [`McapFile::open`].
+    pub fn from_bytes(bytes: Vec<u8>, path: &Path) -> Result<Self> {
+        if bytes.is_empty() {
             return Err(FormatError::invalid(
                 path,
-                "not an MCAP file (it does not start with the MCAP magic bytes)",
+                "empty file, not an MCAP recording",
             ));
         }
-        let summary = match mcap::Summary::read(&map) {
+        Self::from_data(Data::Owned(bytes), path)
+    }
+
+    fn from_data(data: Data, path: &Path) -> Result<Self> {
+        let bytes = data.bytes();
+        if !bytes.starts_with(read::MAGIC) {
+            let message = if bytes.len() < read::MAGIC.len() {
+                format!(
+                    "not an MCAP file: {} bytes, shorter than the MCAP magic",
+                    bytes.len()
+                )
+            } else {
+                "not an MCAP file (it does not start with the MCAP magic bytes)".to_owned()
+            };
+            return Err(FormatError::invalid(path, message));
+        }
+        let summary = match read::read_summary(bytes) {
             Ok(s) => s,
             Err(e) => {
                 tracing::warn!(
@@ -167,7 +212,7 @@ impl McapFile {
         };
         Ok(Self {
             path: path.to_path_buf(),
-            map,
+            data,
             summary,
         })
     }
@@ -179,7 +224,7 @@ impl McapFile {
 
     /// Size of the file in bytes.
     pub fn size_bytes(&self) -> u64 {
-        self.map.len() as u64
+        self.data.bytes().len() as u64
     }
 
     /// True when the file has a summary section (else topics are found by scanning).
@@ -187,40 +232,35 @@ impl McapFile {
         self.summary.is_some()
     }
 
-    fn corrupt(&self, e: mcap::McapError, context: &str) -> FormatError {
+    fn corrupt(&self, e: impl fmt::Display, context: &str) -> FormatError {
         FormatError::invalid(
             &self.path,
             format!("corrupt or truncated MCAP {context}: {e}"),
         )
     }
 
+    fn channel_info(registry: &read::Registry, c: &read::ChannelRec, count: u64) -> ChannelInfo {
+        ChannelInfo {
+            topic: c.topic.clone(),
+            schema_name: registry.schema_name(c).to_owned(),
+            message_encoding: c.message_encoding.clone(),
+            metadata: c.metadata.clone(),
+            message_count: count,
+        }
+    }
+
     /// Channels by id, from the summary when it has statistics, else by scanning the file.
     fn channels(&self) -> Result<BTreeMap<u16, ChannelInfo>> {
         if let Some(s) = &self.summary
-            && let Some(stats) = &s.stats
+            && let Some(counts) = &s.message_counts
         {
             return Ok(s
+                .registry
                 .channels
                 .iter()
                 .map(|(&id, c)| {
-                    (
-                        id,
-                        ChannelInfo {
-                            topic: c.topic.clone(),
-                            schema_name: c
-                                .schema
-                                .as_ref()
-                                .map(|s| s.name.clone())
-                                .unwrap_or_default(),
-                            message_encoding: c.message_encoding.clone(),
-                            metadata: c.metadata.clone(),
-                            message_count: stats
-                                .channel_message_counts
-                                .get(&id)
-                                .copied()
-                                .unwrap_or(0),
-                        },
-                    )
+                    let n = counts.get(&id).copied().unwrap_or(0);
+                    (id, Self::channel_info(&s.registry, c, n))
                 })
                 .collect());
         }
@@ -228,59 +268,34 @@ impl McapFile {
     }
 
     fn scan_channels(&self) -> Result<BTreeMap<u16, ChannelInfo>> {
-        use mcap::records::Record;
-        let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
-        let mut channels: BTreeMap<u16, ChannelInfo> = BTreeMap::new();
         let mut counts: BTreeMap<u16, u64> = BTreeMap::new();
         let mut total = 0u64;
-        let records =
-            mcap::read::ChunkFlattener::new(&self.map).map_err(|e| self.corrupt(e, "at start"))?;
-        for r in records {
-            let r = r.map_err(|e| self.corrupt(e, &format!("after {total} messages")))?;
-            match r {
-                Record::Schema { header, .. } => {
-                    schemas.insert(header.id, header.name);
-                }
-                Record::Channel(c) => {
-                    channels.insert(
-                        c.id,
-                        ChannelInfo {
-                            topic: c.topic,
-                            schema_name: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
-                            message_encoding: c.message_encoding,
-                            metadata: c.metadata,
-                            message_count: 0,
-                        },
-                    );
-                }
-                Record::Message { header, .. } => {
-                    *counts.entry(header.channel_id).or_insert(0) += 1;
-                    total += 1;
-                }
-                _ => {}
-            }
+        let mut reader =
+            read::DataReader::new(self.data.bytes()).map_err(|e| self.corrupt(e, "at start"))?;
+        while let Some(m) = reader.next_message() {
+            let m = m.map_err(|e| self.corrupt(e, &format!("after {total} messages")))?;
+            *counts.entry(m.channel.id).or_insert(0) += 1;
+            total += 1;
         }
-        for (id, n) in counts {
-            match channels.get_mut(&id) {
-                Some(c) => c.message_count = n,
-                None => {
-                    return Err(FormatError::invalid(
-                        &self.path,
-                        format!("{n} messages on channel {id}, which has no channel record"),
-                    ));
-                }
-            }
-        }
-        Ok(channels)
+        let registry = reader.registry();
+        Ok(registry
+            .channels
+            .iter()
+            .map(|(&id, c)| {
+                let n = counts.get(&id).copied().unwrap_or(0);
+                (id, Self::channel_info(registry, c, n))
+            })
+            .collect())
     }
 
     /// The topics, sorted by name; channels sharing a topic, schema and encoding are merged.
     pub fn topics(&self) -> Result<Vec<TopicInfo>> {
         let mut merged: BTreeMap<(String, String, String), u64> = BTreeMap::new();
         for c in self.channels()?.into_values() {
-            *merged
+            let n = merged
                 .entry((c.topic, c.schema_name, c.message_encoding))
-                .or_insert(0) += c.message_count;
+                .or_insert(0);
+            *n = n.saturating_add(c.message_count);
         }
         Ok(merged
             .into_iter()
@@ -311,7 +326,7 @@ impl McapFile {
                 format!("no topic {topic} (topics: {})", all.join(", ")),
             ));
         };
-        let mut count = 0;
+        let mut count = 0u64;
         for c in &chans {
             if c.message_encoding != "cdr" {
                 return Err(FormatError::unsupported(
@@ -332,18 +347,18 @@ impl McapFile {
                     ),
                 ));
             }
-            count += c.message_count;
+            count = count.saturating_add(c.message_count);
         }
         Ok((first.schema_name.clone(), count))
     }
 
     /// Messages of `topic` in file order, each with its index on the topic.
     fn messages<'a>(&'a self, topic: &str) -> Result<TopicMessages<'a>> {
-        let stream =
-            mcap::MessageStream::new(&self.map).map_err(|e| self.corrupt(e, "at start"))?;
+        let reader =
+            read::DataReader::new(self.data.bytes()).map_err(|e| self.corrupt(e, "at start"))?;
         Ok(TopicMessages {
             file: self,
-            stream: Some(stream),
+            reader,
             topic: topic.to_owned(),
             index: 0,
         })
@@ -367,14 +382,13 @@ impl McapFile {
             child_frame_id: String::new(),
             poses: Vec::new(),
         };
-        for m in self.messages(topic)? {
-            let (i, m) = m?;
+        let mut messages = self.messages(topic)?;
+        while let Some(r) = messages.next_with(|i, m| {
             let (header, child, pose): (msgs::Header, String, PoseMsg) = if odom {
-                let o = Odometry::from_cdr(&m.data).map_err(|e| self.bad_message(i, topic, e))?;
+                let o = Odometry::from_cdr(m.data).map_err(|e| self.bad_message(i, topic, e))?;
                 (o.header, o.child_frame_id, o.pose.pose)
             } else {
-                let p =
-                    PoseStamped::from_cdr(&m.data).map_err(|e| self.bad_message(i, topic, e))?;
+                let p = PoseStamped::from_cdr(m.data).map_err(|e| self.bad_message(i, topic, e))?;
                 (p.header, String::new(), p.pose)
             };
             let pose = pose.to_pose().ok_or_else(|| {
@@ -384,16 +398,19 @@ impl McapFile {
                     "pose has a zero or non-finite quaternion or position",
                 )
             })?;
-            if i == 0 {
-                series.frame_id = header.frame_id;
-                series.child_frame_id = child;
-            }
             let stamp_ns = if header.stamp.is_zero() {
                 ns_of(m.log_time)
             } else {
                 header.stamp.to_ns()
             };
-            series.poses.push(StampedPose { stamp_ns, pose });
+            Ok((i, header.frame_id, child, StampedPose { stamp_ns, pose }))
+        }) {
+            let (i, frame_id, child, pose) = r?;
+            if i == 0 {
+                series.frame_id = frame_id;
+                series.child_frame_id = child;
+            }
+            series.poses.push(pose);
         }
         if series.poses.is_empty() {
             return Err(FormatError::invalid(
@@ -420,10 +437,11 @@ impl McapFile {
         let mut b = TfBuffer::builder();
         for (topic, is_static) in &topics {
             self.topic_of(topic, &[TfMessage::TYPE_NAME])?;
-            for m in self.messages(topic)? {
-                let (i, m) = m?;
-                let tf = TfMessage::from_cdr(&m.data).map_err(|e| self.bad_message(i, topic, e))?;
-                b.add_message(&tf, *is_static);
+            let mut messages = self.messages(topic)?;
+            while let Some(r) = messages.next_with(|i, m| {
+                TfMessage::from_cdr(m.data).map_err(|e| self.bad_message(i, topic, e))
+            }) {
+                b.add_message(&r?, *is_static);
             }
         }
         if b.skipped() > 0 {
@@ -447,56 +465,55 @@ impl McapFile {
     ) -> Result<impl Iterator<Item = Result<CloudMessage>> + 'a> {
         self.topic_of(topic, &[PointCloud2::TYPE_NAME])?;
         let topic_name = topic.to_owned();
-        Ok(self.messages(topic)?.map(move |m| {
-            let (index, m) = m?;
-            let cloud = PointCloud2::from_cdr(&m.data)
-                .map_err(|e| self.bad_message(index, &topic_name, e))?;
-            let mut scan =
-                cloud_to_scan(&cloud).map_err(|e| self.bad_message(index, &topic_name, e))?;
-            let log_time_ns = ns_of(m.log_time);
-            if cloud.header.stamp.is_zero() {
-                scan.stamp_ns = log_time_ns;
-            }
-            Ok(CloudMessage {
-                scan,
-                log_time_ns,
-                data_bytes: m.data.len() as u64,
-                index,
+        let mut messages = self.messages(topic)?;
+        Ok(std::iter::from_fn(move || {
+            messages.next_with(|index, m| {
+                let cloud = PointCloud2::from_cdr(m.data)
+                    .map_err(|e| self.bad_message(index, &topic_name, e))?;
+                let mut scan =
+                    cloud_to_scan(&cloud).map_err(|e| self.bad_message(index, &topic_name, e))?;
+                let log_time_ns = ns_of(m.log_time);
+                if cloud.header.stamp.is_zero() {
+                    scan.stamp_ns = log_time_ns;
+                }
+                Ok(CloudMessage {
+                    scan,
+                    log_time_ns,
+                    data_bytes: m.data.len() as u64,
+                    index,
+                })
             })
         }))
     }
 }
 
-/// Messages of one topic, in file order.
+/// Messages of one topic, in file order, each decoded in place (no copy of its bytes).
 struct TopicMessages<'a> {
     file: &'a McapFile,
-    stream: Option<mcap::MessageStream<'a>>,
+    reader: read::DataReader<'a>,
     topic: String,
     index: u64,
 }
 
-impl Iterator for TopicMessages<'_> {
-    type Item = Result<(u64, mcap::Message<'static>)>;
-
-    fn next(&mut self) -> Option<Self::Item> {
-        let stream = self.stream.as_mut()?;
+impl TopicMessages<'_> {
+    /// Applies `f` to the next message of the topic (with its index on the topic); `None` after
+    /// the last one, or after an error in the file itself (which is returned once).
+    fn next_with<T>(
+        &mut self,
+        f: impl FnOnce(u64, &read::MessageRec<'_>) -> Result<T>,
+    ) -> Option<Result<T>> {
         loop {
-            match stream.next() {
-                None => {
-                    self.stream = None;
-                    return None;
-                }
-                Some(Err(e)) => {
-                    self.stream = None;
+            match self.reader.next_message()? {
+                Err(e) => {
                     let ctx = format!("while reading message {} on {}", self.index, self.topic);
                     return Some(Err(self.file.corrupt(e, &ctx)));
                 }
-                Some(Ok(m)) if m.channel.topic == self.topic => {
+                Ok(m) if m.channel.topic == self.topic => {
                     let i = self.index;
                     self.index += 1;
-                    return Some(Ok((i, m)));
+                    return Some(f(i, &m));
                 }
-                Some(Ok(_)) => {}
+                Ok(_) => {}
             }
         }
     }
@@ -896,6 +913,8 @@ fn sort_summary_records(file: &mut File) -> io::Result<()> {
     }
     file.flush()
 }
+
+mod read;
 
 #[cfg(test)]
 mod tests;

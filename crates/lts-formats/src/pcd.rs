@@ -685,7 +685,9 @@ fn decode_ascii(data: &[u8], header: &Header, path: &Path) -> Result<PointSet> {
     let mut xyz = Vec::with_capacity(cap);
     let mut cols: Vec<Vec<f64>> = scalar_idx.iter().map(|_| Vec::with_capacity(cap)).collect();
     let mut read = 0u64;
-    let mut tokens: Vec<&str> = Vec::with_capacity(tokens_per_point);
+    // COUNT may claim up to 2^20 values per field: a line cannot hold more tokens than half its
+    // bytes, so do not reserve more than the data could fill.
+    let mut tokens: Vec<&str> = Vec::with_capacity(tokens_per_point.min(data.len() / 2 + 1));
     for (i, raw) in data.split(|&b| b == b'\n').enumerate() {
         let line_no = header.lines + i + 1;
         let line = std::str::from_utf8(raw)

@@ -87,7 +87,7 @@ fn labels_batch(
     .map_err(|e| LakeError::arrow(LABELS.name, e))
 }
 
-fn column<'b, T: 'static>(
+pub(crate) fn column<'b, T: 'static>(
     spec: &TableSpec,
     file: &DataFile,
     b: &'b RecordBatch,
@@ -103,7 +103,11 @@ fn column<'b, T: 'static>(
 }
 
 impl Lake {
-    async fn write_files(&self, spec: &TableSpec, batches: Vec<RecordBatch>) -> Result<Vec<Add>> {
+    pub(crate) async fn write_files(
+        &self,
+        spec: &TableSpec,
+        batches: Vec<RecordBatch>,
+    ) -> Result<Vec<Add>> {
         let table = self.load(spec, None).await?;
         let mut w = RecordBatchWriter::for_table(&table)
             .map_err(|e| LakeError::delta(spec.name, e))?

@@ -27,6 +27,7 @@ mod lake;
 pub mod lock;
 mod points;
 mod poses;
+mod predictions;
 pub mod schema;
 mod sessions;
 pub mod stages;

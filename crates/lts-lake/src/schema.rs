@@ -347,8 +347,35 @@ pub const LABELS: TableSpec = TableSpec {
     ],
 };
 
+/// Network predictions (derived from `prepared`, the registrations and a trained model).
+pub const PREDICTIONS: TableSpec = TableSpec {
+    name: "predictions",
+    doc: "Stability predicted by a trained model for every off-ground, non-outlier point; one commit per prediction run, whose commit info names the model and its threshold",
+    partition_by: &["site", "session", "model"],
+    columns: &[
+        col("site", Str, false, "site id (partition)"),
+        col("session", Str, false, "session id (partition)"),
+        col("model", Str, false, "model id (partition)"),
+        col(
+            "x",
+            Float,
+            false,
+            "metres, reference session's frame minus the site origin",
+        ),
+        col("y", Float, false, "as x"),
+        col("z", Float, false, "as x"),
+        col(
+            "score",
+            Float,
+            false,
+            "predicted stability, averaged over the overlapping submaps: 0 long-term stable, 1 dynamic",
+        ),
+        col("votes", Integer, false, "how many submaps scored the point"),
+    ],
+};
+
 /// Every table the lake holds.
-pub const ALL_TABLES: &[TableSpec] = &[POINTS, POSES, SESSIONS, PREPARED, LABELS];
+pub const ALL_TABLES: &[TableSpec] = &[POINTS, POSES, SESSIONS, PREPARED, LABELS, PREDICTIONS];
 
 impl TableSpec {
     /// The Delta columns, for table creation.

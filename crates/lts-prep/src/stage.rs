@@ -83,6 +83,34 @@ pub fn needs_prep(r: &SessionRecord, cfg: &PrepConfig) -> bool {
     }
 }
 
+/// Prepares a point cloud in memory: normals (oriented towards `sensor[i]` when given, else
+/// upwards), the ground (CSF plus the upright-normal check), SOR outliers among the off-ground
+/// points. What [`prep_session`] does to a session, for clouds that are not in the lake.
+pub fn prepare_points(
+    xyz: Vec<[f32; 3]>,
+    sensor: Option<&[[f32; 3]]>,
+    cfg: &PrepConfig,
+) -> Result<PreparedMap, crate::error::PrepError> {
+    let k_needed = cfg.sor.k.max(cfg.normals.k);
+    let (ground, normal) = ground_filter(&xyz, sensor, &cfg.ground, &cfg.normals)?;
+    // Outliers among the off-ground points: the ground is not labelled.
+    let off: Vec<usize> = (0..xyz.len()).filter(|&i| !ground[i]).collect();
+    let off_pts: Vec<[f32; 3]> = off.iter().map(|&i| xyz[i]).collect();
+    let mut outlier = vec![false; xyz.len()];
+    if off_pts.len() > k_needed {
+        let o = sor_outliers(&off_pts, &cfg.sor)?;
+        for (k, &i) in off.iter().enumerate() {
+            outlier[i] = o[k];
+        }
+    }
+    Ok(PreparedMap {
+        xyz,
+        ground,
+        outlier,
+        normal,
+    })
+}
+
 /// Prepares one session: normals oriented towards the sensor of each point's scan, the ground
 /// (CSF, kept only where the normal is near vertical: [`crate::ground`]), SOR outliers among the
 /// off-ground points.
@@ -121,25 +149,7 @@ pub fn prep_session(
     };
     // Normals of every point (the ground check needs them), oriented towards the sensor.
     let sensor: Vec<[f32; 3]> = (0..map.len()).map(sensor_of).collect();
-    let k_needed = cfg.sor.k.max(cfg.normals.k);
-    let (ground, normal) =
-        ground_filter(&map.xyz, Some(&sensor), &cfg.ground, &cfg.normals).map_err(err)?;
-    // Outliers among the off-ground points: the ground is not labelled.
-    let off: Vec<usize> = (0..map.len()).filter(|&i| !ground[i]).collect();
-    let off_pts: Vec<[f32; 3]> = off.iter().map(|&i| map.xyz[i]).collect();
-    let mut outlier = vec![false; map.len()];
-    if off_pts.len() > k_needed {
-        let o = sor_outliers(&off_pts, &cfg.sor).map_err(err)?;
-        for (k, &i) in off.iter().enumerate() {
-            outlier[i] = o[k];
-        }
-    }
-    let prepared = PreparedMap {
-        xyz: map.xyz,
-        ground,
-        outlier,
-        normal,
-    };
+    let prepared = prepare_points(map.xyz, Some(&sensor), cfg).map_err(err)?;
     let n_ground = prepared.ground.iter().filter(|g| **g).count();
     let n_out = prepared.outlier.iter().filter(|o| **o).count();
     let version = lake.write_prepared(site, session, &prepared)?;

@@ -23,7 +23,42 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
         } => bench_ingest(points, scan_points, out.as_deref()),
         BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
         BenchWhat::Label { sessions, points } => bench_label(sessions, points),
+        BenchWhat::Model { config, batches } => bench_model(&config, batches),
     }
+}
+
+/// Training and inference throughput of each configuration, measured in the same run.
+fn bench_model(configs: &[String], batches: usize) -> anyhow::Result<()> {
+    println!(
+        "{:<8} {:>10} {:>6} {:>9} {:>9} {:>10} {:>13} {:>14}",
+        "config",
+        "parameters",
+        "batch",
+        "plan s",
+        "fwd s",
+        "bwd+step s",
+        "train sub/s",
+        "infer pts/s"
+    );
+    for name in configs {
+        let cfg = lts_model::ModelConfig::load(name).with_context(|| format!("--config {name}"))?;
+        let b = lts_model::bench::run_model_bench(&cfg, batches)?;
+        println!(
+            "{:<8} {:>10} {:>6} {:>9.3} {:>9.3} {:>10.3} {:>13.2} {:>14.0}",
+            name,
+            b.parameters,
+            b.batch,
+            b.plan_s,
+            b.forward_s,
+            b.backward_s,
+            b.train_submaps_per_s,
+            b.infer_points_per_s
+        );
+    }
+    println!(
+        "(PyTorch is not installed on this machine, so no same-run PyTorch ratio is printed.)"
+    );
+    Ok(())
 }
 
 /// Labelling of `sessions` synthetic sessions against each other, then a further one added,

@@ -17,20 +17,39 @@ pub fn run(ctx: &Context, a: ExportArgs) -> anyhow::Result<()> {
     let rec = lake
         .session(&site, &session)?
         .with_context(|| format!("--session {session}: not a session of site {site}"))?;
-    if a.what == ExportWhat::Prediction {
-        anyhow::bail!(
-            "--what prediction: session {site}/{session} has no predictions (lts predict has not run on it)"
-        );
-    }
-    let stage: LabelStage = rec.stage("label").with_context(|| {
-        format!("--session {session}: not labelled yet (run lts label --site {site})")
-    })?;
-    let ids: Vec<SessionId> = stage
-        .sessions
-        .iter()
-        .filter_map(|s| SessionId::new(s).ok())
-        .collect();
-    let labels = lake.read_labels(&site, &session, &ids, None)?;
+    let (xyz, values, default_threshold) = if a.what == ExportWhat::Prediction {
+        let models = lake.prediction_models(&site, &session)?;
+        let id = match (&a.model_id, models.as_slice()) {
+            (Some(m), _) => lts_core::ModelId::new(m).context("--model-id")?,
+            (None, [one]) => one.clone(),
+            (None, []) => anyhow::bail!(
+                "--what prediction: session {site}/{session} has no predictions (run lts predict --site {site} --session {session} first)"
+            ),
+            (None, many) => anyhow::bail!(
+                "--what prediction: {site}/{session} has predictions of several models ({}); choose one with --model-id",
+                many.iter()
+                    .map(|m| m.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        };
+        let p = lake.read_predictions(&site, &session, &id)?;
+        if p.is_empty() {
+            anyhow::bail!("--model-id {id}: no predictions of {site}/{session} by that model");
+        }
+        (p.xyz, p.score, 0.5)
+    } else {
+        let stage: LabelStage = rec.stage("label").with_context(|| {
+            format!("--session {session}: not labelled yet (run lts label --site {site})")
+        })?;
+        let ids: Vec<SessionId> = stage
+            .sessions
+            .iter()
+            .filter_map(|s| SessionId::new(s).ok())
+            .collect();
+        let labels = lake.read_labels(&site, &session, &ids, None)?;
+        (labels.xyz, labels.label, 0.5)
+    };
     let frame = rec.local_frame();
     let to_session = match a.frame {
         ExportFrame::Reference => None,
@@ -41,10 +60,10 @@ pub fn run(ctx: &Context, a: ExportArgs) -> anyhow::Result<()> {
             Some(reg.pose().inverse())
         }
     };
-    let threshold = a.threshold.unwrap_or(0.5);
+    let threshold = a.threshold.unwrap_or(default_threshold);
     let mut set = PointSet::default();
     let mut score = Vec::new();
-    for (p, l) in labels.xyz.iter().zip(&labels.label) {
+    for (p, l) in xyz.iter().zip(&values) {
         if a.stable_only && (*l as f64) >= threshold {
             continue;
         }

@@ -8,8 +8,15 @@ use crate::cli::{HistoryArgs, TableFormat};
 use crate::commands::Context;
 
 pub fn run(ctx: &Context, a: HistoryArgs) -> anyhow::Result<()> {
-    use std::io::Write as _;
-    let mut out = std::io::stdout().lock();
+    write_history(ctx, &a, &mut std::io::stdout().lock())
+}
+
+/// Writes the history table of `a` (in `a.format`) to `out`.
+pub fn write_history(
+    ctx: &Context,
+    a: &HistoryArgs,
+    out: &mut dyn std::io::Write,
+) -> anyhow::Result<()> {
     let site = SiteId::new(&a.site).context("--site")?;
     if !(a.tile_size.is_finite() && a.tile_size > 0.0) {
         anyhow::bail!(

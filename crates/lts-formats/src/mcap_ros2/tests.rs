@@ -571,8 +571,8 @@ fn kitti_poses(path: &Path) -> Vec<Pose> {
 
 /// Prints the layout of the first cloud of `topic` and its schema text (for the test log).
 fn describe_first_cloud(f: &McapFile, topic: &str) {
-    if let Some(Ok((_, m))) = f.messages(topic).unwrap().next() {
-        let c = PointCloud2::from_cdr(&m.data).unwrap();
+    let mut messages = f.messages(topic).unwrap();
+    if let Some(Ok(c)) = messages.next_with(|_, m| Ok(PointCloud2::from_cdr(m.data).unwrap())) {
         let fields: Vec<String> = c
             .fields
             .iter()
@@ -582,13 +582,18 @@ fn describe_first_cloud(f: &McapFile, topic: &str) {
             "{topic}: height {} width {} point_step {} row_step {} big_endian {} dense {} fields {fields:?}",
             c.height, c.width, c.point_step, c.row_step, c.is_bigendian, c.is_dense
         );
-        if let Some(schema) = &m.channel.schema {
-            eprintln!(
-                "{topic} schema {} ({}):\n{}",
-                schema.name,
-                schema.encoding,
-                String::from_utf8_lossy(&schema.data)
-            );
+        // The schema text, through the mcap crate (a trusted test file).
+        let bytes = fs::read(f.path()).unwrap();
+        if let Ok(Some(summary)) = mcap::Summary::read(&bytes) {
+            let schemas = summary.channels.values().filter(|c| c.topic == topic);
+            if let Some(schema) = schemas.filter_map(|c| c.schema.as_ref()).next() {
+                eprintln!(
+                    "{topic} schema {} ({}):\n{}",
+                    schema.name,
+                    schema.encoding,
+                    String::from_utf8_lossy(&schema.data)
+                );
+            }
         }
     }
 }

@@ -191,7 +191,10 @@ pub fn cloud_to_scan(msg: &PointCloud2) -> Result<Scan, CloudError> {
     let mut inten = intensity.map(|_| Vec::with_capacity(n));
     let (row_step, point_step) = (msg.row_step as usize, msg.point_step as usize);
     let be = msg.is_bigendian;
-    for row in 0..height {
+    // Rows of no points may be 0 bytes long, so `height` alone is not bounded by the data: a
+    // cloud of 2^32 - 1 empty rows would loop for seconds over nothing.
+    let rows = if width == 0 { 0 } else { height };
+    for row in 0..rows {
         let row_bytes = &msg.data[row * row_step..row * row_step + width * point_step];
         for point in row_bytes.chunks_exact(point_step) {
             let p = [x.get(point, be), y.get(point, be), z.get(point, be)];

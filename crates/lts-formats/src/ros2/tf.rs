@@ -197,9 +197,12 @@ impl TfBuffer {
     /// where an edge has no pose at `stamp_ns`.
     fn chain<'a>(&'a self, frame: &'a str, stamp_ns: i64) -> Vec<(&'a str, Pose)> {
         let mut out: Vec<(&str, Pose)> = Vec::new();
+        // Frames already on the chain (a set, so that a long chain stays n log n).
+        let mut seen: BTreeSet<&str> = BTreeSet::new();
         let mut cur: &str = frame;
         let mut acc = Pose::identity();
         out.push((cur, acc));
+        seen.insert(cur);
         for _ in 0..self.edges.len() {
             let Some(e) = self.edges.get(cur) else { break };
             let Some(p) = self.edge_at(e, stamp_ns) else {
@@ -207,7 +210,7 @@ impl TfBuffer {
             };
             acc = p * acc;
             cur = &e.parent;
-            if out.iter().any(|(f, _)| *f == cur) {
+            if !seen.insert(cur) {
                 break; // a loop
             }
             out.push((cur, acc));
@@ -226,10 +229,10 @@ impl TfBuffer {
         if !self.knows(target) || !self.knows(source) {
             return None;
         }
-        let up_source = self.chain(source, stamp_ns);
+        let up_source: BTreeMap<&str, Pose> = self.chain(source, stamp_ns).into_iter().collect();
         let up_target = self.chain(target, stamp_ns);
         for (frame, frame_from_target) in &up_target {
-            if let Some((_, frame_from_source)) = up_source.iter().find(|(f, _)| f == frame) {
+            if let Some(frame_from_source) = up_source.get(frame) {
                 return Some(frame_from_target.inverse() * frame_from_source);
             }
         }

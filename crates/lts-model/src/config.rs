@@ -1,0 +1,339 @@
+//! Every size of the network, the submaps and the training, with the paper's values as default.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ModelError;
+
+/// One set-abstraction layer: sample centroids, group a ball around each, shared MLP, max pool.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SaConfig {
+    /// Centroids chosen by farthest point sampling.
+    pub centroids: usize,
+    /// Ball radius, metres.
+    pub radius: f32,
+    /// Neighbours gathered per ball (padded with the first one found).
+    pub neighbours: usize,
+    /// Widths of the shared MLP's layers.
+    pub mlp: Vec<usize>,
+}
+
+/// One feature-propagation layer: 3-NN inverse-distance interpolation, skip link, shared MLP.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FpConfig {
+    /// Widths of the shared MLP's layers.
+    pub mlp: Vec<usize>,
+}
+
+/// How maps are cut into submaps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SubmapConfig {
+    /// Side of a square submap, metres.
+    pub size_m: f32,
+    /// Overlap of neighbouring submaps, as a fraction of the side (0.5 in the paper).
+    pub overlap: f32,
+    /// Points fed to the network per submap (sampled, with repetition when fewer).
+    pub points: usize,
+    /// Submaps with fewer real points are left out of training (they are still scored).
+    pub min_points: usize,
+}
+
+/// The optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    /// SGD with momentum, as in the paper.
+    Sgd,
+    /// AdamW.
+    Adamw,
+}
+
+/// Training parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Passes over the training submaps.
+    pub epochs: usize,
+    /// Submaps per batch.
+    pub batch_size: usize,
+    /// Optimiser.
+    pub optimizer: OptimizerKind,
+    /// Initial learning rate.
+    pub lr: f64,
+    /// SGD momentum.
+    pub momentum: f64,
+    /// L2 weight decay.
+    pub weight_decay: f64,
+    /// The learning rate is multiplied by `lr_decay` every `lr_decay_every` epochs.
+    pub lr_decay: f64,
+    /// Epochs between learning-rate decays.
+    pub lr_decay_every: usize,
+    /// DenseWeight's alpha: how strongly rare labels are up-weighted (0 = uniform weights).
+    pub dense_weight_alpha: f64,
+    /// DenseWeight's floor for a sample weight before normalisation.
+    pub dense_weight_eps: f64,
+    /// Labels at or above this are "dynamic" for the classifier and for thresholds.
+    pub label_threshold: f32,
+    /// Standard deviation of the Gaussian jitter added to coordinates, metres.
+    pub jitter_m: f32,
+    /// Jitter is clipped to this, metres.
+    pub jitter_clip_m: f32,
+    /// Random rotation about z during training.
+    pub rotate: bool,
+    /// Batches prepared ahead of the training loop.
+    pub prefetch: usize,
+    /// Seed of the shuffling, sampling and augmentation.
+    pub seed: u64,
+}
+
+/// The whole configuration of a model, as stored beside its weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Set-abstraction layers, finest first.
+    pub sa: Vec<SaConfig>,
+    /// Feature-propagation layers, coarsest first (one per set-abstraction layer).
+    pub fp: Vec<FpConfig>,
+    /// Widths of the per-point head's hidden layers.
+    pub head: Vec<usize>,
+    /// Submaps.
+    pub submap: SubmapConfig,
+    /// Training.
+    pub train: TrainConfig,
+}
+
+fn sa(centroids: usize, radius: f32, neighbours: usize, mlp: &[usize]) -> SaConfig {
+    SaConfig {
+        centroids,
+        radius,
+        neighbours,
+        mlp: mlp.to_vec(),
+    }
+}
+
+fn fp(mlp: &[usize]) -> FpConfig {
+    FpConfig { mlp: mlp.to_vec() }
+}
+
+impl ModelConfig {
+    /// The paper's network: 5 set-abstraction layers of 1024/512/256/128/32 centroids with radii
+    /// 0.1/0.2/0.4/0.8/1.4 m, PointNet++'s segmentation widths extended by one level, 10 x 10 m
+    /// submaps with 50 % overlap and 4096 points, SGD with momentum 0.9 and lr 0.001.
+    pub fn paper() -> Self {
+        ModelConfig {
+            sa: vec![
+                sa(1024, 0.1, 32, &[32, 32, 64]),
+                sa(512, 0.2, 32, &[64, 64, 128]),
+                sa(256, 0.4, 32, &[128, 128, 256]),
+                sa(128, 0.8, 32, &[256, 256, 512]),
+                sa(32, 1.4, 32, &[512, 512, 1024]),
+            ],
+            fp: vec![
+                fp(&[256, 256]),
+                fp(&[256, 256]),
+                fp(&[256, 256]),
+                fp(&[256, 128]),
+                fp(&[128, 128, 128]),
+            ],
+            head: vec![128],
+            submap: SubmapConfig {
+                size_m: 10.0,
+                overlap: 0.5,
+                points: 4096,
+                min_points: 64,
+            },
+            train: TrainConfig {
+                epochs: 100,
+                batch_size: 8,
+                optimizer: OptimizerKind::Sgd,
+                lr: 0.001,
+                momentum: 0.9,
+                weight_decay: 1e-4,
+                lr_decay: 0.7,
+                lr_decay_every: 20,
+                dense_weight_alpha: 1.0,
+                dense_weight_eps: 1e-6,
+                label_threshold: 0.5,
+                jitter_m: 0.01,
+                jitter_clip_m: 0.05,
+                rotate: true,
+                prefetch: 4,
+                seed: 1,
+            },
+        }
+    }
+
+    /// A network of the same shape, narrower and on fewer points, that trains on a 2-core CPU in
+    /// minutes: 2048 points per submap, centroids 512/256/128/64/16 with radii scaled to the
+    /// sparser sampling, 16 neighbours per ball, AdamW.
+    pub fn small() -> Self {
+        let mut c = ModelConfig::paper();
+        c.sa = vec![
+            sa(512, 0.25, 16, &[32, 32, 64]),
+            sa(256, 0.5, 16, &[64, 64, 128]),
+            sa(128, 1.0, 16, &[128, 128, 128]),
+            sa(64, 2.0, 16, &[128, 128, 256]),
+            sa(16, 4.0, 16, &[256, 256, 256]),
+        ];
+        c.fp = vec![
+            fp(&[256, 128]),
+            fp(&[128, 128]),
+            fp(&[128, 128]),
+            fp(&[128, 64]),
+            fp(&[64, 64]),
+        ];
+        c.head = vec![64];
+        c.submap.points = 2048;
+        c.train.epochs = 40;
+        c.train.batch_size = 4;
+        c.train.optimizer = OptimizerKind::Adamw;
+        c.train.lr = 0.002;
+        c.train.lr_decay = 0.5;
+        c.train.lr_decay_every = 15;
+        c
+    }
+
+    /// A very small network for tests.
+    pub fn tiny() -> Self {
+        let mut c = ModelConfig::small();
+        c.sa = vec![
+            sa(128, 0.5, 8, &[16, 16]),
+            sa(64, 1.0, 8, &[16, 32]),
+            sa(32, 2.0, 8, &[32, 32]),
+            sa(16, 3.0, 8, &[32, 32]),
+            sa(8, 5.0, 8, &[32, 32]),
+        ];
+        c.fp = vec![fp(&[32]), fp(&[32]), fp(&[32]), fp(&[32]), fp(&[16, 16])];
+        c.head = vec![16];
+        c.submap.points = 256;
+        c.submap.min_points = 16;
+        c.train.batch_size = 2;
+        c.train.prefetch = 2;
+        c
+    }
+
+    /// A named built-in configuration: `paper`, `small` or `tiny`.
+    pub fn named(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "small" => Some(Self::small()),
+            "tiny" => Some(Self::tiny()),
+            _ => None,
+        }
+    }
+
+    /// Reads a configuration from a `.toml` or `.json` file, or names a built-in one.
+    pub fn load(spec: &str) -> Result<Self, ModelError> {
+        if let Some(c) = Self::named(spec) {
+            return Ok(c);
+        }
+        let path = std::path::Path::new(spec);
+        let text = std::fs::read_to_string(path).map_err(|e| ModelError::Io {
+            path: path.display().to_string(),
+            source: e,
+        })?;
+        let bad = |message: String| ModelError::Config {
+            path: path.display().to_string(),
+            message,
+        };
+        let c: ModelConfig = if path.extension().is_some_and(|e| e == "json") {
+            serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?
+        } else {
+            toml::from_str(&text).map_err(|e| bad(e.to_string()))?
+        };
+        c.validate().map_err(bad)?;
+        Ok(c)
+    }
+
+    /// Checks that the sizes make a network (layer counts match, sizes positive, centroids
+    /// decreasing and no more than the submap's points).
+    pub fn validate(&self) -> Result<(), String> {
+        if self.sa.is_empty() {
+            return Err("at least one set-abstraction layer is needed".into());
+        }
+        if self.fp.len() != self.sa.len() {
+            return Err(format!(
+                "{} feature-propagation layers for {} set-abstraction layers; they must match",
+                self.fp.len(),
+                self.sa.len()
+            ));
+        }
+        let mut prev = self.submap.points;
+        for (i, l) in self.sa.iter().enumerate() {
+            if l.centroids == 0 || l.centroids > prev {
+                return Err(format!(
+                    "sa[{i}]: {} centroids from {prev} points",
+                    l.centroids
+                ));
+            }
+            if !(l.radius > 0.0 && l.radius.is_finite()) || l.neighbours == 0 || l.mlp.is_empty() {
+                return Err(format!(
+                    "sa[{i}]: radius, neighbours and mlp must be positive"
+                ));
+            }
+            prev = l.centroids;
+        }
+        if self.fp.iter().any(|f| f.mlp.is_empty())
+            || self.sa.iter().any(|l| l.mlp.contains(&0))
+            || self.fp.iter().any(|f| f.mlp.contains(&0))
+            || self.head.contains(&0)
+        {
+            return Err("every MLP needs at least one layer of non-zero width".into());
+        }
+        let s = &self.submap;
+        if s.size_m.is_nan()
+            || s.size_m <= 0.0
+            || !(0.0..0.95).contains(&s.overlap)
+            || s.points == 0
+        {
+            return Err("submap: size_m > 0, 0 <= overlap < 0.95, points > 0".into());
+        }
+        let t = &self.train;
+        if t.batch_size == 0 || t.lr.is_nan() || t.lr <= 0.0 || !(0.0..1.0).contains(&t.momentum) {
+            return Err("train: batch_size > 0, lr > 0, 0 <= momentum < 1".into());
+        }
+        if !(0.0..=1.0).contains(&t.label_threshold) {
+            return Err("train: label_threshold must lie in [0, 1]".into());
+        }
+        Ok(())
+    }
+
+    /// The submap stride, metres.
+    pub fn stride_m(&self) -> f32 {
+        self.submap.size_m * (1.0 - self.submap.overlap)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_configs_are_valid_and_paper_matches_the_paper() {
+        for name in ["paper", "small", "tiny"] {
+            let c = ModelConfig::named(name).expect("built in");
+            c.validate().expect(name);
+        }
+        let p = ModelConfig::paper();
+        let centroids: Vec<usize> = p.sa.iter().map(|l| l.centroids).collect();
+        assert_eq!(centroids, [1024, 512, 256, 128, 32]);
+        let radii: Vec<f32> = p.sa.iter().map(|l| l.radius).collect();
+        assert_eq!(radii, [0.1, 0.2, 0.4, 0.8, 1.4]);
+        assert_eq!(p.submap.points, 4096);
+        assert_eq!(p.stride_m(), 5.0);
+    }
+
+    #[test]
+    fn toml_round_trip_and_bad_files_are_named() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("c.toml");
+        std::fs::write(&path, toml::to_string(&ModelConfig::small()).expect("ser")).expect("w");
+        let back = ModelConfig::load(path.to_str().expect("utf8")).expect("load");
+        assert_eq!(back, ModelConfig::small());
+        std::fs::write(&path, "[submap]\nsize_m = -1\n").expect("w");
+        let err = ModelConfig::load(path.to_str().expect("utf8")).expect_err("bad");
+        assert!(err.to_string().contains("c.toml"), "{err}");
+    }
+}

@@ -1,0 +1,108 @@
+//! The network's maps read from the lake: a session's off-ground, non-outlier points in the
+//! reference session's frame, their normals rotated with them, the ground points, and the
+//! labels where the session is labelled.
+
+use lts_core::{Pose, SessionId, SiteId};
+use lts_lake::Lake;
+use lts_lake::stages::RegisterStage;
+use nalgebra::{Point3, Vector3};
+
+use crate::data::MapInput;
+use crate::error::{ModelError, Result};
+
+/// Ground points kept per map for the height above ground (every n-th).
+const GROUND_STRIDE: usize = 4;
+
+/// Reads one prepared session as a map; with `labels`, its labels too (an error when it has
+/// none). The registration's transform takes it to the reference frame (identity for the
+/// reference session, or with a warning for a session that was never registered).
+pub fn load_session(
+    lake: &Lake,
+    site: &SiteId,
+    session: &SessionId,
+    labels: bool,
+) -> Result<MapInput> {
+    let name = format!("{site}/{session}");
+    let record = lake
+        .session(site, session)?
+        .ok_or_else(|| ModelError::Data(format!("{name}: no such session in the lake")))?;
+    let pose: Pose = match record.stage::<RegisterStage>("register") {
+        Some(r) if r.converged => r.pose(),
+        Some(_) => {
+            return Err(ModelError::Data(format!(
+                "{name}: its registration failed; register it again before using it"
+            )));
+        }
+        None => {
+            tracing::warn!("{name}: not registered; its own frame is used");
+            Pose::identity()
+        }
+    };
+    let prepared = lake.read_prepared(site, session)?;
+    if prepared.is_empty() {
+        return Err(ModelError::Data(format!(
+            "{name}: not prepared (run `lts prep --site {site}` first)"
+        )));
+    }
+    let to_ref = |p: [f32; 3]| {
+        let q = pose * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        [q.x as f32, q.y as f32, q.z as f32]
+    };
+    let rot = |n: [f32; 3]| {
+        let v = pose.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+        [v.x as f32, v.y as f32, v.z as f32]
+    };
+    let kept = prepared.kept();
+    let mut map = MapInput {
+        name: name.clone(),
+        xyz: kept.iter().map(|&i| to_ref(prepared.xyz[i])).collect(),
+        normal: kept.iter().map(|&i| rot(prepared.normal[i])).collect(),
+        ground: (0..prepared.len())
+            .filter(|&i| prepared.ground[i] && !prepared.outlier[i])
+            .step_by(GROUND_STRIDE)
+            .map(|i| to_ref(prepared.xyz[i]))
+            .collect(),
+        target: None,
+    };
+    if labels {
+        let l = lake.read_labels(site, session, &[], None)?;
+        if l.is_empty() {
+            return Err(ModelError::Data(format!(
+                "{name}: not labelled (run `lts label --site {site}` first)"
+            )));
+        }
+        if l.len() != map.xyz.len() {
+            return Err(ModelError::Data(format!(
+                "{name}: {} labels for {} prepared points; the labels are stale (run `lts label --site {site}`)",
+                l.len(),
+                map.xyz.len()
+            )));
+        }
+        map.target = Some(l.label);
+    }
+    Ok(map)
+}
+
+/// The sessions of a site that its latest labelling run labelled, in the run's order
+/// (recording order), read from the labels table's commit info.
+pub fn labelled_sessions(lake: &Lake, site: &SiteId) -> Result<Vec<SessionId>> {
+    let commits = lake.label_commits()?;
+    let last = commits
+        .iter()
+        .rev()
+        .find(|(_, m)| m.get("lts.site").and_then(|v| v.as_str()) == Some(site.as_str()));
+    let Some((_, meta)) = last else {
+        return Ok(Vec::new());
+    };
+    let ids = meta
+        .get("lts.sessions")
+        .and_then(|v| v.as_array())
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| s.as_str())
+                .filter_map(|s| SessionId::new(s).ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok(ids)
+}

@@ -1,0 +1,312 @@
+//! Sampling and grouping, which depend on coordinates only: farthest point sampling, ball query
+//! and 3-nearest-neighbour interpolation weights, computed in Rust (in parallel over submaps) and
+//! handed to the network as index tensors, outside the autograd graph.
+
+use rayon::prelude::*;
+
+use crate::config::SaConfig;
+
+fn d2(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+    x * x + y * y + z * z
+}
+
+/// Farthest point sampling: `m` indices into `pts`, starting from index 0, each next one the
+/// point farthest from those chosen so far (ties: the lowest index). With `m > pts.len()` the
+/// result repeats the order from the start.
+pub fn farthest_point_sampling(pts: &[[f32; 3]], m: usize) -> Vec<u32> {
+    let n = pts.len();
+    if n == 0 || m == 0 {
+        return Vec::new();
+    }
+    let mut out = Vec::with_capacity(m);
+    let mut best = vec![f32::INFINITY; n];
+    let mut cur = 0usize;
+    for _ in 0..m.min(n) {
+        out.push(cur as u32);
+        let c = pts[cur];
+        let mut far = 0usize;
+        let mut far_d = -1.0f32;
+        for (i, p) in pts.iter().enumerate() {
+            let d = d2(*p, c);
+            if d < best[i] {
+                best[i] = d;
+            }
+            if best[i] > far_d {
+                far_d = best[i];
+                far = i;
+            }
+        }
+        cur = far;
+    }
+    let k = out.len();
+    for i in k..m {
+        out.push(out[i % k]);
+    }
+    out
+}
+
+/// Ball query: for each centroid, the first `k` points of `pts` (in index order) within
+/// `radius`, padded with the first one found; a centroid with no point in its ball (impossible
+/// when it is one of `pts`) gets its nearest point. Returns `centroids.len() * k` indices.
+pub fn ball_query(pts: &[[f32; 3]], centroids: &[[f32; 3]], radius: f32, k: usize) -> Vec<u32> {
+    let r2 = radius * radius;
+    let mut out = Vec::with_capacity(centroids.len() * k);
+    for c in centroids {
+        let start = out.len();
+        for (i, p) in pts.iter().enumerate() {
+            if d2(*p, *c) <= r2 {
+                out.push(i as u32);
+                if out.len() - start == k {
+                    break;
+                }
+            }
+        }
+        if out.len() == start {
+            let nearest = pts
+                .iter()
+                .enumerate()
+                .min_by(|a, b| d2(*a.1, *c).total_cmp(&d2(*b.1, *c)))
+                .map(|(i, _)| i as u32)
+                .unwrap_or(0);
+            out.push(nearest);
+        }
+        let first = out[start];
+        while out.len() - start < k {
+            out.push(first);
+        }
+    }
+    out
+}
+
+/// For each point of `fine`, its 3 nearest points of `coarse` (fewer when `coarse` has fewer,
+/// the list then padded with the nearest) and inverse-distance weights summing to 1.
+pub fn three_nn(fine: &[[f32; 3]], coarse: &[[f32; 3]]) -> (Vec<u32>, Vec<f32>) {
+    let mut idx = Vec::with_capacity(fine.len() * 3);
+    let mut w = Vec::with_capacity(fine.len() * 3);
+    for p in fine {
+        let mut best = [(f32::INFINITY, 0u32); 3];
+        for (j, q) in coarse.iter().enumerate() {
+            let d = d2(*p, *q);
+            if d < best[2].0 {
+                best[2] = (d, j as u32);
+                if best[2].0 < best[1].0 {
+                    best.swap(1, 2);
+                    if best[1].0 < best[0].0 {
+                        best.swap(0, 1);
+                    }
+                }
+            }
+        }
+        let found = coarse.len().min(3);
+        for slot in found..3 {
+            best[slot] = best[0];
+        }
+        let recip: Vec<f32> = best.iter().map(|(d, _)| 1.0 / (d.sqrt() + 1e-8)).collect();
+        let sum: f32 = recip[..found.max(1)].iter().sum();
+        for (slot, (r, (_, j))) in recip.iter().zip(best).enumerate() {
+            idx.push(j);
+            w.push(if slot < found.max(1) { r / sum } else { 0.0 });
+        }
+    }
+    (idx, w)
+}
+
+/// The geometry of one set-abstraction level for a whole batch, with indices global to the
+/// batch (submap `b`'s point `i` of a level with `n` points per submap is row `b * n + i`).
+#[derive(Debug, Clone, Default)]
+pub struct LevelPlan {
+    /// Points per submap at this level.
+    pub points: usize,
+    /// Coordinates of the level's points (its centroids), `[batch * points]`.
+    pub xyz: Vec<[f32; 3]>,
+    /// For each centroid, its ball's members in the finer level, `[batch * points * k]`.
+    pub group: Vec<u32>,
+    /// Neighbours per ball.
+    pub k: usize,
+    /// For each point of the finer level, its 3 nearest centroids here, `[batch * fine * 3]`.
+    pub interp_idx: Vec<u32>,
+    /// The matching inverse-distance weights.
+    pub interp_w: Vec<f32>,
+}
+
+/// Sampling and grouping of a batch of submaps for every level of the network.
+#[derive(Debug, Clone, Default)]
+pub struct BatchPlan {
+    /// Submaps in the batch.
+    pub batch: usize,
+    /// Input points per submap.
+    pub points: usize,
+    /// Input coordinates, `[batch * points]`.
+    pub xyz: Vec<[f32; 3]>,
+    /// One entry per set-abstraction layer, finest first.
+    pub levels: Vec<LevelPlan>,
+}
+
+struct SubmapPlan {
+    xyz: Vec<[f32; 3]>,
+    group: Vec<u32>,
+    interp_idx: Vec<u32>,
+    interp_w: Vec<f32>,
+}
+
+fn plan_submap(pts: &[[f32; 3]], layers: &[SaConfig]) -> Vec<SubmapPlan> {
+    let mut out = Vec::with_capacity(layers.len());
+    let mut prev: Vec<[f32; 3]> = pts.to_vec();
+    for l in layers {
+        let picks = farthest_point_sampling(&prev, l.centroids);
+        let xyz: Vec<[f32; 3]> = picks.iter().map(|&i| prev[i as usize]).collect();
+        let group = ball_query(&prev, &xyz, l.radius, l.neighbours);
+        let (interp_idx, interp_w) = three_nn(&prev, &xyz);
+        out.push(SubmapPlan {
+            xyz: xyz.clone(),
+            group,
+            interp_idx,
+            interp_w,
+        });
+        prev = xyz;
+    }
+    out
+}
+
+impl BatchPlan {
+    /// Plans a batch: `submaps[b]` are the input coordinates of submap `b` (all the same length).
+    pub fn new(submaps: &[Vec<[f32; 3]>], layers: &[SaConfig]) -> BatchPlan {
+        let batch = submaps.len();
+        let points = submaps.first().map_or(0, Vec::len);
+        let per: Vec<Vec<SubmapPlan>> =
+            submaps.par_iter().map(|s| plan_submap(s, layers)).collect();
+        let mut levels = Vec::with_capacity(layers.len());
+        let mut fine = points;
+        for (li, l) in layers.iter().enumerate() {
+            let n = l.centroids;
+            let mut lp = LevelPlan {
+                points: n,
+                k: l.neighbours,
+                ..Default::default()
+            };
+            for (b, p) in per.iter().enumerate() {
+                let s = &p[li];
+                lp.xyz.extend_from_slice(&s.xyz);
+                let off_fine = (b * fine) as u32;
+                lp.group.extend(s.group.iter().map(|&i| i + off_fine));
+                let off = (b * n) as u32;
+                lp.interp_idx.extend(s.interp_idx.iter().map(|&i| i + off));
+                lp.interp_w.extend_from_slice(&s.interp_w);
+            }
+            levels.push(lp);
+            fine = n;
+        }
+        BatchPlan {
+            batch,
+            points,
+            xyz: submaps.concat(),
+            levels,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cloud(n: usize, seed: u64) -> Vec<[f32; 3]> {
+        let mut s = seed;
+        let mut next = || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f32 / (1u64 << 53) as f32
+        };
+        (0..n)
+            .map(|_| [next() * 4.0, next() * 4.0, next()])
+            .collect()
+    }
+
+    /// The textbook definition, written independently: pick by maximum of minimum distances.
+    fn fps_brute(pts: &[[f32; 3]], m: usize) -> Vec<u32> {
+        let mut chosen = vec![0usize];
+        while chosen.len() < m {
+            let mut best = (-1.0f32, 0usize);
+            for i in 0..pts.len() {
+                let dmin = chosen
+                    .iter()
+                    .map(|&c| d2(pts[i], pts[c]))
+                    .fold(f32::INFINITY, f32::min);
+                if dmin > best.0 {
+                    best = (dmin, i);
+                }
+            }
+            chosen.push(best.1);
+        }
+        chosen.into_iter().map(|i| i as u32).collect()
+    }
+
+    #[test]
+    fn fps_equals_brute_force() {
+        let pts = cloud(300, 7);
+        assert_eq!(farthest_point_sampling(&pts, 40), fps_brute(&pts, 40));
+        // More centroids than points repeat the order.
+        let few = cloud(5, 3);
+        let f = farthest_point_sampling(&few, 8);
+        assert_eq!(&f[5..], &f[..3]);
+    }
+
+    #[test]
+    fn ball_query_equals_brute_force() {
+        let pts = cloud(400, 11);
+        let cents: Vec<[f32; 3]> = farthest_point_sampling(&pts, 30)
+            .iter()
+            .map(|&i| pts[i as usize])
+            .collect();
+        let (r, k) = (0.6f32, 12usize);
+        let got = ball_query(&pts, &cents, r, k);
+        for (ci, c) in cents.iter().enumerate() {
+            let inside: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&i| d2(pts[i as usize], *c) <= r * r)
+                .collect();
+            let mut want: Vec<u32> = inside.iter().copied().take(k).collect();
+            while want.len() < k {
+                want.push(inside[0]);
+            }
+            assert_eq!(&got[ci * k..(ci + 1) * k], &want[..], "centroid {ci}");
+        }
+    }
+
+    #[test]
+    fn three_nn_equals_brute_force_and_weights_sum_to_one() {
+        let fine = cloud(200, 5);
+        let coarse = cloud(25, 9);
+        let (idx, w) = three_nn(&fine, &coarse);
+        for (i, p) in fine.iter().enumerate() {
+            let mut order: Vec<usize> = (0..coarse.len()).collect();
+            order.sort_by(|&a, &b| d2(*p, coarse[a]).total_cmp(&d2(*p, coarse[b])));
+            let got: Vec<usize> = idx[i * 3..i * 3 + 3].iter().map(|&j| j as usize).collect();
+            assert_eq!(got, order[..3].to_vec());
+            let s: f32 = w[i * 3..i * 3 + 3].iter().sum();
+            assert!((s - 1.0).abs() < 1e-5);
+            let d: Vec<f32> = got.iter().map(|&j| d2(*p, coarse[j]).sqrt()).collect();
+            let r: Vec<f32> = d.iter().map(|d| 1.0 / (d + 1e-8)).collect();
+            let rs: f32 = r.iter().sum();
+            for s in 0..3 {
+                assert!((w[i * 3 + s] - r[s] / rs).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn batch_plan_offsets_indices_per_submap() {
+        let layers = crate::config::ModelConfig::tiny().sa;
+        let subs = vec![cloud(256, 1), cloud(256, 2)];
+        let plan = BatchPlan::new(&subs, &layers);
+        assert_eq!(plan.levels.len(), layers.len());
+        let l0 = &plan.levels[0];
+        assert_eq!(l0.xyz.len(), 2 * layers[0].centroids);
+        // Submap 1's groups point into submap 1's rows only.
+        let half = l0.group.len() / 2;
+        assert!(l0.group[half..].iter().all(|&i| (256..512).contains(&i)));
+        assert!(l0.group[..half].iter().all(|&i| i < 256));
+        let single = BatchPlan::new(&subs[1..], &layers);
+        assert_eq!(single.levels[0].xyz[..], l0.xyz[layers[0].centroids..]);
+    }
+}

@@ -1,0 +1,133 @@
+//! Building blocks: dense layers over rows, batch normalisation written with differentiable
+//! primitives (Candle's fused norms have no backward), and shared MLPs.
+
+use candle_core::{Tensor, Var};
+
+use crate::error::Result;
+use crate::params::ParamStore;
+
+/// `y = x W^T (+ b)` over rows of a `[rows, in]` tensor.
+#[derive(Debug, Clone)]
+pub struct Dense {
+    w: Var,
+    b: Option<Var>,
+}
+
+impl Dense {
+    /// A dense layer initialised like PyTorch's `Linear` (uniform in +-1/sqrt(in)).
+    pub fn new(
+        ps: &mut ParamStore,
+        name: &str,
+        input: usize,
+        output: usize,
+        bias: bool,
+    ) -> Result<Self> {
+        let bound = 1.0 / (input.max(1) as f64).sqrt();
+        let w = ps.uniform(format!("{name}.weight"), &[output, input], bound)?;
+        let b = if bias {
+            Some(ps.uniform(format!("{name}.bias"), &[output], bound)?)
+        } else {
+            None
+        };
+        Ok(Dense { w, b })
+    }
+
+    /// The weight, `[out, in]`.
+    pub fn weight(&self) -> &Tensor {
+        self.w.as_tensor()
+    }
+
+    /// Applies the layer to `[rows, in]`.
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let y = x.matmul(&self.w.as_tensor().t()?)?;
+        Ok(match &self.b {
+            Some(b) => y.broadcast_add(b.as_tensor())?,
+            None => y,
+        })
+    }
+}
+
+/// Batch normalisation over the rows of `[rows, channels]`, with running statistics for
+/// inference (momentum 0.1, eps 1e-5, as in PyTorch).
+#[derive(Debug, Clone)]
+pub struct BatchNorm {
+    gamma: Var,
+    beta: Var,
+    running_mean: Var,
+    running_var: Var,
+}
+
+const BN_MOMENTUM: f64 = 0.1;
+const BN_EPS: f64 = 1e-5;
+
+impl BatchNorm {
+    /// A batch norm over `channels`.
+    pub fn new(ps: &mut ParamStore, name: &str, channels: usize) -> Result<Self> {
+        Ok(BatchNorm {
+            gamma: ps.constant(format!("{name}.gamma"), &[channels], 1.0)?,
+            beta: ps.constant(format!("{name}.beta"), &[channels], 0.0)?,
+            running_mean: ps.buffer(format!("{name}.running_mean"), &[channels], 0.0)?,
+            running_var: ps.buffer(format!("{name}.running_var"), &[channels], 1.0)?,
+        })
+    }
+
+    /// Normalises with the batch's statistics (and updates the running ones) when `train`,
+    /// with the running statistics otherwise.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let (mean, var) = if train {
+            let rows = x.dim(0)?;
+            let mean = x.mean_keepdim(0)?;
+            let centred = x.broadcast_sub(&mean)?;
+            let var = centred.sqr()?.mean_keepdim(0)?;
+            let unbiased = (var.detach() * (rows as f64 / (rows.max(2) - 1) as f64))?;
+            let rm = ((self.running_mean.as_tensor() * (1.0 - BN_MOMENTUM))?
+                + (mean.detach().squeeze(0)? * BN_MOMENTUM)?)?;
+            let rv = ((self.running_var.as_tensor() * (1.0 - BN_MOMENTUM))?
+                + (unbiased.squeeze(0)? * BN_MOMENTUM)?)?;
+            self.running_mean.set(&rm)?;
+            self.running_var.set(&rv)?;
+            let y = centred.broadcast_div(&(var + BN_EPS)?.sqrt()?)?;
+            return Ok(y
+                .broadcast_mul(self.gamma.as_tensor())?
+                .broadcast_add(self.beta.as_tensor())?);
+        } else {
+            (
+                self.running_mean.as_tensor().unsqueeze(0)?,
+                self.running_var.as_tensor().unsqueeze(0)?,
+            )
+        };
+        let y = x
+            .broadcast_sub(&mean)?
+            .broadcast_div(&(var + BN_EPS)?.sqrt()?)?;
+        Ok(y.broadcast_mul(self.gamma.as_tensor())?
+            .broadcast_add(self.beta.as_tensor())?)
+    }
+}
+
+/// Dense (no bias), batch norm, ReLU.
+#[derive(Debug, Clone)]
+pub struct DenseBnRelu {
+    /// The dense layer.
+    pub dense: Dense,
+    bn: BatchNorm,
+}
+
+impl DenseBnRelu {
+    /// A block from `input` to `output` channels.
+    pub fn new(ps: &mut ParamStore, name: &str, input: usize, output: usize) -> Result<Self> {
+        Ok(DenseBnRelu {
+            dense: Dense::new(ps, &format!("{name}.dense"), input, output, false)?,
+            bn: BatchNorm::new(ps, &format!("{name}.bn"), output)?,
+        })
+    }
+
+    /// Batch norm and ReLU of an already computed pre-activation `[rows, out]`.
+    pub fn activate(&self, pre: &Tensor, train: bool) -> Result<Tensor> {
+        Ok(self.bn.forward(pre, train)?.relu()?)
+    }
+
+    /// The whole block on `[rows, in]`.
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        self.activate(&self.dense.forward(x)?, train)
+    }
+}
