@@ -75,7 +75,9 @@ fn a_good_recording_ingests() {
 fn truncated_mcap() {
     let (env, before) = env_with_a_session();
     let bytes = std::fs::read(env.path("good.mcap")).unwrap();
-    let f = write(&env, "truncated.mcap", &bytes[..bytes.len() / 2]);
+    // Cut inside the data section (a cut that only loses the summary, after the data end
+    // record, leaves every message readable and is ingested with a warning).
+    let f = write(&env, "truncated.mcap", &bytes[..bytes.len() / 4]);
     eprintln!("{}", assert_refused(&env, &before, &f, ""));
 }
 
