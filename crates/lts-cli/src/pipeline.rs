@@ -4,6 +4,15 @@
 //! [`spec`] is the TOML model, [`state`] the run state kept in the lake, [`stages`] each stage's
 //! fingerprint and run function. The format is described in `pipelines/README.md`.
 
+/// `println!` that returns the error: a closed pipe (`lts run ... | head`) ends the run with
+/// the usual quiet exit instead of a panic.
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout(), $($t)*)
+    }};
+}
+
 pub mod spec;
 pub mod stages;
 pub mod state;
@@ -19,7 +28,7 @@ pub fn run(ctx: &Context, path: &std::path::Path, opts: RunOptions) -> anyhow::R
     let started = Instant::now();
     let p = Pipeline::load(path)?;
     let mut runner = Runner::new(ctx, &p, opts)?;
-    println!(
+    out!(
         "pipeline {} ({}): site {}, lake {}, state {}{}",
         p.name,
         p.path.display(),
@@ -31,15 +40,15 @@ pub fn run(ctx: &Context, path: &std::path::Path, opts: RunOptions) -> anyhow::R
         } else {
             ""
         }
-    );
+    )?;
     runner.run_all()?;
     let ran = runner.outcomes.iter().filter(|o| o.ran).count();
     let skipped = runner.outcomes.len() - ran;
     if opts.dry_run {
-        println!(
+        out!(
             "pipeline {}: {ran} stages would run, {skipped} are up to date (dry run: nothing done)",
             p.name
-        );
+        )?;
     } else {
         let names: Vec<&str> = runner
             .outcomes
@@ -47,7 +56,7 @@ pub fn run(ctx: &Context, path: &std::path::Path, opts: RunOptions) -> anyhow::R
             .filter(|o| o.ran)
             .map(|o| o.stage.as_str())
             .collect();
-        println!(
+        out!(
             "pipeline {}: {ran} stages ran, {skipped} skipped in {:.1} s{}",
             p.name,
             started.elapsed().as_secs_f64(),
@@ -56,7 +65,7 @@ pub fn run(ctx: &Context, path: &std::path::Path, opts: RunOptions) -> anyhow::R
             } else {
                 format!(" (ran: {})", names.join(", "))
             }
-        );
+        )?;
     }
     Ok(())
 }

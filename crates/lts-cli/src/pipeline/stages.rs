@@ -200,34 +200,35 @@ impl<'a> Runner<'a> {
         }
     }
 
-    fn skipped(&mut self, name: &str, why: &str) {
+    fn skipped(&mut self, name: &str, why: &str) -> anyhow::Result<()> {
         match (&self.pending, self.opts.dry_run) {
             (Some(first), true) => {
-                println!("{name}: up to date now ({why}); checked again once `{first}` has run")
+                out!("{name}: up to date now ({why}); checked again once `{first}` has run")?
             }
-            _ => println!("{name}: skipped: {why}"),
+            _ => out!("{name}: skipped: {why}")?,
         }
         self.outcomes.push(Outcome {
             stage: name.into(),
             ran: false,
         });
+        Ok(())
     }
 
     /// Announces a stage that runs; false with --dry-run (nothing is done).
-    fn begin(&mut self, name: &str, why: &str) -> bool {
+    fn begin(&mut self, name: &str, why: &str) -> anyhow::Result<bool> {
         self.outcomes.push(Outcome {
             stage: name.into(),
             ran: true,
         });
         if self.opts.dry_run {
-            println!("{name}: would run: {why}");
+            out!("{name}: would run: {why}")?;
             if self.pending.is_none() {
                 self.pending = Some(name.into());
             }
-            return false;
+            return Ok(false);
         }
-        println!("{name}: running: {why}");
-        true
+        out!("{name}: running: {why}")?;
+        Ok(true)
     }
 
     fn record(
@@ -252,11 +253,12 @@ impl<'a> Runner<'a> {
         self.state.save(&self.state_path, &self.p.path)
     }
 
-    fn done(&mut self, name: &str, summary: &str, started: Instant) {
-        println!(
+    fn done(&mut self, name: &str, summary: &str, started: Instant) -> anyhow::Result<()> {
+        out!(
             "{name}: done: {summary} ({:.1} s)",
             started.elapsed().as_secs_f64()
-        );
+        )?;
+        Ok(())
     }
 
     // ---------------------------------------------------------------- ingest
@@ -407,7 +409,7 @@ impl<'a> Runner<'a> {
             if same_content > 0 || self.old.stages.get(name).is_none_or(|r| r.items != items) {
                 self.record(name, inputs, items, &why)?;
             }
-            self.skipped(name, &why);
+            self.skipped(name, &why)?;
             return Ok(());
         }
         let why = todo
@@ -415,7 +417,7 @@ impl<'a> Runner<'a> {
             .map(|(k, w, _, _)| format!("{} {w}", self.p.sources[*k].session))
             .collect::<Vec<_>>()
             .join(", ");
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         let mut did = Vec::new();
@@ -441,7 +443,7 @@ impl<'a> Runner<'a> {
                     src.files[0].display()
                 )
             })?;
-            println!(
+            out!(
                 "  ingested {}/{}: {} points ({} read) from {} scans{}",
                 sum.site,
                 sum.session,
@@ -453,7 +455,7 @@ impl<'a> Runner<'a> {
                 } else {
                     format!("; {} clouds skipped (no usable pose)", sum.skipped.len())
                 }
-            );
+            )?;
             did.push(src.session.to_string());
             items.insert(src.session.to_string(), item);
             // Recorded after every session: a killed run does not ingest it again.
@@ -467,7 +469,7 @@ impl<'a> Runner<'a> {
         }
         let inputs = json!({"sessions": items.clone()});
         self.record(name, inputs, items, &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 
@@ -496,12 +498,12 @@ impl<'a> Runner<'a> {
         let fp = self.prep_fingerprint(&records);
         let why = match self.decide(name, &fp) {
             Decision::UpToDate(w) => {
-                self.skipped(name, &w);
+                self.skipped(name, &w)?;
                 return Ok(());
             }
             Decision::Run(w) => w,
         };
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         if records.is_empty() {
@@ -515,10 +517,15 @@ impl<'a> Runner<'a> {
         let mut did = Vec::new();
         for r in &todo {
             let rep = prep_session(&self.lake, &self.p.site, &r.session, cfg)?;
-            println!(
+            out!(
                 "  prepared {}/{}: {} points, {} ground, {} outliers in {:.1} s",
-                self.p.site, rep.session, rep.points, rep.ground, rep.outliers, rep.seconds
-            );
+                self.p.site,
+                rep.session,
+                rep.points,
+                rep.ground,
+                rep.outliers,
+                rep.seconds
+            )?;
             did.push(r.session.to_string());
         }
         let rest = records.len() - todo.len();
@@ -532,7 +539,7 @@ impl<'a> Runner<'a> {
         };
         let after = self.prep_fingerprint(&self.records()?);
         self.record(name, after, BTreeMap::new(), &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 
@@ -577,12 +584,12 @@ impl<'a> Runner<'a> {
         let fp = self.register_fingerprint(&records);
         let why = match self.decide(name, &fp) {
             Decision::UpToDate(w) => {
-                self.skipped(name, &w);
+                self.skipped(name, &w)?;
                 return Ok(());
             }
             Decision::Run(w) => w,
         };
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         let reference = self.reference();
@@ -598,7 +605,7 @@ impl<'a> Runner<'a> {
         for r in reports.iter().filter(|r| !r.kept) {
             let t = r.stage.pose();
             let (_, _, yaw) = t.rotation.euler_angles();
-            println!(
+            out!(
                 "  registered {}/{} -> {}: t = ({:+.3}, {:+.3}, {:+.3}) m, yaw {:+.3} deg, inliers {:.1} %, rmse {:.3} m ({}){}",
                 self.p.site,
                 r.session,
@@ -611,7 +618,7 @@ impl<'a> Runner<'a> {
                 r.stage.rmse_m,
                 r.stage.method,
                 if r.stage.converged { "" } else { "  FAILED" }
-            );
+            )?;
             if r.stage.converged {
                 did.push(r.session.to_string());
             } else {
@@ -632,7 +639,7 @@ impl<'a> Runner<'a> {
         };
         let after = self.register_fingerprint(&self.records()?);
         self.record(name, after, BTreeMap::new(), &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 
@@ -675,18 +682,18 @@ impl<'a> Runner<'a> {
         let fp = self.label_fingerprint(&records);
         let why = match self.decide(name, &fp) {
             Decision::UpToDate(w) => {
-                self.skipped(name, &w);
+                self.skipped(name, &w)?;
                 return Ok(());
             }
             Decision::Run(w) => w,
         };
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         let params = self.label_params();
         let rep = lts_label::stage::label_site(&self.lake, &self.p.site, &params, false)?;
         for (s, n) in rep.sessions.iter().zip(&rep.points) {
-            println!("  labelled {}/{s}: {n} points", self.p.site);
+            out!("  labelled {}/{s}: {n} points", self.p.site)?;
         }
         let summary = format!(
             "{} labelling of {} sessions (lambda {}){}; labels table version {}",
@@ -709,7 +716,7 @@ impl<'a> Runner<'a> {
         );
         let after = self.label_fingerprint(&self.records()?);
         self.record(name, after, BTreeMap::new(), &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 
@@ -765,12 +772,12 @@ impl<'a> Runner<'a> {
         let fp = self.train_fingerprint(&records)?;
         let why = match self.decide(name, &fp) {
             Decision::UpToDate(w) => {
-                self.skipped(name, &w);
+                self.skipped(name, &w)?;
                 return Ok(());
             }
             Decision::Run(w) => w,
         };
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         let site = self.p.site.to_string();
@@ -810,7 +817,7 @@ impl<'a> Runner<'a> {
         };
         let after = self.train_fingerprint(&self.records()?)?;
         self.record(name, after, BTreeMap::new(), &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 
@@ -905,7 +912,7 @@ impl<'a> Runner<'a> {
         let up_to_date = items.len();
         if todo.is_empty() {
             let why = format!("{up_to_date} sessions scored with this model, inputs unchanged");
-            self.skipped(name, &why);
+            self.skipped(name, &why)?;
             return Ok(());
         }
         let mut whys: BTreeMap<String, Vec<String>> = BTreeMap::new();
@@ -917,7 +924,7 @@ impl<'a> Runner<'a> {
             .map(|(w, s)| format!("{}: {w}", list(s)))
             .collect::<Vec<_>>()
             .join("; ");
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         let mut did = Vec::new();
@@ -945,7 +952,7 @@ impl<'a> Runner<'a> {
         }
         let inputs = json!({"sessions": items.clone()});
         self.record(name, inputs, items, &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 
@@ -986,12 +993,12 @@ impl<'a> Runner<'a> {
         let fp = self.export_fingerprint(i, &records)?;
         let why = match self.decide(&name, &fp) {
             Decision::UpToDate(w) => {
-                self.skipped(&name, &w);
+                self.skipped(&name, &w)?;
                 return Ok(());
             }
             Decision::Run(w) => w,
         };
-        if !self.begin(&name, &why) {
+        if !self.begin(&name, &why)? {
             return Ok(());
         }
         let e = &self.p.file.export[i];
@@ -1019,7 +1026,7 @@ impl<'a> Runner<'a> {
         let summary = format!("wrote {}", e.out.display());
         let after = self.export_fingerprint(i, &self.records()?)?;
         self.record(&name, after, BTreeMap::new(), &summary)?;
-        self.done(&name, &summary, started);
+        self.done(&name, &summary, started)?;
         Ok(())
     }
 
@@ -1059,12 +1066,12 @@ impl<'a> Runner<'a> {
         let fp = self.history_fingerprint(&records);
         let why = match self.decide(name, &fp) {
             Decision::UpToDate(w) => {
-                self.skipped(name, &w);
+                self.skipped(name, &w)?;
                 return Ok(());
             }
             Decision::Run(w) => w,
         };
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         let ext = h
@@ -1094,7 +1101,7 @@ impl<'a> Runner<'a> {
         let summary = format!("wrote {}", h.out.display());
         let after = self.history_fingerprint(&self.records()?);
         self.record(name, after, BTreeMap::new(), &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 
@@ -1137,12 +1144,12 @@ impl<'a> Runner<'a> {
         let fp = self.view_fingerprint(&records)?;
         let why = match self.decide(name, &fp) {
             Decision::UpToDate(w) => {
-                self.skipped(name, &w);
+                self.skipped(name, &w)?;
                 return Ok(());
             }
             Decision::Run(w) => w,
         };
-        if !self.begin(name, &why) {
+        if !self.begin(name, &why)? {
             return Ok(());
         }
         for p in std::iter::once(&v.save).chain(v.png.as_ref()) {
@@ -1166,7 +1173,7 @@ impl<'a> Runner<'a> {
         let summary = format!("wrote {}", v.save.display());
         let after = self.view_fingerprint(&self.records()?)?;
         self.record(name, after, BTreeMap::new(), &summary)?;
-        self.done(name, &summary, started);
+        self.done(name, &summary, started)?;
         Ok(())
     }
 }
