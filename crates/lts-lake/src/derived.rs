@@ -142,19 +142,41 @@ impl Lake {
         operation: &str,
         meta: &HashMap<String, Value>,
     ) -> Result<i64> {
+        let doomed = |f: &DataFile| {
+            f.partition.get("site").map(String::as_str) == Some(site.as_str())
+                && (whole_site
+                    || f.partition
+                        .get("session")
+                        .is_some_and(|s| sessions.iter().any(|x| x.as_str() == s)))
+        };
+        self.replace_files(
+            spec,
+            doomed,
+            format!("site = '{site}'"),
+            batches,
+            operation,
+            meta,
+        )
+    }
+
+    /// Replaces, in one commit, the files of `spec` that `doomed` selects by the files of
+    /// `batches` (an append when none is selected); `predicate` describes the selection in the
+    /// commit info.
+    pub(crate) fn replace_files(
+        &self,
+        spec: &TableSpec,
+        doomed: impl Fn(&DataFile) -> bool,
+        predicate: String,
+        batches: Vec<RecordBatch>,
+        operation: &str,
+        meta: &HashMap<String, Value>,
+    ) -> Result<i64> {
         self.block_on(async {
             let adds = self.write_files(spec, batches).await?;
-            let predicate = format!("site = '{site}'");
             self.commit(spec, operation, meta, |current| {
                 let mut actions: Vec<Action> = current
                     .iter()
-                    .filter(|f| f.partition.get("site").map(String::as_str) == Some(site.as_str()))
-                    .filter(|f| {
-                        whole_site
-                            || f.partition
-                                .get("session")
-                                .is_some_and(|s| sessions.iter().any(|x| x.as_str() == s))
-                    })
+                    .filter(|f| doomed(f))
                     .map(|f| Action::Remove(f.remove.clone()))
                     .collect();
                 let mode = if actions.is_empty() {
@@ -177,13 +199,23 @@ impl Lake {
         session: &SessionId,
         version: Option<i64>,
     ) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
-        let table = self.load(spec, version).await?;
-        let list = files::list_files(
-            spec.name,
-            &table,
+        self.read_partition(
+            spec,
             &[("site", site.as_str()), ("session", session.as_str())],
+            version,
         )
-        .await?;
+        .await
+    }
+
+    /// The decoded data files of `spec` whose partition values match `filters`, in path order.
+    pub(crate) async fn read_partition(
+        &self,
+        spec: &TableSpec,
+        filters: &[(&str, &str)],
+        version: Option<i64>,
+    ) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
+        let table = self.load(spec, version).await?;
+        let list = files::list_files(spec.name, &table, filters).await?;
         let fetched = files::fetch(spec.name, &table, &list).await?;
         let mut decoded = files::decode(spec.name, fetched)?;
         decoded.sort_by(|a, b| a.0.path.cmp(&b.0.path));

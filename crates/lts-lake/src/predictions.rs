@@ -4,8 +4,6 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use arrow::array::{ArrayRef, Float32Array, Int32Array, RecordBatch, StringArray};
-use deltalake::kernel::Action;
-use deltalake::protocol::SaveMode;
 use lts_core::{ModelId, PredictionMap, SessionId, SiteId};
 use serde_json::Value;
 
@@ -64,32 +62,20 @@ impl Lake {
         meta.insert("lts.site".into(), Value::from(site.as_str()));
         meta.insert("lts.session".into(), Value::from(session.as_str()));
         meta.insert("lts.model".into(), Value::from(model.as_str()));
-        self.block_on(async {
-            let adds = self.write_files(&PREDICTIONS, vec![batch]).await?;
-            let predicate =
-                format!("site = '{site}' AND session = '{session}' AND model = '{model}'");
-            self.commit(&PREDICTIONS, "predict", &meta, |current| {
-                let same = |f: &crate::files::DataFile| {
-                    let p = |k: &str| f.partition.get(k).map(String::as_str);
-                    p("site") == Some(site.as_str())
-                        && p("session") == Some(session.as_str())
-                        && p("model") == Some(model.as_str())
-                };
-                let mut actions: Vec<Action> = current
-                    .iter()
-                    .filter(|f| same(f))
-                    .map(|f| Action::Remove(f.remove.clone()))
-                    .collect();
-                let mode = if actions.is_empty() {
-                    SaveMode::Append
-                } else {
-                    SaveMode::Overwrite
-                };
-                actions.extend(adds.iter().cloned().map(Action::Add));
-                Ok((actions, mode, Some(predicate.clone())))
-            })
-            .await
-        })
+        let doomed = |f: &crate::files::DataFile| {
+            let p = |k: &str| f.partition.get(k).map(String::as_str);
+            p("site") == Some(site.as_str())
+                && p("session") == Some(session.as_str())
+                && p("model") == Some(model.as_str())
+        };
+        self.replace_files(
+            &PREDICTIONS,
+            doomed,
+            format!("site = '{site}' AND session = '{session}' AND model = '{model}'"),
+            vec![batch],
+            "predict",
+            &meta,
+        )
     }
 
     /// Reads the predictions of `model` for a session (empty when it was never run there).
@@ -99,23 +85,15 @@ impl Lake {
         session: &SessionId,
         model: &ModelId,
     ) -> Result<PredictionMap> {
-        let decoded = self.block_on(async {
-            let table = self.load(&PREDICTIONS, None).await?;
-            let list = crate::files::list_files(
-                PREDICTIONS.name,
-                &table,
-                &[
-                    ("site", site.as_str()),
-                    ("session", session.as_str()),
-                    ("model", model.as_str()),
-                ],
-            )
-            .await?;
-            let fetched = crate::files::fetch(PREDICTIONS.name, &table, &list).await?;
-            let mut decoded = crate::files::decode(PREDICTIONS.name, fetched)?;
-            decoded.sort_by(|a, b| a.0.path.cmp(&b.0.path));
-            Ok::<_, LakeError>(decoded)
-        })?;
+        let decoded = self.block_on(self.read_partition(
+            &PREDICTIONS,
+            &[
+                ("site", site.as_str()),
+                ("session", session.as_str()),
+                ("model", model.as_str()),
+            ],
+            None,
+        ))?;
         let mut m = PredictionMap::default();
         for (file, batches) in &decoded {
             for b in batches {

@@ -73,6 +73,30 @@ fn score_metrics(scores: &[f32], labels: &[f32], thr: f32) -> (f64, f64) {
     (auc, rmse)
 }
 
+/// Scores every map with `net` (tiled inference) and returns all scores and all labels, map
+/// after map.
+fn score_maps(
+    net: &PointNet2,
+    cfg: &ModelConfig,
+    maps: &[MapInput],
+    opts: &TrainOptions,
+) -> Result<(Vec<f32>, Vec<f32>)> {
+    let (mut scores, mut labels) = (Vec::new(), Vec::new());
+    for m in maps {
+        let (s, _) = crate::predict::predict_map(
+            net,
+            cfg,
+            m,
+            opts.eval_batch,
+            &opts.device,
+            &mut |_, _| {},
+        )?;
+        scores.extend(s);
+        labels.extend_from_slice(targets(m)?);
+    }
+    Ok((scores, labels))
+}
+
 struct Prepared {
     batch: Batch,
     target: Vec<f32>,
@@ -287,19 +311,7 @@ pub fn train(
         let validate =
             !val.is_empty() && (epoch % opts.validate_every.max(1) == 0 || epoch == t.epochs);
         if validate {
-            let (mut s_all, mut l_all) = (Vec::new(), Vec::new());
-            for m in val {
-                let (s, _) = crate::predict::predict_map(
-                    &net,
-                    cfg,
-                    m,
-                    opts.eval_batch,
-                    &opts.device,
-                    &mut |_, _| {},
-                )?;
-                s_all.extend(s);
-                l_all.extend_from_slice(targets(m)?);
-            }
+            let (s_all, l_all) = score_maps(&net, cfg, val, opts)?;
             let (auc, rmse) = score_metrics(&s_all, &l_all, thr);
             record.val_auc = Some(auc);
             record.val_rmse = Some(rmse);
@@ -345,24 +357,12 @@ pub fn train(
 
     // The kept weights, scored on the training maps: threshold and training metrics.
     ps.load(&out.join(WEIGHTS))?;
-    let (mut s_all, mut l_all) = (Vec::new(), Vec::new());
-    for m in train {
-        let (s, _) = crate::predict::predict_map(
-            &net,
-            cfg,
-            m,
-            opts.eval_batch,
-            &opts.device,
-            &mut |_, _| {},
-        )?;
-        s_all.extend(s);
-        l_all.extend_from_slice(targets(m)?);
-    }
-    let truth = binarise(&l_all, thr);
-    let threshold = lts_eval::RocCurve::new(&s_all, &truth)
-        .map(|r| r.gmean_optimal().threshold)
-        .unwrap_or(0.5);
-    let (train_auc, train_rmse) = score_metrics(&s_all, &l_all, thr);
+    let (s_all, l_all) = score_maps(&net, cfg, train, opts)?;
+    // One ROC curve of the training scores gives both the threshold and the AUC.
+    let roc = lts_eval::RocCurve::new(&s_all, &binarise(&l_all, thr)).ok();
+    let threshold = roc.as_ref().map_or(0.5, |r| r.gmean_optimal().threshold);
+    let train_auc = roc.as_ref().map_or(f64::NAN, |r| r.auc());
+    let train_rmse = lts_eval::rmse(&s_all, &l_all).unwrap_or(f64::NAN);
     let info = ModelInfo {
         kind: opts.kind,
         threshold: if threshold.is_finite() {

@@ -138,14 +138,14 @@ fn build_area(
     })
 }
 
-/// Matches reference-frame points of a session onto its truth file (in its world frame).
-fn match_truth(
+/// The truth of each reference-frame point of a session, from its truth file (in its world
+/// frame): 1 dynamic, 0 stable, NaN where no truth point lies within 10 cm.
+fn truth_of_points(
     lake: &Lake,
     area: &Area,
     session: &str,
     xyz: &[[f32; 3]],
-    scores: &[f32],
-) -> anyhow::Result<Matched> {
+) -> anyhow::Result<Vec<f32>> {
     let s = area
         .manifest
         .sessions
@@ -172,26 +172,31 @@ fn match_truth(
         .context("truth without dynamic")?
         .values;
     let m = match_nearest(&truth.xyz, &world, 0.1)?;
-    let mut out = Matched {
-        scores: Vec::new(),
-        truth: Vec::new(),
-        truth_per_point: Vec::with_capacity(xyz.len()),
-        unmatched: 0,
-    };
-    for (k, mm) in m.iter().enumerate() {
-        match mm {
-            Some(i) => {
-                out.scores.push(scores[k]);
-                out.truth.push(dynamic[*i] >= 0.5);
-                out.truth_per_point.push(dynamic[*i] as f32);
-            }
-            None => {
+    Ok(m.iter()
+        .map(|mm| mm.map_or(f32::NAN, |i| dynamic[i] as f32))
+        .collect())
+}
+
+impl Matched {
+    /// The scores of the points that have a truth, beside it.
+    fn new(truth_per_point: Vec<f32>, scores: &[f32]) -> Matched {
+        let mut out = Matched {
+            scores: Vec::new(),
+            truth: Vec::new(),
+            truth_per_point: Vec::new(),
+            unmatched: 0,
+        };
+        for (t, s) in truth_per_point.iter().zip(scores) {
+            if t.is_nan() {
                 out.unmatched += 1;
-                out.truth_per_point.push(f32::NAN);
+            } else {
+                out.scores.push(*s);
+                out.truth.push(*t >= 0.5);
             }
         }
+        out.truth_per_point = truth_per_point;
+        out
     }
-    Ok(out)
 }
 
 fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<RocCurve>)> {
@@ -211,7 +216,10 @@ fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<Ro
             .filter_map(|x| SessionId::new(x).ok())
             .collect();
         let labels = lake.read_labels(&area.site, &session, &ids, None)?;
-        let m = match_truth(lake, area, &s.id, &labels.xyz, &labels.label)?;
+        let m = Matched::new(
+            truth_of_points(lake, area, &s.id, &labels.xyz)?,
+            &labels.label,
+        );
         let roc = RocCurve::new(&m.scores, &m.truth)?;
         let best = roc.gmean_optimal();
         let c = Confusion::new(&m.scores, &m.truth, best.threshold)?;
@@ -328,6 +336,7 @@ fn predict_area(
         let sid = SessionId::new(&s.id)?;
         let map = lts_model::dataset::load_session(lake, &area.site, &sid, true)?;
         let labels = map.target.clone().unwrap_or_default();
+        let truth = truth_of_points(lake, area, &s.id, &map.xyz)?;
         let mut res = Vec::new();
         for (model, id) in [(&models.0, "lts-net"), (&models.1, "baseline")] {
             let t0 = Instant::now();
@@ -354,7 +363,7 @@ fn predict_area(
                 },
                 &meta,
             )?;
-            let m = match_truth(lake, area, &s.id, &map.xyz, &score)?;
+            let m = Matched::new(truth.clone(), &score);
             let c = Confusion::new(&m.scores, &m.truth, model.info.threshold)?;
             let auc = RocCurve::new(&m.scores, &m.truth)
                 .map(|r| r.auc())
