@@ -6,7 +6,7 @@ mod eval;
 pub(crate) mod export;
 pub(crate) mod history;
 pub(crate) mod ingest;
-mod label;
+pub(crate) mod label;
 pub(crate) mod predict;
 mod prep;
 mod run;

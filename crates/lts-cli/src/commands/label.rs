@@ -21,12 +21,23 @@ pub fn run(ctx: &Context, a: LabelArgs) -> anyhow::Result<()> {
     for (s, n) in rep.sessions.iter().zip(&rep.points) {
         println!("{site}/{s}: {n} points labelled");
     }
-    println!(
-        "{} labelling of {} sessions (lambda {}) in {:.2} s{}; labels table version {}",
+    println!("{}", summary(&rep, params.lambda, Some(rep.seconds)));
+    Ok(())
+}
+
+/// One line on a labelling run: mode, sessions, lambda, the time when given, the sessions it
+/// added, the labels table version.
+pub(crate) fn summary(
+    rep: &lts_label::stage::LabelReport,
+    lambda: f32,
+    seconds: Option<f64>,
+) -> String {
+    format!(
+        "{} labelling of {} sessions (lambda {}){}{}; labels table version {}",
         rep.mode,
         rep.sessions.len(),
-        params.lambda,
-        rep.seconds,
+        lambda,
+        seconds.map_or(String::new(), |s| format!(" in {s:.2} s")),
         if rep.added.is_empty() {
             String::new()
         } else {
@@ -40,6 +51,5 @@ pub fn run(ctx: &Context, a: LabelArgs) -> anyhow::Result<()> {
             )
         },
         rep.labels_version
-    );
-    Ok(())
+    )
 }

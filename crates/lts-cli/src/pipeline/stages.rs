@@ -200,6 +200,18 @@ impl<'a> Runner<'a> {
         }
     }
 
+    /// Decides stage `name` on its inputs `fp`: says why it is skipped, or begins it and says why
+    /// it runs. True when the stage's work is to be done now (false too in a dry run).
+    fn start(&mut self, name: &str, fp: &Value) -> anyhow::Result<bool> {
+        match self.decide(name, fp) {
+            Decision::UpToDate(why) => {
+                self.skipped(name, &why)?;
+                Ok(false)
+            }
+            Decision::Run(why) => self.begin(name, &why),
+        }
+    }
+
     fn skipped(&mut self, name: &str, why: &str) -> anyhow::Result<()> {
         match (&self.pending, self.opts.dry_run) {
             (Some(first), true) => {
@@ -496,14 +508,7 @@ impl<'a> Runner<'a> {
         let started = Instant::now();
         let records = self.records()?;
         let fp = self.prep_fingerprint(&records);
-        let why = match self.decide(name, &fp) {
-            Decision::UpToDate(w) => {
-                self.skipped(name, &w)?;
-                return Ok(());
-            }
-            Decision::Run(w) => w,
-        };
-        if !self.begin(name, &why)? {
+        if !self.start(name, &fp)? {
             return Ok(());
         }
         if records.is_empty() {
@@ -582,14 +587,7 @@ impl<'a> Runner<'a> {
         let started = Instant::now();
         let records = self.records()?;
         let fp = self.register_fingerprint(&records);
-        let why = match self.decide(name, &fp) {
-            Decision::UpToDate(w) => {
-                self.skipped(name, &w)?;
-                return Ok(());
-            }
-            Decision::Run(w) => w,
-        };
-        if !self.begin(name, &why)? {
+        if !self.start(name, &fp)? {
             return Ok(());
         }
         let reference = self.reference();
@@ -680,14 +678,7 @@ impl<'a> Runner<'a> {
         let started = Instant::now();
         let records = self.records()?;
         let fp = self.label_fingerprint(&records);
-        let why = match self.decide(name, &fp) {
-            Decision::UpToDate(w) => {
-                self.skipped(name, &w)?;
-                return Ok(());
-            }
-            Decision::Run(w) => w,
-        };
-        if !self.begin(name, &why)? {
+        if !self.start(name, &fp)? {
             return Ok(());
         }
         let params = self.label_params();
@@ -695,25 +686,7 @@ impl<'a> Runner<'a> {
         for (s, n) in rep.sessions.iter().zip(&rep.points) {
             out!("  labelled {}/{s}: {n} points", self.p.site)?;
         }
-        let summary = format!(
-            "{} labelling of {} sessions (lambda {}){}; labels table version {}",
-            rep.mode,
-            rep.sessions.len(),
-            params.lambda,
-            if rep.added.is_empty() {
-                String::new()
-            } else {
-                format!(
-                    ", added {}",
-                    rep.added
-                        .iter()
-                        .map(|s| s.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            },
-            rep.labels_version
-        );
+        let summary = crate::commands::label::summary(&rep, params.lambda, None);
         let after = self.label_fingerprint(&self.records()?);
         self.record(name, after, BTreeMap::new(), &summary)?;
         self.done(name, &summary, started)?;
@@ -770,14 +743,7 @@ impl<'a> Runner<'a> {
         };
         let records = self.records()?;
         let fp = self.train_fingerprint(&records)?;
-        let why = match self.decide(name, &fp) {
-            Decision::UpToDate(w) => {
-                self.skipped(name, &w)?;
-                return Ok(());
-            }
-            Decision::Run(w) => w,
-        };
-        if !self.begin(name, &why)? {
+        if !self.start(name, &fp)? {
             return Ok(());
         }
         let site = self.p.site.to_string();
@@ -991,14 +957,7 @@ impl<'a> Runner<'a> {
         let started = Instant::now();
         let records = self.records()?;
         let fp = self.export_fingerprint(i, &records)?;
-        let why = match self.decide(&name, &fp) {
-            Decision::UpToDate(w) => {
-                self.skipped(&name, &w)?;
-                return Ok(());
-            }
-            Decision::Run(w) => w,
-        };
-        if !self.begin(&name, &why)? {
+        if !self.start(&name, &fp)? {
             return Ok(());
         }
         let e = &self.p.file.export[i];
@@ -1064,14 +1023,7 @@ impl<'a> Runner<'a> {
         };
         let records = self.records()?;
         let fp = self.history_fingerprint(&records);
-        let why = match self.decide(name, &fp) {
-            Decision::UpToDate(w) => {
-                self.skipped(name, &w)?;
-                return Ok(());
-            }
-            Decision::Run(w) => w,
-        };
-        if !self.begin(name, &why)? {
+        if !self.start(name, &fp)? {
             return Ok(());
         }
         let ext = h
@@ -1142,14 +1094,7 @@ impl<'a> Runner<'a> {
         };
         let records = self.records()?;
         let fp = self.view_fingerprint(&records)?;
-        let why = match self.decide(name, &fp) {
-            Decision::UpToDate(w) => {
-                self.skipped(name, &w)?;
-                return Ok(());
-            }
-            Decision::Run(w) => w,
-        };
-        if !self.begin(name, &why)? {
+        if !self.start(name, &fp)? {
             return Ok(());
         }
         for p in std::iter::once(&v.save).chain(v.png.as_ref()) {
