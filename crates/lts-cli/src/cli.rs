@@ -317,7 +317,7 @@ pub struct TrainArgs {
     /// Epochs (default: the configuration's).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Network configuration: a .toml/.json file, or `paper`, `small`, `tiny`.
+    /// Network configuration: a .toml/.json file, or `paper`, `small`, `demo`, `tiny`.
     #[arg(long, default_value = "paper")]
     pub config: String,
     /// Continue an interrupted training from the folder's last checkpoint.
@@ -498,7 +498,7 @@ pub struct DemoArgs {
     /// A smaller site that finishes quickly.
     #[arg(long)]
     pub quick: bool,
-    /// Training epochs of each network (default: 12 with --quick, 30 without).
+    /// Training epochs of each network (default: the `demo` configuration's, 40).
     #[arg(long)]
     pub epochs: Option<usize>,
     /// Also run the paper's Exp. 2 (train on the second area, test on the first); default

@@ -11,7 +11,7 @@ pub(crate) mod predict;
 mod prep;
 mod run;
 mod sessions;
-mod simulate;
+pub(crate) mod simulate;
 pub(crate) mod train;
 mod vacuum;
 mod verify;

@@ -4,6 +4,7 @@ mod cli;
 mod commands;
 mod pipeline;
 mod progress;
+mod protocol;
 
 use std::process::ExitCode;
 

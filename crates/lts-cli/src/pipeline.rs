@@ -28,11 +28,17 @@ pub fn run(ctx: &Context, path: &std::path::Path, opts: RunOptions) -> anyhow::R
     let started = Instant::now();
     let p = Pipeline::load(path)?;
     let mut runner = Runner::new(ctx, &p, opts)?;
+    let sites = match &p.protocol {
+        Some(proto) => {
+            let names: Vec<&str> = proto.areas.iter().map(|a| a.name.as_str()).collect();
+            format!("protocol on {}", names.join(", "))
+        }
+        None => format!("site {}", p.site),
+    };
     out!(
-        "pipeline {} ({}): site {}, lake {}, state {}{}",
+        "pipeline {} ({}): {sites}, lake {}, state {}{}",
         p.name,
         p.path.display(),
-        p.site,
         runner.lake_location(),
         runner.state_path().display(),
         if opts.force {

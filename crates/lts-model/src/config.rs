@@ -214,9 +214,19 @@ impl ModelConfig {
         c
     }
 
-    /// A named built-in configuration: `paper`, `small` or `tiny`.
+    /// The `tiny` network on 1024 points per submap, 40 epochs: what `lts demo` trains, a
+    /// minute per network on 2 CPU cores for a 40 x 30 m map.
+    pub fn demo() -> Self {
+        let mut c = ModelConfig::tiny();
+        c.submap.points = 1024;
+        c.train.epochs = 40;
+        c
+    }
+
+    /// A named built-in configuration: `paper`, `small`, `demo` or `tiny`.
     pub fn named(name: &str) -> Option<Self> {
         match name {
+            "demo" => Some(Self::demo()),
             "paper" => Some(Self::paper()),
             "small" => Some(Self::small()),
             "tiny" => Some(Self::tiny()),

@@ -20,12 +20,24 @@ pub const CONFIG: &str = "config.json";
 pub const INFO: &str = "model.json";
 /// One JSON line per epoch.
 pub const LOG: &str = "train_log.jsonl";
-/// The latest epoch's weights (resume).
-pub const LAST: &str = "last.safetensors";
-/// The optimiser's state after the latest epoch (resume).
-pub const OPTIMIZER: &str = "optimizer.safetensors";
-/// Where training stands (resume): [`TrainState`].
+/// Where training stands (resume): [`TrainState`], written after the checkpoint it points at.
 pub const STATE: &str = "state.json";
+
+/// The checkpoint of epoch `epoch` (resume): its weights and the optimiser's state after it.
+/// Each epoch writes new names, so a training killed while checkpointing leaves the checkpoint
+/// that [`STATE`] names intact; older ones are removed once the state moves past them.
+pub fn checkpoint_files(epoch: usize) -> [String; 2] {
+    [
+        format!("last-e{epoch:04}.safetensors"),
+        format!("optimizer-e{epoch:04}.safetensors"),
+    ]
+}
+
+/// Whether `name` is a checkpoint file of some epoch (see [`checkpoint_files`]).
+pub fn is_checkpoint_file(name: &str) -> bool {
+    (name.starts_with("last-e") || name.starts_with("optimizer-e"))
+        && name.ends_with(".safetensors")
+}
 
 /// Metrics of one epoch.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

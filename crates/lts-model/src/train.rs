@@ -14,7 +14,8 @@ use crate::data::{Augment, Batch, MapInput, Tile, make_submap, sample_members, t
 use crate::error::{ModelError, Result};
 use crate::loss::{class_weights, dense_weights, weighted_nll, weighted_rmse};
 use crate::model_dir::{
-    self, CONFIG, EpochRecord, INFO, LAST, LOG, ModelInfo, OPTIMIZER, STATE, TrainState, WEIGHTS,
+    self, CONFIG, EpochRecord, INFO, LOG, ModelInfo, STATE, TrainState, WEIGHTS, checkpoint_files,
+    is_checkpoint_file,
 };
 use crate::network::{BatchTensors, ModelKind, PointNet2};
 use crate::optim::{Optimizer, OptimizerParams};
@@ -103,6 +104,32 @@ struct Prepared {
     weight: Vec<f32>,
 }
 
+fn remove_if_present(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(ModelError::Io {
+            path: path.display().to_string(),
+            source: e,
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// Removes every checkpoint in `out` but the one of epoch `keep`.
+fn remove_checkpoints(out: &Path, keep: Option<usize>) -> Result<()> {
+    let kept = keep.map(checkpoint_files);
+    let entries = std::fs::read_dir(out).map_err(|e| ModelError::Io {
+        path: out.display().to_string(),
+        source: e,
+    })?;
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if is_checkpoint_file(&name) && !kept.as_ref().is_some_and(|k| k.contains(&name)) {
+            remove_if_present(&entry.path())?;
+        }
+    }
+    Ok(())
+}
+
 /// Trains a model on `train` (validating on `val`) into the folder `out`.
 pub fn train(
     cfg: &ModelConfig,
@@ -189,23 +216,39 @@ pub fn train(
             weight_decay: t.weight_decay,
         },
     );
-    model_dir::write_json(out, CONFIG, cfg)?;
-
     let mut state = TrainState {
         epochs_done: 0,
         steps: 0,
         best: None,
         history: Vec::new(),
     };
-    if opts.resume && out.join(STATE).is_file() && out.join(LAST).is_file() {
-        state = model_dir::read_json(out, STATE)?;
-        ps.load(&out.join(LAST))?;
-        if out.join(OPTIMIZER).is_file() {
-            let map = candle_core::safetensors::load(out.join(OPTIMIZER), &opts.device)?;
-            opt.restore(&map, state.steps);
+    let resumed = match opts.resume && out.join(STATE).is_file() {
+        true => {
+            let s: TrainState = model_dir::read_json(out, STATE)?;
+            let [last, optimizer] = checkpoint_files(s.epochs_done);
+            (out.join(&last).is_file() && out.join(&optimizer).is_file())
+                .then_some((s, last, optimizer))
         }
-        obs.message(&format!("resuming after epoch {}", state.epochs_done));
+        false => None,
+    };
+    match resumed {
+        Some((s, last, optimizer)) => {
+            ps.load(&out.join(last))?;
+            let map = candle_core::safetensors::load(out.join(optimizer), &opts.device)?;
+            opt.restore(&map, s.steps);
+            state = s;
+            obs.message(&format!("resuming after epoch {}", state.epochs_done));
+        }
+        // A fresh start: what a previous training left must not describe the new weights
+        // (a model.json beside half-trained weights) if this one is interrupted.
+        None => {
+            for name in [INFO, STATE, WEIGHTS, LOG] {
+                remove_if_present(&out.join(name))?;
+            }
+            remove_checkpoints(out, None)?;
+        }
     }
+    model_dir::write_json(out, CONFIG, cfg)?;
 
     let label_refs: Vec<&[f32]> = train.iter().map(targets).collect::<Result<_>>()?;
     let weight_refs: Vec<&[f32]> = weights.iter().map(Vec::as_slice).collect();
@@ -332,10 +375,12 @@ pub fn train(
         state.epochs_done = epoch;
         state.steps = opt.steps();
         state.history.push(record.clone());
-        // Checkpoint: weights, optimiser, then the state that points at them.
-        ps.save(&out.join(LAST))?;
+        // Checkpoint: weights and optimiser under this epoch's names, then the state that points
+        // at them, then the older checkpoints go.
+        let [last, optimizer] = checkpoint_files(epoch);
+        ps.save(&out.join(last))?;
         let (om, _) = opt.state();
-        save_tensors(&om, &out.join(OPTIMIZER))?;
+        save_tensors(&om, &out.join(optimizer))?;
         let log: String = state
             .history
             .iter()
@@ -349,6 +394,7 @@ pub fn train(
             }
         })?;
         model_dir::write_json(out, STATE, &state)?;
+        remove_checkpoints(out, Some(epoch))?;
         obs.epoch_end(&record);
     }
     if !out.join(WEIGHTS).is_file() {

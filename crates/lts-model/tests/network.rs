@@ -140,8 +140,14 @@ fn training_resumes_where_it_stopped_and_inference_scores_every_point() -> lts_m
     };
     let info2 = train(&cfg, &trainm, &val, &resumed, &again, &mut Silent)?;
     assert_eq!(info2.epochs, 2);
-    let a = candle_core::safetensors::load(straight.join("last.safetensors"), &Device::Cpu)?;
-    let b = candle_core::safetensors::load(resumed.join("last.safetensors"), &Device::Cpu)?;
+    let a = candle_core::safetensors::load(
+        straight.join(&lts_model::model_dir::checkpoint_files(2)[0]),
+        &Device::Cpu,
+    )?;
+    let b = candle_core::safetensors::load(
+        resumed.join(&lts_model::model_dir::checkpoint_files(2)[0]),
+        &Device::Cpu,
+    )?;
     for (name, ta) in &a {
         let tb = &b[name];
         let d = (ta - tb)?

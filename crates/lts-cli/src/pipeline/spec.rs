@@ -15,8 +15,8 @@ use serde::Deserialize;
 pub struct PipelineFile {
     /// Name of the pipeline (its state file's name); default: the file's stem.
     pub name: Option<String>,
-    /// The site every stage works on.
-    pub site: String,
+    /// The site every stage works on (not with `[protocol]`, whose areas are its sites).
+    pub site: Option<String>,
     /// The lake (folder relative to the pipeline file, or a `file://` URL); default: `--lake`.
     pub lake: Option<String>,
     /// Where the recordings come from.
@@ -40,6 +40,67 @@ pub struct PipelineFile {
     pub history: Option<HistorySpec>,
     /// A Rerun recording of the site.
     pub view: Option<ViewSpec>,
+    /// The paper's protocol on simulated areas (a pipeline of its own, without site stages).
+    pub protocol: Option<ProtocolSpec>,
+}
+
+/// `[protocol]`: the paper's protocol on simulated areas.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolSpec {
+    /// The output folder: recordings, models, report, figures, `.rrd` files.
+    pub out: PathBuf,
+    /// The network: `paper`, `small`, `tiny` or a `.toml` / `.json` file (default `small`).
+    pub config: Option<String>,
+    /// Training epochs (default: the configuration's).
+    pub epochs: Option<usize>,
+    /// Score only this many maps of each area besides the training map (default: all).
+    pub maps_per_area: Option<usize>,
+    /// The report's title.
+    pub title: Option<String>,
+    /// The areas (`[[protocol.areas]]`), at least one.
+    #[serde(default)]
+    pub areas: Vec<AreaToml>,
+    /// The experiments (`[[protocol.experiments]]`); default: `exp1` trains on the first
+    /// area's `s00`, `exp2` on the second's.
+    #[serde(default)]
+    pub experiments: Vec<ExperimentToml>,
+}
+
+/// Which built-in simulated site an area starts from.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AreaSize {
+    /// The 70 x 90 m lot.
+    Large,
+    /// The 40 x 30 m lot.
+    Small,
+}
+
+/// `[[protocol.areas]]`: one simulated area.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AreaToml {
+    /// The site id.
+    pub site: String,
+    /// The simulator's seed.
+    pub seed: u64,
+    /// `large` or `small` (default `small`); or `config`.
+    pub size: Option<AreaSize>,
+    /// A simulator configuration (JSON, as `lts simulate --config`) instead of `size`.
+    pub config: Option<PathBuf>,
+    /// Sessions (default 5).
+    pub sessions: Option<usize>,
+}
+
+/// `[[protocol.experiments]]`: both networks trained on one map.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentToml {
+    /// Its name (model folders and model ids start with it).
+    pub name: String,
+    /// The training map, `AREA/SESSION`.
+    pub train: String,
 }
 
 /// `[sources]`: a folder with a pattern, and/or an explicit list of files.
@@ -298,6 +359,8 @@ pub struct Pipeline {
     pub register_config: RegisterConfig,
     /// `[train] config`, resolved.
     pub train_config: Option<TrainConfigRef>,
+    /// `[protocol]`, resolved.
+    pub protocol: Option<crate::protocol::Protocol>,
 }
 
 fn bad(file: &Path, key: &str, msg: impl std::fmt::Display) -> anyhow::Error {
@@ -446,7 +509,44 @@ impl Pipeline {
                 format!("{name:?}: use letters, digits, '.', '_', '-'"),
             ));
         }
-        let site = SiteId::new(&file.site).map_err(|e| bad(path, "site", e))?;
+        let mut file = file;
+        let protocol = match file.protocol.take() {
+            Some(spec) => Some(resolve_protocol(path, &dir, spec)?),
+            None => None,
+        };
+        let site = match (&file.site, &protocol) {
+            (Some(s), None) => SiteId::new(s).map_err(|e| bad(path, "site", e))?,
+            (None, Some(p)) => {
+                let site_stages = [
+                    ("sources", file.sources.is_some()),
+                    ("ingest", file.ingest.is_some()),
+                    ("prep", file.prep.is_some()),
+                    ("register", file.register.is_some()),
+                    ("label", file.label.is_some()),
+                    ("train", file.train.is_some()),
+                    ("predict", file.predict.is_some()),
+                    ("export", !file.export.is_empty()),
+                    ("history", file.history.is_some()),
+                    ("view", file.view.is_some()),
+                ];
+                if let Some((t, _)) = site_stages.iter().find(|(_, present)| *present) {
+                    return Err(bad(
+                        path,
+                        t,
+                        "a [protocol] pipeline has no site stages (its areas are built by the protocol)",
+                    ));
+                }
+                SiteId::new(&p.areas[0].name).map_err(|e| bad(path, "protocol.areas[0].site", e))?
+            }
+            (Some(_), Some(_)) => {
+                return Err(bad(
+                    path,
+                    "site",
+                    "a [protocol] pipeline names its sites in [[protocol.areas]]",
+                ));
+            }
+            (None, None) => return Err(bad(path, "site", "missing: the site the stages work on")),
+        };
         let lake = file.lake.as_ref().map(|l| {
             if l.contains("://") {
                 l.clone()
@@ -648,7 +748,6 @@ impl Pipeline {
                 }
             }
         }
-        let mut file = file;
         let prep_config = match file.prep.as_mut() {
             Some(p) => json_config(
                 path,
@@ -696,7 +795,10 @@ impl Pipeline {
                     return Err(bad(
                         path,
                         "train.config",
-                        format!("{}: no such file (or use paper, small, tiny)", p.display()),
+                        format!(
+                            "{}: no such file (or use paper, small, demo, tiny)",
+                            p.display()
+                        ),
                     ));
                 }
                 p.display().to_string()
@@ -779,8 +881,151 @@ impl Pipeline {
             prep_config,
             register_config,
             train_config,
+            protocol,
         })
     }
+}
+
+/// `[protocol]` checked and resolved: areas, experiments, the network's configuration.
+fn resolve_protocol(
+    path: &Path,
+    dir: &Path,
+    spec: ProtocolSpec,
+) -> anyhow::Result<crate::protocol::Protocol> {
+    use crate::protocol::{AreaSpec, ExperimentSpec, Protocol};
+    if spec.areas.is_empty() {
+        return Err(bad(
+            path,
+            "protocol.areas",
+            "want at least one [[protocol.areas]]",
+        ));
+    }
+    let mut areas: Vec<AreaSpec> = Vec::new();
+    for (i, a) in spec.areas.iter().enumerate() {
+        let key = format!("protocol.areas[{i}]");
+        SiteId::new(&a.site).map_err(|e| bad(path, &format!("{key}.site"), e))?;
+        if areas.iter().any(|o| o.name == a.site) {
+            return Err(bad(
+                path,
+                &format!("{key}.site"),
+                format!("{} is named twice", a.site),
+            ));
+        }
+        let mut sim = match (&a.config, a.size) {
+            (Some(_), Some(_)) => {
+                return Err(bad(path, &key, "give `size` or `config`, not both"));
+            }
+            (Some(c), None) => {
+                let c = dir.join(c);
+                let text = std::fs::read_to_string(&c).map_err(|e| {
+                    bad(
+                        path,
+                        &format!("{key}.config"),
+                        format!("{}: {e}", c.display()),
+                    )
+                })?;
+                serde_json::from_str::<lts_sim::SimConfig>(&text).map_err(|e| {
+                    bad(
+                        path,
+                        &format!("{key}.config"),
+                        format!("{}: not a simulator configuration: {e}", c.display()),
+                    )
+                })?
+            }
+            (None, Some(AreaSize::Large)) => lts_sim::SimConfig::default(),
+            (None, Some(AreaSize::Small) | None) => lts_sim::SimConfig::small(),
+        };
+        sim.seed = a.seed;
+        sim.sessions = a.sessions.unwrap_or(5);
+        sim.validate().map_err(|e| bad(path, &key, e))?;
+        areas.push(AreaSpec {
+            name: a.site.clone(),
+            sim,
+        });
+    }
+    let experiments: Vec<ExperimentSpec> = if spec.experiments.is_empty() {
+        areas
+            .iter()
+            .take(2)
+            .enumerate()
+            .map(|(k, a)| ExperimentSpec {
+                name: format!("exp{}", k + 1),
+                area: a.name.clone(),
+                session: "s00".into(),
+            })
+            .collect()
+    } else {
+        let mut v: Vec<ExperimentSpec> = Vec::new();
+        for (i, e) in spec.experiments.iter().enumerate() {
+            let key = format!("protocol.experiments[{i}]");
+            crate::protocol::model_id(&e.name, "lts-net")
+                .map_err(|x| bad(path, &format!("{key}.name"), x))?;
+            if v.iter().any(|o| o.name == e.name) {
+                return Err(bad(
+                    path,
+                    &format!("{key}.name"),
+                    format!("{} is named twice", e.name),
+                ));
+            }
+            let Some((area, session)) = e.train.split_once('/') else {
+                return Err(bad(
+                    path,
+                    &format!("{key}.train"),
+                    format!("{:?}: want AREA/SESSION", e.train),
+                ));
+            };
+            if !areas.iter().any(|a| a.name == area) {
+                return Err(bad(
+                    path,
+                    &format!("{key}.train"),
+                    format!("{area} is not one of the areas"),
+                ));
+            }
+            SessionId::new(session).map_err(|x| bad(path, &format!("{key}.train"), x))?;
+            v.push(ExperimentSpec {
+                name: e.name.clone(),
+                area: area.into(),
+                session: session.into(),
+            });
+        }
+        v
+    };
+    let model_name = spec.config.clone().unwrap_or_else(|| "small".into());
+    let spec_str = if lts_model::ModelConfig::named(&model_name).is_some() {
+        model_name.clone()
+    } else {
+        let p = dir.join(&model_name);
+        if !p.is_file() {
+            return Err(bad(
+                path,
+                "protocol.config",
+                format!(
+                    "{}: no such file (or use paper, small, demo, tiny)",
+                    p.display()
+                ),
+            ));
+        }
+        p.display().to_string()
+    };
+    let mut model =
+        lts_model::ModelConfig::load(&spec_str).map_err(|e| bad(path, "protocol.config", e))?;
+    if let Some(e) = spec.epochs {
+        if e == 0 {
+            return Err(bad(path, "protocol.epochs", "want at least 1"));
+        }
+        model.train.epochs = e;
+    }
+    Ok(Protocol {
+        out: dir.join(&spec.out),
+        areas,
+        experiments,
+        model,
+        model_name,
+        maps_per_area: spec.maps_per_area,
+        title: spec
+            .title
+            .unwrap_or_else(|| "LTS-NET protocol on simulated areas".into()),
+    })
 }
 
 #[cfg(test)]

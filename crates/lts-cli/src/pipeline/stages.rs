@@ -27,6 +27,8 @@ use crate::cli::{
 };
 use crate::commands::Context;
 
+mod protocol;
+
 /// `lts run` flags.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RunOptions {
@@ -152,6 +154,9 @@ impl<'a> Runner<'a> {
     /// Runs every stage the pipeline has, in the fixed order.
     pub fn run_all(&mut self) -> anyhow::Result<()> {
         let p = self.p;
+        if let Some(proto) = &p.protocol {
+            return self.protocol(proto);
+        }
         if p.file.ingest.is_some() {
             self.ingest()?;
         }
