@@ -64,6 +64,60 @@ pub enum Command {
     Demo(DemoArgs),
     /// Measure throughput (ingest...) and print the figures.
     Bench(BenchArgs),
+    /// Plan a sharded job into the lake (labels: one task per session and tile).
+    Plan(PlanArgs),
+    /// Run one worker's share of a planned job's tasks.
+    Task(TaskArgs),
+    /// Publish every task's result of a planned job in one commit.
+    Commit(CommitArgs),
+}
+
+/// `lts plan`.
+#[derive(Debug, clap::Args)]
+pub struct PlanArgs {
+    /// What to plan.
+    #[command(subcommand)]
+    pub what: PlanWhat,
+}
+
+/// The jobs that can be sharded.
+#[derive(Debug, Subcommand)]
+pub enum PlanWhat {
+    /// Stability labels of a site, as one task per session and tile.
+    Label {
+        /// Site id.
+        #[arg(long)]
+        site: String,
+        /// Tile edge, metres.
+        #[arg(long, default_value_t = 50.0)]
+        tile_size: f32,
+        /// The job's name (its folder: LAKE/_lts/jobs/JOB).
+        #[arg(long)]
+        out: String,
+        /// As `lts label --lambda`.
+        #[arg(long)]
+        lambda: Option<f32>,
+    },
+}
+
+/// `lts task`.
+#[derive(Debug, clap::Args)]
+pub struct TaskArgs {
+    /// The job (as `lts plan ... --out`).
+    pub job: String,
+    /// This worker's index, from 0 (for example $JOB_COMPLETION_INDEX or $SLURM_ARRAY_TASK_ID).
+    #[arg(long)]
+    pub index: usize,
+    /// Workers in all; worker I runs the tasks whose position modulo N is I.
+    #[arg(long)]
+    pub count: usize,
+}
+
+/// `lts commit`.
+#[derive(Debug, clap::Args)]
+pub struct CommitArgs {
+    /// The job (as `lts plan ... --out`).
+    pub job: String,
 }
 
 /// `lts bench`.

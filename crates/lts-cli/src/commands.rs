@@ -6,6 +6,7 @@ mod eval;
 pub(crate) mod export;
 pub(crate) mod history;
 pub(crate) mod ingest;
+mod jobs;
 pub(crate) mod label;
 pub(crate) mod predict;
 mod prep;
@@ -43,6 +44,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Run(a) => run::run(&ctx, a),
         Command::Demo(a) => demo::run(&ctx, a),
         Command::Bench(a) => bench::run(&ctx, a),
+        Command::Plan(a) => jobs::plan(&ctx, a),
+        Command::Task(a) => jobs::task(&ctx, a),
+        Command::Commit(a) => jobs::commit(&ctx, a),
     }
 }
 

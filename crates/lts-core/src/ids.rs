@@ -119,6 +119,12 @@ id_type!(
     "A validated model identifier (a trained network whose predictions the lake keeps)."
 );
 
+id_type!(
+    JobId,
+    "job",
+    "A validated job identifier (a sharded job planned into the lake: `_lts/jobs/<job>`)."
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;

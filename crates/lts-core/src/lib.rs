@@ -17,7 +17,7 @@ pub mod pose;
 pub mod spatial;
 pub mod testdata;
 
-pub use ids::{IdError, ModelId, SessionId, SiteId};
+pub use ids::{IdError, JobId, ModelId, SessionId, SiteId};
 pub use points::{
     LabelMap, PointSet, PredictionMap, PreparedMap, ScalarField, ScalarKind, Scan, SessionMap,
 };

@@ -8,7 +8,7 @@
 const MAX_CELLS: u64 = 1 << 30;
 
 /// A session's observed area on the ground plane (x, y), as a bitset over its bounding box.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Coverage {
     origin: [f32; 2],
     cell: f32,

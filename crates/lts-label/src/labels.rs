@@ -211,21 +211,24 @@ impl PreparedSession {
     /// structure that is new in another session stands where this one saw only ground, and this
     /// session did observe that place.
     pub fn with_observed(s: &SessionInput<'_>, observed: &[[f32; 3]], p: &LabelParams) -> Self {
-        let sensors =
-            (!s.sensor_positions.is_empty()).then_some((s.sensor_positions, p.sensor_range_m));
         let (index, coverage) = rayon::join(
             || GridIndex::build(s.coverage_points, p.max_distance_m, p.nn_cell_m),
-            || {
-                Coverage::from_points(
-                    observed,
-                    p.coverage_cell_m,
-                    p.coverage_dilate_cells,
-                    sensors,
-                )
-            },
+            || observed_coverage(s, observed, p),
         );
         Self { index, coverage }
     }
+}
+
+/// The coverage of `s` taken from `observed` (see [`PreparedSession::with_observed`]).
+pub fn observed_coverage(s: &SessionInput<'_>, observed: &[[f32; 3]], p: &LabelParams) -> Coverage {
+    let sensors =
+        (!s.sensor_positions.is_empty()).then_some((s.sensor_positions, p.sensor_range_m));
+    Coverage::from_points(
+        observed,
+        p.coverage_cell_m,
+        p.coverage_dilate_cells,
+        sensors,
+    )
 }
 
 fn coverage_of(s: &SessionInput<'_>, p: &LabelParams) -> Coverage {
@@ -241,15 +244,21 @@ fn coverage_of(s: &SessionInput<'_>, p: &LabelParams) -> Coverage {
 
 /// Capped distances from `pts` to `target`, NaN where `target` does not cover the point.
 fn pair_distances(target: &PreparedSession, pts: &[[f32; 3]]) -> Vec<f32> {
+    distances(&target.index, &target.coverage, pts)
+}
+
+/// Capped distances from `pts` to the points of `index`, NaN where `coverage` does not cover
+/// the point.
+pub(crate) fn distances(index: &GridIndex, coverage: &Coverage, pts: &[[f32; 3]]) -> Vec<f32> {
     let mut out = vec![f32::NAN; pts.len()];
     out.par_chunks_mut(CHUNK)
         .zip(pts.par_chunks(CHUNK))
         .for_each(|(o, q)| {
-            let mut blocks = target.index.blocks();
+            let mut blocks = index.blocks();
             let mut pos = Vec::with_capacity(q.len());
             let mut sel = Vec::with_capacity(q.len());
             for (i, p) in q.iter().enumerate() {
-                if target.coverage.covers(*p) {
+                if coverage.covers(*p) {
                     pos.push(i);
                     sel.push(*p);
                 }
@@ -272,7 +281,7 @@ fn merge(cur_d: &mut f32, cur_a: &mut i32, d: f32, j: i32) {
 }
 
 /// Merges session `j`'s distances (NaN = not covered) into `state`.
-fn merge_all(state: &mut SessionLabels, d: &[f32], j: i32) {
+pub(crate) fn merge_all(state: &mut SessionLabels, d: &[f32], j: i32) {
     state
         .max_d
         .par_chunks_mut(CHUNK)

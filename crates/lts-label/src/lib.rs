@@ -17,6 +17,7 @@ pub mod bench;
 pub mod coverage;
 pub mod labels;
 pub mod nn;
+pub mod shard;
 pub mod stage;
 
 #[cfg(test)]

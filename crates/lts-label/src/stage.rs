@@ -51,15 +51,15 @@ pub struct LabelReport {
 }
 
 /// One session's inputs in the reference frame.
-struct Input {
-    id: SessionId,
-    fingerprint: String,
+pub(crate) struct Input {
+    pub(crate) id: SessionId,
+    pub(crate) fingerprint: String,
     /// Off-ground, non-outlier points: what is labelled, and the nearest-neighbour targets.
-    points: Vec<[f32; 3]>,
+    pub(crate) points: Vec<[f32; 3]>,
     /// Every non-outlier point, ground included: where the session saw something. A new
     /// building stands where the other sessions saw only ground; those sessions covered the place.
-    observed: Vec<[f32; 3]>,
-    sensors: Vec<[f32; 3]>,
+    pub(crate) observed: Vec<[f32; 3]>,
+    pub(crate) sensors: Vec<[f32; 3]>,
 }
 
 fn fingerprint(r: &SessionRecord, prep: &PrepStage, reg: &RegisterStage) -> String {
@@ -146,17 +146,43 @@ fn previous_run(lake: &Lake, site: &SiteId) -> Result<Option<Previous>, LabelSta
     }))
 }
 
-/// Labels every prepared, registered session of `site`; incremental when the only change since
-/// the last run is sessions added after it (same parameters, same inputs for the others).
-/// `force_full` recomputes everything (the result is the same, bit for bit).
-pub fn label_site(
+/// The sessions a labelling run of a site uses, in index order (the previous run's order,
+/// then new sessions by recording time), with their inputs in the reference frame.
+pub(crate) struct RunInputs {
+    pub(crate) ids: Vec<SessionId>,
+    pub(crate) inputs: Vec<Input>,
+    prev: Option<Previous>,
+    pub(crate) params_json: Value,
+}
+
+impl RunInputs {
+    /// The inputs as the labelling functions take them.
+    pub(crate) fn as_inputs(&self) -> Vec<SessionInput<'_>> {
+        self.inputs
+            .iter()
+            .map(|i| SessionInput {
+                id: i.id.as_str(),
+                points: &i.points,
+                coverage_points: &i.points,
+                sensor_positions: &i.sensors,
+            })
+            .collect()
+    }
+
+    /// Every session's fingerprint, in index order.
+    pub(crate) fn fingerprints(&self) -> Vec<String> {
+        self.inputs.iter().map(|i| i.fingerprint.clone()).collect()
+    }
+}
+
+/// Reads what a labelling run of `site` needs (the caller holds the site lock): at least two
+/// prepared, registered sessions.
+pub(crate) fn run_inputs(
     lake: &Lake,
     site: &SiteId,
     params: &LabelParams,
     force_full: bool,
-) -> Result<LabelReport, LabelStageError> {
-    let start = std::time::Instant::now();
-    let _lock = lake.lock_site(site)?;
+) -> Result<RunInputs, LabelStageError> {
     let records = lake.sessions(Some(site))?;
     let mut ready: Vec<(SessionRecord, PrepStage, RegisterStage)> = Vec::new();
     for r in &records {
@@ -212,32 +238,102 @@ pub fn label_site(
         .map(|&k| load_input(lake, &ready[k].0, &ready[k].1, &ready[k].2))
         .collect::<Result<_, _>>()?;
     let ids: Vec<SessionId> = inputs.iter().map(|i| i.id.clone()).collect();
-    let as_inputs: Vec<SessionInput<'_>> = inputs
+    Ok(RunInputs {
+        ids,
+        inputs,
+        prev,
+        params_json,
+    })
+}
+
+/// Writes the labels of a run (`states[k]` of session `run.ids[k]`) in one commit of the
+/// labels table, then records the label stage in the sessions table; returns the labels version.
+pub(crate) fn publish(
+    lake: &Lake,
+    site: &SiteId,
+    run: &RunInputs,
+    states: &[SessionLabels],
+    params: &LabelParams,
+    mode: &str,
+    added: &[SessionId],
+) -> Result<(i64, Vec<u64>), LabelStageError> {
+    let ids = &run.ids;
+    let maps: Vec<LabelMap> = states
         .iter()
-        .map(|i| SessionInput {
-            id: i.id.as_str(),
-            points: &i.points,
-            coverage_points: &i.points,
-            sensor_positions: &i.sensors,
+        .zip(&run.inputs)
+        .map(|(s, i)| LabelMap {
+            xyz: i.points.clone(),
+            label: s.label(params.lambda),
+            max_d: s.max_d.clone(),
+            argmax: s.argmax.clone(),
+            n_sessions: s.n_sessions.clone(),
         })
         .collect();
+    let mut meta: HashMap<String, Value> = HashMap::new();
+    meta.insert("lts.site".into(), Value::from(site.as_str()));
+    meta.insert(
+        "lts.sessions".into(),
+        Value::from(ids.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
+    );
+    meta.insert("lts.fingerprints".into(), Value::from(run.fingerprints()));
+    meta.insert("lts.lambda".into(), Value::from(params.lambda as f64));
+    meta.insert("lts.params".into(), run.params_json.clone());
+    meta.insert("lts.mode".into(), Value::from(mode));
+    meta.insert(
+        "lts.added".into(),
+        Value::from(added.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
+    );
+    let version = lake.write_labels(site, ids, &maps, &meta)?;
+    let done_at = chrono::Utc::now().to_rfc3339();
+    let points: Vec<u64> = maps.iter().map(|m| m.len() as u64).collect();
+    lake.update_sessions(site, ids, |r| {
+        if let Some(k) = ids.iter().position(|s| s == &r.session) {
+            r.set_stage(
+                "label",
+                &LabelStage {
+                    done_at: done_at.clone(),
+                    labels_version: version,
+                    sessions: ids.iter().map(|s| s.to_string()).collect(),
+                    lambda: params.lambda as f64,
+                    points: points[k],
+                },
+            );
+        }
+    })?;
+    Ok((version, points))
+}
+
+/// Labels every prepared, registered session of `site`; incremental when the only change since
+/// the last run is sessions added after it (same parameters, same inputs for the others).
+/// `force_full` recomputes everything (the result is the same, bit for bit).
+pub fn label_site(
+    lake: &Lake,
+    site: &SiteId,
+    params: &LabelParams,
+    force_full: bool,
+) -> Result<LabelReport, LabelStageError> {
+    let start = std::time::Instant::now();
+    let _lock = lake.lock_site(site)?;
+    let run = run_inputs(lake, site, params, force_full)?;
+    let (ids, inputs, prev, params_json) = (&run.ids, &run.inputs, &run.prev, &run.params_json);
+    let as_inputs = run.as_inputs();
 
     params.validate()?;
     let prepared: Vec<PreparedSession> = as_inputs
         .iter()
-        .zip(&inputs)
+        .zip(inputs)
         .map(|(s, i)| PreparedSession::with_observed(s, &i.observed, params))
         .collect();
 
     // Incremental when the previous run's sessions are the first ones here, unchanged.
     let reusable = prev.as_ref().filter(|p| {
-        p.params == params_json
+        p.params == *params_json
             && !p.sessions.is_empty()
             && p.sessions.len() < inputs.len()
             && p.sessions
                 .iter()
                 .zip(&p.fingerprints)
-                .zip(&inputs)
+                .zip(inputs)
                 .all(|((s, f), i)| s == i.id.as_str() && *f == i.fingerprint)
             && p.fingerprints.len() == p.sessions.len()
     });
@@ -256,7 +352,7 @@ pub fn label_site(
             }
             let mut ok = states
                 .iter()
-                .zip(&inputs)
+                .zip(inputs)
                 .all(|(s, i)| s.len() == i.points.len());
             if ok {
                 for k in n_old..inputs.len() {
@@ -291,58 +387,9 @@ pub fn label_site(
             Vec::new(),
         ),
     };
-    let maps: Vec<LabelMap> = states
-        .iter()
-        .zip(&inputs)
-        .map(|(s, i)| LabelMap {
-            xyz: i.points.clone(),
-            label: s.label(params.lambda),
-            max_d: s.max_d.clone(),
-            argmax: s.argmax.clone(),
-            n_sessions: s.n_sessions.clone(),
-        })
-        .collect();
-    let mut meta: HashMap<String, Value> = HashMap::new();
-    meta.insert("lts.site".into(), Value::from(site.as_str()));
-    meta.insert(
-        "lts.sessions".into(),
-        Value::from(ids.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
-    );
-    meta.insert(
-        "lts.fingerprints".into(),
-        Value::from(
-            inputs
-                .iter()
-                .map(|i| i.fingerprint.clone())
-                .collect::<Vec<_>>(),
-        ),
-    );
-    meta.insert("lts.lambda".into(), Value::from(params.lambda as f64));
-    meta.insert("lts.params".into(), params_json);
-    meta.insert("lts.mode".into(), Value::from(mode));
-    meta.insert(
-        "lts.added".into(),
-        Value::from(added.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
-    );
-    let version = lake.write_labels(site, &ids, &maps, &meta)?;
-    let done_at = chrono::Utc::now().to_rfc3339();
-    let points: Vec<u64> = maps.iter().map(|m| m.len() as u64).collect();
-    lake.update_sessions(site, &ids, |r| {
-        if let Some(k) = ids.iter().position(|s| s == &r.session) {
-            r.set_stage(
-                "label",
-                &LabelStage {
-                    done_at: done_at.clone(),
-                    labels_version: version,
-                    sessions: ids.iter().map(|s| s.to_string()).collect(),
-                    lambda: params.lambda as f64,
-                    points: points[k],
-                },
-            );
-        }
-    })?;
+    let (version, points) = publish(lake, site, &run, &states, params, mode, &added)?;
     Ok(LabelReport {
-        sessions: ids,
+        sessions: ids.clone(),
         mode: mode.into(),
         added,
         points,

@@ -1070,6 +1070,12 @@ mod tests {
                 .expect("a valid pipeline");
             assert!(f.ingest.is_some() && f.train.is_some(), "{name}");
         }
+        let paper = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../pipelines/paper.toml");
+        let p = Pipeline::load(&paper).expect("paper.toml loads");
+        let proto = p.protocol.expect("a protocol");
+        assert_eq!(proto.areas.len(), 2);
+        assert_eq!(proto.experiments.len(), 2);
+        assert_eq!(proto.experiments[1].area, "area2");
     }
 
     #[test]

@@ -1,0 +1,537 @@
+//! Labelling as a sharded job: [`plan_labels`] writes a deterministic list of tasks into the
+//! lake (`_lts/jobs/<job>/`: one task per session and tile, the sessions' coverage maps, and the
+//! inputs' fingerprints); [`run_tasks`] runs one worker's share of them anywhere (a Kubernetes
+//! Indexed Job, a Slurm array, plain processes), each task into a file of its own name, so a
+//! retried task overwrites only itself; [`commit_labels`] publishes every task's result in one
+//! commit of the labels table (then the sessions table), and refuses, naming them, when tasks
+//! are missing.
+//!
+//! A task labels the points of one session inside one tile against every other session's
+//! points inside the tile grown by a margin of the capped distance (plus 1 cm), with the
+//! sessions' whole coverage maps: every nearest neighbour within the cap lies inside, so the
+//! result equals the unsharded labelling bit for bit. Tasks read whole sessions from the lake
+//! and keep their tile; they do not prune row groups.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use lts_core::{JobId, SessionId, SiteId};
+use lts_lake::Lake;
+use serde::{Deserialize, Serialize};
+
+use crate::coverage::Coverage;
+use crate::labels::{LabelParams, SessionLabels, distances, merge_all, observed_coverage};
+use crate::nn::GridIndex;
+use crate::stage::{LabelReport, LabelStageError, RunInputs, publish, run_inputs};
+
+/// Where jobs live, under the lake's folder.
+pub const JOBS_DIR: &str = "_lts/jobs";
+/// The plan of a job, inside its folder.
+pub const PLAN_FILE: &str = "plan.json";
+/// Written when the job's results were committed.
+pub const COMMITTED_FILE: &str = "committed.json";
+const MAGIC: &[u8; 8] = b"LTSTASK1";
+/// Bytes of one labelled point in a task's output.
+const RECORD: usize = 4 + 4 + 4 + 2;
+
+/// One task: the points of session `session` (index into the plan's sessions) in tile `tile`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelTask {
+    /// Position in the plan (the task's file name).
+    pub index: usize,
+    /// Index of the session whose points it labels.
+    pub session: usize,
+    /// Tile (ix, iy): x in [ix, ix + 1) * tile size, likewise y, in the reference frame.
+    pub tile: [i64; 2],
+    /// Points it labels.
+    pub points: usize,
+}
+
+/// A planned labelling job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelPlan {
+    /// The job.
+    pub job: JobId,
+    /// The site.
+    pub site: SiteId,
+    /// The sessions, in index order (as a run of `lts label` would order them).
+    pub sessions: Vec<SessionId>,
+    /// Each session's input fingerprint when planned: a task or commit refuses a site that
+    /// changed since.
+    pub fingerprints: Vec<String>,
+    /// The labelling parameters.
+    pub params: LabelParams,
+    /// Tile edge, metres.
+    pub tile_size_m: f32,
+    /// How far around its tile a task reads the other sessions, metres.
+    pub margin_m: f32,
+    /// The tasks, in order (session, then tile row, then column).
+    pub tasks: Vec<LabelTask>,
+    /// When it was planned.
+    pub created_at: String,
+    /// A hash of the plan's content, written into every task's output.
+    pub plan_hash: u64,
+}
+
+/// What a worker did.
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskReport {
+    /// Tasks of this worker's share that it ran now.
+    pub ran: Vec<usize>,
+    /// Tasks of its share whose output was already there (a retried worker skips them).
+    pub skipped: Vec<usize>,
+    /// Points labelled now.
+    pub points: u64,
+    /// Seconds.
+    pub seconds: f64,
+}
+
+/// Why a job step failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ShardError {
+    /// The labelling refused.
+    #[error(transparent)]
+    Stage(#[from] LabelStageError),
+    /// A file of the job.
+    #[error("{path}: {message}")]
+    File {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The job cannot go on.
+    #[error("job {job}: {message}")]
+    Job {
+        /// The job.
+        job: JobId,
+        /// Why.
+        message: String,
+    },
+}
+
+fn file_err(path: &Path, message: impl std::fmt::Display) -> ShardError {
+    ShardError::File {
+        path: path.display().to_string(),
+        message: message.to_string(),
+    }
+}
+
+/// The folder of job `job` in a lake folder.
+pub fn job_dir(lake: &Lake, job: &JobId) -> Result<PathBuf, ShardError> {
+    match lake.local_root() {
+        Some(root) => Ok(root.join(JOBS_DIR).join(job.as_str())),
+        None => Err(ShardError::Job {
+            job: job.clone(),
+            message: format!(
+                "sharded jobs need a lake folder; {} is not one (object storage is not built)",
+                lake.root()
+            ),
+        }),
+    }
+}
+
+/// FNV-1a, 64 bits: a stable fingerprint of a plan's bytes.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
+    [(p[0] / size).floor() as i64, (p[1] / size).floor() as i64]
+}
+
+fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), ShardError> {
+    let text = serde_json::to_vec_pretty(v).map_err(|e| file_err(path, e))?;
+    lts_core::atomic::write_bytes_atomic(path, &text).map_err(|e| file_err(path, e))
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, ShardError> {
+    let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
+    serde_json::from_slice(&bytes).map_err(|e| file_err(path, format!("not readable: {e}")))
+}
+
+fn coverage_path(dir: &Path, k: usize) -> PathBuf {
+    dir.join("coverage").join(format!("{k:04}.json"))
+}
+
+/// The output file of task `index`.
+pub fn task_path(dir: &Path, index: usize) -> PathBuf {
+    dir.join("out").join(format!("task-{index:06}.bin"))
+}
+
+/// Plans labelling `site` as job `job`: one task per session and `tile_size_m` tile that holds
+/// points of it. Writes the coverage maps, then the plan (last: a folder without a plan is no
+/// job). The job must not exist yet.
+pub fn plan_labels(
+    lake: &Lake,
+    site: &SiteId,
+    params: &LabelParams,
+    tile_size_m: f32,
+    job: &JobId,
+) -> Result<LabelPlan, ShardError> {
+    if !(tile_size_m.is_finite() && tile_size_m > 0.0) {
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: format!("tile size {tile_size_m}: want a positive number of metres"),
+        });
+    }
+    params.validate().map_err(LabelStageError::from)?;
+    let dir = job_dir(lake, job)?;
+    if dir.join(PLAN_FILE).exists() {
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: format!("already planned in {}; choose another name", dir.display()),
+        });
+    }
+    let _lock = lake.lock_site(site).map_err(LabelStageError::from)?;
+    let run = run_inputs(lake, site, params, false)?;
+    let inputs = run.as_inputs();
+    for (k, (s, i)) in inputs.iter().zip(&run.inputs).enumerate() {
+        let cov = observed_coverage(s, &i.observed, params);
+        let path = coverage_path(&dir, k);
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).map_err(|e| file_err(parent, e))?;
+        }
+        write_json(&path, &cov)?;
+    }
+    let mut tasks = Vec::new();
+    for (k, s) in inputs.iter().enumerate() {
+        let mut counts: BTreeMap<(i64, i64), usize> = BTreeMap::new();
+        for p in s.points {
+            let [ix, iy] = tile_of(*p, tile_size_m);
+            *counts.entry((iy, ix)).or_default() += 1;
+        }
+        for ((iy, ix), n) in counts {
+            tasks.push(LabelTask {
+                index: tasks.len(),
+                session: k,
+                tile: [ix, iy],
+                points: n,
+            });
+        }
+    }
+    let mut plan = LabelPlan {
+        job: job.clone(),
+        site: site.clone(),
+        sessions: run.ids.clone(),
+        fingerprints: run.fingerprints(),
+        params: *params,
+        tile_size_m,
+        margin_m: params.max_distance_m + 0.01,
+        tasks,
+        created_at: chrono::Utc::now().to_rfc3339(),
+        plan_hash: 0,
+    };
+    plan.plan_hash = fnv1a(&serde_json::to_vec(&plan).map_err(|e| file_err(&dir, e))?);
+    write_json(&dir.join(PLAN_FILE), &plan)?;
+    Ok(plan)
+}
+
+/// Reads job `job`'s plan.
+pub fn read_plan(lake: &Lake, job: &JobId) -> Result<LabelPlan, ShardError> {
+    let dir = job_dir(lake, job)?;
+    let path = dir.join(PLAN_FILE);
+    if !path.is_file() {
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: format!("no such job ({} is missing)", path.display()),
+        });
+    }
+    read_json(&path)
+}
+
+/// The site's inputs, checked against the plan: the same sessions with the same fingerprints.
+fn checked_inputs(lake: &Lake, plan: &LabelPlan) -> Result<RunInputs, ShardError> {
+    let run = run_inputs(lake, &plan.site, &plan.params, false)?;
+    if run.ids != plan.sessions || run.fingerprints() != plan.fingerprints {
+        return Err(ShardError::Job {
+            job: plan.job.clone(),
+            message: format!(
+                "site {} changed since the job was planned (sessions then: {}; now: {}); plan a new job",
+                plan.site,
+                plan.sessions
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                run.ids
+                    .iter()
+                    .map(|s| s.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        });
+    }
+    Ok(run)
+}
+
+/// One task's result: per labelled point, its index among the session's points and its state.
+struct TaskOutput {
+    idx: Vec<u32>,
+    state: SessionLabels,
+}
+
+fn encode(plan: &LabelPlan, task: &LabelTask, out: &TaskOutput) -> Vec<u8> {
+    let n = out.idx.len();
+    let mut b = Vec::with_capacity(8 + 8 + 8 + 8 + n * RECORD);
+    b.extend_from_slice(MAGIC);
+    b.extend_from_slice(&plan.plan_hash.to_le_bytes());
+    b.extend_from_slice(&(task.index as u64).to_le_bytes());
+    b.extend_from_slice(&(n as u64).to_le_bytes());
+    for i in 0..n {
+        b.extend_from_slice(&out.idx[i].to_le_bytes());
+        b.extend_from_slice(&out.state.max_d[i].to_le_bytes());
+        b.extend_from_slice(&out.state.argmax[i].to_le_bytes());
+        b.extend_from_slice(&out.state.n_sessions[i].to_le_bytes());
+    }
+    b
+}
+
+/// Reads a task's output; an error says what is wrong with it (missing, short, another plan's).
+fn decode(path: &Path, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOutput, String> {
+    let b = std::fs::read(path).map_err(|e| e.to_string())?;
+    let word = |at: usize| -> Result<u64, String> {
+        b.get(at..at + 8)
+            .map(|s| u64::from_le_bytes(s.try_into().unwrap_or_default()))
+            .ok_or_else(|| "truncated header".to_string())
+    };
+    if b.get(..8) != Some(MAGIC.as_slice()) {
+        return Err("not a task output".into());
+    }
+    if word(8)? != plan.plan_hash {
+        return Err("written for another plan".into());
+    }
+    if word(16)? != task.index as u64 {
+        return Err("written by another task".into());
+    }
+    let n = word(24)? as usize;
+    if n != task.points || b.len() != 32 + n * RECORD {
+        return Err(format!(
+            "holds {} bytes for {n} points; the plan says {} points",
+            b.len(),
+            task.points
+        ));
+    }
+    let mut out = TaskOutput {
+        idx: Vec::with_capacity(n),
+        state: SessionLabels {
+            max_d: Vec::with_capacity(n),
+            argmax: Vec::with_capacity(n),
+            n_sessions: Vec::with_capacity(n),
+        },
+    };
+    for r in b[32..].chunks_exact(RECORD) {
+        let f4 = |o: usize| [r[o], r[o + 1], r[o + 2], r[o + 3]];
+        out.idx.push(u32::from_le_bytes(f4(0)));
+        out.state.max_d.push(f32::from_le_bytes(f4(4)));
+        out.state.argmax.push(i32::from_le_bytes(f4(8)));
+        out.state
+            .n_sessions
+            .push(u16::from_le_bytes([r[12], r[13]]));
+    }
+    Ok(out)
+}
+
+/// Runs one task: session `task.session`'s points in its tile against the other sessions.
+fn run_task(
+    plan: &LabelPlan,
+    task: &LabelTask,
+    run: &RunInputs,
+    coverage: &[Coverage],
+) -> TaskOutput {
+    let size = plan.tile_size_m;
+    let k = task.session;
+    let pts = &run.inputs[k].points;
+    let idx: Vec<u32> = (0..pts.len() as u32)
+        .filter(|&i| tile_of(pts[i as usize], size) == task.tile)
+        .collect();
+    let query: Vec<[f32; 3]> = idx.iter().map(|&i| pts[i as usize]).collect();
+    let (x0, y0) = (task.tile[0] as f32 * size, task.tile[1] as f32 * size);
+    let m = plan.margin_m;
+    let (lo, hi) = ([x0 - m, y0 - m], [x0 + size + m, y0 + size + m]);
+    let mut state = SessionLabels::new(query.len());
+    for (j, input) in run.inputs.iter().enumerate() {
+        if j == k {
+            continue;
+        }
+        let near: Vec<[f32; 3]> = input
+            .points
+            .iter()
+            .filter(|p| p[0] >= lo[0] && p[0] <= hi[0] && p[1] >= lo[1] && p[1] <= hi[1])
+            .copied()
+            .collect();
+        let index = GridIndex::build(&near, plan.params.max_distance_m, plan.params.nn_cell_m);
+        let d = distances(&index, &coverage[j], &query);
+        merge_all(&mut state, &d, j as i32);
+    }
+    TaskOutput { idx, state }
+}
+
+/// Runs the share `index` of `count` workers of job `job`: every task whose position modulo
+/// `count` is `index`, skipping those whose output is already there and valid. `on_task` is
+/// called after each task with (tasks done, tasks of the share).
+pub fn run_tasks(
+    lake: &Lake,
+    job: &JobId,
+    index: usize,
+    count: usize,
+    on_task: &mut dyn FnMut(usize, usize),
+) -> Result<TaskReport, ShardError> {
+    let start = std::time::Instant::now();
+    if count == 0 || index >= count {
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: format!("worker {index} of {count}: want 0 <= index < count"),
+        });
+    }
+    let plan = read_plan(lake, job)?;
+    let dir = job_dir(lake, job)?;
+    if dir.join(COMMITTED_FILE).exists() {
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: "already committed".into(),
+        });
+    }
+    let share: Vec<&LabelTask> = plan
+        .tasks
+        .iter()
+        .filter(|t| t.index % count == index)
+        .collect();
+    let mut report = TaskReport {
+        ran: Vec::new(),
+        skipped: Vec::new(),
+        points: 0,
+        seconds: 0.0,
+    };
+    let todo: Vec<&LabelTask> = share
+        .iter()
+        .copied()
+        .filter(|t| {
+            let done = decode(&task_path(&dir, t.index), &plan, t).is_ok();
+            if done {
+                report.skipped.push(t.index);
+            }
+            !done
+        })
+        .collect();
+    if !todo.is_empty() {
+        let run = checked_inputs(lake, &plan)?;
+        let coverage: Vec<Coverage> = (0..plan.sessions.len())
+            .map(|k| read_json(&coverage_path(&dir, k)))
+            .collect::<Result<_, _>>()?;
+        let out_dir = dir.join("out");
+        std::fs::create_dir_all(&out_dir).map_err(|e| file_err(&out_dir, e))?;
+        for t in todo {
+            let out = run_task(&plan, t, &run, &coverage);
+            if out.idx.len() != t.points {
+                return Err(ShardError::Job {
+                    job: job.clone(),
+                    message: format!(
+                        "task {}: {} points in its tile, the plan says {}",
+                        t.index,
+                        out.idx.len(),
+                        t.points
+                    ),
+                });
+            }
+            let path = task_path(&dir, t.index);
+            lts_core::atomic::write_bytes_atomic(&path, &encode(&plan, t, &out))
+                .map_err(|e| file_err(&path, e))?;
+            report.points += t.points as u64;
+            report.ran.push(t.index);
+            on_task(report.ran.len() + report.skipped.len(), share.len());
+        }
+    }
+    report.seconds = start.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// Publishes every task's result of job `job` in one commit of the labels table (then the
+/// sessions table), as `lts label` would have written them. Refuses, naming them, when tasks are
+/// missing or damaged, and when the site changed since the plan.
+pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError> {
+    let start = std::time::Instant::now();
+    let plan = read_plan(lake, job)?;
+    let dir = job_dir(lake, job)?;
+    let committed = dir.join(COMMITTED_FILE);
+    if committed.exists() {
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: format!("already committed ({})", committed.display()),
+        });
+    }
+    let _lock = lake.lock_site(&plan.site).map_err(LabelStageError::from)?;
+    let run = checked_inputs(lake, &plan)?;
+    let mut states: Vec<SessionLabels> = run
+        .inputs
+        .iter()
+        .map(|i| SessionLabels::new(i.points.len()))
+        .collect();
+    let mut filled: Vec<Vec<bool>> = run
+        .inputs
+        .iter()
+        .map(|i| vec![false; i.points.len()])
+        .collect();
+    let mut bad: Vec<String> = Vec::new();
+    for t in &plan.tasks {
+        match decode(&task_path(&dir, t.index), &plan, t) {
+            Ok(out) => {
+                let (s, f) = (&mut states[t.session], &mut filled[t.session]);
+                for (n, &i) in out.idx.iter().enumerate() {
+                    let i = i as usize;
+                    if i >= f.len() || f[i] {
+                        bad.push(format!("{} (point {i} out of place)", t.index));
+                        break;
+                    }
+                    f[i] = true;
+                    s.max_d[i] = out.state.max_d[n];
+                    s.argmax[i] = out.state.argmax[n];
+                    s.n_sessions[i] = out.state.n_sessions[n];
+                }
+            }
+            Err(why) => bad.push(format!("{} ({why})", t.index)),
+        }
+    }
+    if !bad.is_empty() {
+        let shown: Vec<&str> = bad.iter().take(10).map(String::as_str).collect();
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: format!(
+                "{} of {} tasks are missing or damaged: {}{}; run their workers again",
+                bad.len(),
+                plan.tasks.len(),
+                shown.join(", "),
+                if bad.len() > shown.len() { ", ..." } else { "" }
+            ),
+        });
+    }
+    if let Some(k) = filled.iter().position(|f| f.iter().any(|x| !x)) {
+        return Err(ShardError::Job {
+            job: job.clone(),
+            message: format!("session {}: points no task labelled", plan.sessions[k]),
+        });
+    }
+    let (version, points) = publish(
+        lake,
+        &plan.site,
+        &run,
+        &states,
+        &plan.params,
+        "sharded",
+        &[],
+    )?;
+    write_json(
+        &committed,
+        &serde_json::json!({ "labels_version": version, "at": chrono::Utc::now().to_rfc3339() }),
+    )?;
+    Ok(LabelReport {
+        sessions: plan.sessions.clone(),
+        mode: "sharded".into(),
+        added: Vec::new(),
+        points,
+        labels_version: version,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,187 @@
+//! Labelling as a sharded job: `lts plan label` splits a 5-session site into tasks (one per
+//! session and tile), three `lts task` workers run as processes, one of them is killed in the
+//! middle and run again, `lts commit` publishes everything: the labels equal those of a
+//! single-process `lts label` bit for bit, the labels table advanced by exactly one version, and
+//! the version before still reads the old labels. A commit with tasks missing is refused, naming
+//! them; a job of a site that changed since its plan is refused.
+
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
+mod util;
+
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+use lts_core::{SessionId, SiteId};
+use util::{Env, s, simulate_tiny};
+
+/// Every session's labels as bits (x, y, z, label, max_d, argmax, n_sessions), read at
+/// `version` of the labels table (None: the latest).
+fn label_bits(lake: &lts_lake::Lake, n: usize, version: Option<i64>) -> Vec<Vec<[u32; 7]>> {
+    let site = SiteId::new("lot").unwrap();
+    let ids: Vec<SessionId> = (0..n)
+        .map(|k| SessionId::new(format!("s{k:02}")).unwrap())
+        .collect();
+    ids.iter()
+        .map(|id| {
+            let m = lake.read_labels(&site, id, &ids, version).unwrap();
+            (0..m.len())
+                .map(|i| {
+                    [
+                        m.xyz[i][0].to_bits(),
+                        m.xyz[i][1].to_bits(),
+                        m.xyz[i][2].to_bits(),
+                        m.label[i].to_bits(),
+                        m.max_d[i].to_bits(),
+                        m.argmax[i] as u32,
+                        m.n_sessions[i] as u32,
+                    ]
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn labels_version(env: &Env) -> i64 {
+    env.open_lake()
+        .table_version(&lts_lake::schema::LABELS)
+        .unwrap()
+}
+
+fn ingest_prepare(env: &Env, sim: &std::path::Path, sessions: std::ops::Range<usize>) {
+    for k in sessions {
+        let id = format!("s{k:02}");
+        let file = sim.join(format!("{id}.mcap"));
+        env.ok(&[
+            "ingest",
+            "--site",
+            "lot",
+            "--session",
+            &id,
+            "--voxel",
+            "0.05",
+            s(&file),
+        ]);
+    }
+    env.ok(&["prep", "--site", "lot"]);
+    env.ok(&["register", "--site", "lot"]);
+}
+
+#[test]
+fn sharded_labels_equal_a_single_process_run() {
+    let env = Env::new();
+    let clean = Env::new();
+    let sim = simulate_tiny(&env, serde_json::json!({}), 5, 11);
+    // Four sessions labelled, then a fifth arrives: the single-process run is incremental.
+    for e in [&env, &clean] {
+        ingest_prepare(e, &sim, 0..4);
+        e.ok(&["label", "--site", "lot"]);
+        ingest_prepare(e, &sim, 4..5);
+    }
+    clean.ok(&["label", "--site", "lot"]);
+    let want = label_bits(&clean.open_lake(), 5, None);
+    let before_version = labels_version(&env);
+    let before = label_bits(&env.open_lake(), 4, None);
+
+    let planned = env.ok(&[
+        "plan",
+        "label",
+        "--site",
+        "lot",
+        "--tile-size",
+        "4",
+        "--out",
+        "relabel",
+    ]);
+    assert!(
+        planned.contains("planned job relabel: labels of 5 sessions"),
+        "{planned}"
+    );
+    let plan: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(env.lake().join("_lts/jobs/relabel/plan.json")).unwrap(),
+    )
+    .unwrap();
+    let tasks = plan["tasks"].as_array().unwrap().len();
+    assert!(tasks >= 10, "only {tasks} tasks");
+
+    // Nothing run yet: the commit names what is missing, and changes nothing.
+    let err = env.fails(&["commit", "relabel"]);
+    assert!(
+        err.contains(&format!("{tasks} of {tasks} tasks are missing")),
+        "{err}"
+    );
+    assert_eq!(labels_version(&env), before_version);
+
+    // Three workers as processes; worker 1 is killed part way and run again.
+    let t = Instant::now();
+    env.ok(&["task", "relabel", "--index", "0", "--count", "3"]);
+    let one_worker = t.elapsed();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lts"))
+        .args(["--quiet", "--lake", s(&env.lake())])
+        .args(["task", "relabel", "--index", "1", "--count", "3"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(one_worker.mul_f64(0.6));
+    let killed = child.try_wait().unwrap().is_none();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    env.ok(&["task", "relabel", "--index", "2", "--count", "3"]);
+    let err = env.fails(&["commit", "relabel"]);
+    assert!(err.contains("tasks are missing or damaged"), "{err}");
+    let again = env.ok(&["task", "relabel", "--index", "1", "--count", "3"]);
+    eprintln!("worker 1 killed part way: {killed}; run again: {again}");
+    let committed = env.ok(&["commit", "relabel"]);
+    assert!(
+        committed.contains("sharded labelling of 5 sessions"),
+        "{committed}"
+    );
+
+    assert_eq!(labels_version(&env), before_version + 1, "one commit");
+    assert!(
+        label_bits(&env.open_lake(), 5, None) == want,
+        "sharded labels differ from the single-process run"
+    );
+    assert!(
+        label_bits(&env.open_lake(), 4, Some(before_version)) == before,
+        "the version before the commit reads the old labels"
+    );
+    // A job is committed once; the catalog says every session is labelled by it.
+    let err = env.fails(&["commit", "relabel"]);
+    assert!(err.contains("already committed"), "{err}");
+    let list = env.ok(&["sessions", "--site", "lot", "--json"]);
+    assert_eq!(list.matches("\"label\"").count(), 5, "{list}");
+    // A later lts label run finds nothing to add.
+    let relabel = env.ok(&["label", "--site", "lot"]);
+    assert!(relabel.contains("5 sessions"), "{relabel}");
+}
+
+#[test]
+fn a_job_of_a_changed_site_is_refused() {
+    let env = Env::new();
+    let sim = simulate_tiny(&env, serde_json::json!({}), 3, 12);
+    ingest_prepare(&env, &sim, 0..2);
+    env.ok(&[
+        "plan",
+        "label",
+        "--site",
+        "lot",
+        "--tile-size",
+        "10",
+        "--out",
+        "j1",
+    ]);
+    let err = env.fails(&["plan", "label", "--site", "lot", "--out", "j1"]);
+    assert!(err.contains("already planned"), "{err}");
+    ingest_prepare(&env, &sim, 2..3);
+    let err = env.fails(&["task", "j1", "--index", "0", "--count", "1"]);
+    assert!(err.contains("changed since the job was planned"), "{err}");
+    let err = env.fails(&["task", "../x", "--index", "0", "--count", "1"]);
+    assert!(err.contains("JOB"), "{err}");
+    let err = env.fails(&["task", "nope", "--index", "0", "--count", "1"]);
+    assert!(err.contains("no such job"), "{err}");
+    let err = env.fails(&["task", "j1", "--index", "3", "--count", "2"]);
+    assert!(err.contains("want 0 <= index < count"), "{err}");
+}
