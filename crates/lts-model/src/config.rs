@@ -214,12 +214,15 @@ impl ModelConfig {
         c
     }
 
-    /// The `tiny` network on 1024 points per submap, 40 epochs: what `lts demo` trains, a
-    /// minute per network on 2 CPU cores for a 40 x 30 m map.
+    /// The `tiny` network on 1024 points per submap, 40 epochs, DenseWeight alpha 0.5: what
+    /// `lts demo` trains, a minute per network on 2 CPU cores for a 40 x 30 m map. With
+    /// alpha 1 the commonest labels get almost no weight: trained on the 70 x 90 m simulated
+    /// lot, its mIoU on another area was 0.58 against 0.85 with 0.5.
     pub fn demo() -> Self {
         let mut c = ModelConfig::tiny();
         c.submap.points = 1024;
         c.train.epochs = 40;
+        c.train.dense_weight_alpha = 0.5;
         c
     }
 
