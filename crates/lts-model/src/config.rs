@@ -167,7 +167,8 @@ impl ModelConfig {
 
     /// A network of the same shape, narrower and on fewer points, that trains on a 2-core CPU in
     /// minutes: 2048 points per submap, centroids 512/256/128/64/16 with radii scaled to the
-    /// sparser sampling, 16 neighbours per ball, AdamW.
+    /// sparser sampling, 16 neighbours per ball, AdamW, DenseWeight alpha 0.5 (see
+    /// [`ModelConfig::demo`] for why not 1).
     pub fn small() -> Self {
         let mut c = ModelConfig::paper();
         c.sa = vec![
@@ -192,6 +193,7 @@ impl ModelConfig {
         c.train.lr = 0.002;
         c.train.lr_decay = 0.5;
         c.train.lr_decay_every = 15;
+        c.train.dense_weight_alpha = 0.5;
         c
     }
 
@@ -214,15 +216,14 @@ impl ModelConfig {
         c
     }
 
-    /// The `tiny` network on 1024 points per submap, 40 epochs, DenseWeight alpha 0.5: what
-    /// `lts demo` trains, a minute per network on 2 CPU cores for a 40 x 30 m map. With
-    /// alpha 1 the commonest labels get almost no weight: trained on the 70 x 90 m simulated
-    /// lot, its mIoU on another area was 0.58 against 0.85 with 0.5.
+    /// The `tiny` network on 1024 points per submap, 40 epochs, DenseWeight alpha 0.5 (from
+    /// `small`): what `lts demo` trains, a minute per network on 2 CPU cores for a 40 x 30 m
+    /// map. With alpha 1 the commonest labels get almost no weight: trained on the 70 x 90 m
+    /// simulated lot, its mIoU on another area was 0.58 against 0.85 with 0.5.
     pub fn demo() -> Self {
         let mut c = ModelConfig::tiny();
         c.submap.points = 1024;
         c.train.epochs = 40;
-        c.train.dense_weight_alpha = 0.5;
         c
     }
 
