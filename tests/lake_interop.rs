@@ -338,3 +338,102 @@ fn verify_names_damaged_files_and_changed_sources() {
     let name = file.file_name().unwrap().to_str().unwrap();
     assert!(line.contains(name), "{line}");
 }
+
+/// Two labelling runs, a prep and an ingest of the same site at once: all land (the site lock
+/// serialises them), the catalog loses no session, and the labels equal those of a lake where
+/// the same work ran one job after the other.
+#[test]
+fn concurrent_labels_prep_and_ingest_of_one_site_all_land() {
+    let env = Env::new();
+    let clean = Env::new();
+    let sim = util::simulate_tiny(&env, serde_json::json!({}), 4, 21);
+    let ingest = |e: &Env, k: usize| {
+        let id = format!("s{k:02}");
+        e.ok(&[
+            "ingest",
+            "--site",
+            "lot",
+            "--session",
+            &id,
+            "--voxel",
+            "0.05",
+            s(&sim.join(format!("{id}.mcap"))),
+        ]);
+    };
+    for e in [&env, &clean] {
+        for k in 0..3 {
+            ingest(e, k);
+        }
+        e.ok(&["prep", "--site", "lot"]);
+        e.ok(&["register", "--site", "lot"]);
+    }
+    let spawn = |args: Vec<String>| {
+        Command::new(env!("CARGO_BIN_EXE_lts"))
+            .args(["--quiet", "--lake", s(&env.lake())])
+            .args(args)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let label = || vec!["label".to_string(), "--site".into(), "lot".into()];
+    let s3 = sim.join("s03.mcap");
+    let children = vec![
+        spawn(label()),
+        spawn(
+            [
+                "ingest",
+                "--site",
+                "lot",
+                "--session",
+                "s03",
+                "--voxel",
+                "0.05",
+                s(&s3),
+            ]
+            .map(String::from)
+            .to_vec(),
+        ),
+        spawn(label()),
+        spawn(["prep", "--site", "lot"].map(String::from).to_vec()),
+    ];
+    for c in children {
+        let out = c.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // The same work one after the other; s03 is then prepared and labelled everywhere.
+    ingest(&clean, 3);
+    for e in [&env, &clean] {
+        e.ok(&["prep", "--site", "lot"]);
+        e.ok(&["register", "--site", "lot"]);
+        e.ok(&["label", "--site", "lot"]);
+    }
+    let site = SiteId::new("lot").unwrap();
+    let (a, b) = (env.open_lake(), clean.open_lake());
+    assert_eq!(
+        a.sessions(Some(&site)).unwrap().len(),
+        4,
+        "a session was lost"
+    );
+    let ids: Vec<SessionId> = (0..4)
+        .map(|k| SessionId::new(format!("s{k:02}")).unwrap())
+        .collect();
+    for id in &ids {
+        let (la, lb) = (
+            a.read_labels(&site, id, &ids, None).unwrap(),
+            b.read_labels(&site, id, &ids, None).unwrap(),
+        );
+        assert_eq!(la.xyz, lb.xyz, "{id}");
+        assert!(
+            la.label
+                .iter()
+                .zip(&lb.label)
+                .all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{id}: labels differ"
+        );
+    }
+    env.ok(&["verify"]);
+}
