@@ -3,7 +3,8 @@
 //! middle and run again, `lts commit` publishes everything: the labels equal those of a
 //! single-process `lts label` bit for bit, the labels table advanced by exactly one version, and
 //! the version before still reads the old labels. A commit with tasks missing is refused, naming
-//! them; a job of a site that changed since its plan is refused.
+//! them; a job of a site that changed since its plan is refused. Prep as a sharded job equals
+//! `lts prep`.
 
 // Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
 #![allow(clippy::unwrap_used)]
@@ -184,4 +185,70 @@ fn a_job_of_a_changed_site_is_refused() {
     assert!(err.contains("no such job"), "{err}");
     let err = env.fails(&["task", "j1", "--index", "3", "--count", "2"]);
     assert!(err.contains("want 0 <= index < count"), "{err}");
+}
+
+/// Prep as a sharded job: two workers, one commit of the prepared table; equal to `lts prep`.
+#[test]
+fn sharded_prep_equals_lts_prep() {
+    let env = Env::new();
+    let clean = Env::new();
+    let sim = simulate_tiny(&env, serde_json::json!({}), 3, 13);
+    for e in [&env, &clean] {
+        for k in 0..3 {
+            let id = format!("s{k:02}");
+            let file = sim.join(format!("{id}.mcap"));
+            e.ok(&[
+                "ingest",
+                "--site",
+                "lot",
+                "--session",
+                &id,
+                "--voxel",
+                "0.05",
+                s(&file),
+            ]);
+        }
+    }
+    clean.ok(&["prep", "--site", "lot"]);
+    let before = env
+        .open_lake()
+        .table_version(&lts_lake::schema::PREPARED)
+        .unwrap();
+    let planned = env.ok(&["plan", "prep", "--site", "lot", "--out", "prep1"]);
+    assert!(planned.contains("prep of 3 sessions"), "{planned}");
+    env.ok(&["task", "prep1", "--index", "1", "--count", "2"]);
+    let err = env.fails(&["commit", "prep1"]);
+    assert!(err.contains("2 of 3 tasks are missing"), "{err}");
+    env.ok(&["task", "prep1", "--index", "0", "--count", "2"]);
+    let again = env.ok(&["task", "prep1", "--index", "0", "--count", "2"]);
+    assert!(
+        again.contains("0 sessions prepared, 2 already done"),
+        "{again}"
+    );
+    let done = env.ok(&["commit", "prep1"]);
+    assert!(done.contains("3 sessions prepared"), "{done}");
+    let (a, b) = (env.open_lake(), clean.open_lake());
+    assert_eq!(
+        a.table_version(&lts_lake::schema::PREPARED).unwrap(),
+        before + 1,
+        "one commit"
+    );
+    let site = SiteId::new("lot").unwrap();
+    for k in 0..3 {
+        let id = SessionId::new(format!("s{k:02}")).unwrap();
+        let (pa, pb) = (
+            a.read_prepared(&site, &id).unwrap(),
+            b.read_prepared(&site, &id).unwrap(),
+        );
+        assert!(
+            pa.xyz == pb.xyz && pa.normal == pb.normal,
+            "{id}: points or normals differ"
+        );
+        assert!(
+            pa.ground == pb.ground && pa.outlier == pb.outlier,
+            "{id}: flags differ"
+        );
+    }
+    let out = env.ok(&["prep", "--site", "lot"]);
+    assert!(out.contains("3 sessions already prepared"), "{out}");
 }

@@ -172,7 +172,9 @@ fn killed_ingests_and_preps_leave_a_consistent_lake() {
             s(&file),
         ];
         for _ in 0..KILLS {
-            let ms = 1 + next() % (durations[k].as_millis() as u64 + 20);
+            // Within the first half of an uninterrupted run: the other test of this file runs beside
+            // this one, so durations vary; most kills must land before the job ends.
+            let ms = 1 + next() % (durations[k].as_millis() as u64 / 2 + 20);
             if run_and_kill(&env, &args, Duration::from_millis(ms)) {
                 kills += 1;
             }
@@ -215,7 +217,7 @@ fn killed_ingests_and_preps_leave_a_consistent_lake() {
     clean.ok(&["prep", "--site", "lot"]);
     let prep_time = t.elapsed();
     for _ in 0..KILLS {
-        let ms = 1 + next() % (prep_time.as_millis() as u64 + 20);
+        let ms = 1 + next() % (prep_time.as_millis() as u64 / 2 + 20);
         if run_and_kill(&env, &["prep", "--site", "lot"], Duration::from_millis(ms)) {
             kills += 1;
         }
@@ -299,7 +301,7 @@ fn killed_labels_and_trainings_leave_a_consistent_lake_and_model() {
     let want = label_bits(&clean.open_lake(), &site);
     assert_eq!(want.len(), 3);
     for _ in 0..KILLS {
-        let after = delays.next_ms(label_time);
+        let after = delays.next_ms(label_time / 2);
         if run_and_kill(&env, &["label", "--site", "lot"], after) {
             kills += 1;
         }

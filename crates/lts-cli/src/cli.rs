@@ -98,6 +98,18 @@ pub enum PlanWhat {
         #[arg(long)]
         lambda: Option<f32>,
     },
+    /// Ground, outliers and normals of every session of a site that needs them, one task each.
+    Prep {
+        /// Site id.
+        #[arg(long)]
+        site: String,
+        /// The job's name (its folder: LAKE/_lts/jobs/JOB).
+        #[arg(long)]
+        out: String,
+        /// As `lts prep --config`.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
 }
 
 /// `lts task`.

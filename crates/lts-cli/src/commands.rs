@@ -9,7 +9,7 @@ pub(crate) mod ingest;
 mod jobs;
 pub(crate) mod label;
 pub(crate) mod predict;
-mod prep;
+pub(crate) mod prep;
 mod run;
 mod sessions;
 pub(crate) mod simulate;

@@ -17,6 +17,9 @@ use std::path::{Path, PathBuf};
 
 use lts_core::{JobId, SessionId, SiteId};
 use lts_lake::Lake;
+use lts_lake::jobs::{
+    COMMITTED_FILE, JobFileError, PLAN_FILE, fnv1a, read_json, task_path, write_json,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::coverage::Coverage;
@@ -24,12 +27,6 @@ use crate::labels::{LabelParams, SessionLabels, distances, merge_all, observed_c
 use crate::nn::GridIndex;
 use crate::stage::{LabelReport, LabelStageError, RunInputs, publish, run_inputs};
 
-/// Where jobs live, under the lake's folder.
-pub const JOBS_DIR: &str = "_lts/jobs";
-/// The plan of a job, inside its folder.
-pub const PLAN_FILE: &str = "plan.json";
-/// Written when the job's results were committed.
-pub const COMMITTED_FILE: &str = "committed.json";
 const MAGIC: &[u8; 8] = b"LTSTASK1";
 /// Bytes of one labelled point in a task's output.
 const RECORD: usize = 4 + 4 + 4 + 2;
@@ -50,6 +47,8 @@ pub struct LabelTask {
 /// A planned labelling job.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LabelPlan {
+    /// Always `label`.
+    pub kind: String,
     /// The job.
     pub job: JobId,
     /// The site.
@@ -117,24 +116,23 @@ fn file_err(path: &Path, message: impl std::fmt::Display) -> ShardError {
     }
 }
 
-/// The folder of job `job` in a lake folder.
-pub fn job_dir(lake: &Lake, job: &JobId) -> Result<PathBuf, ShardError> {
-    match lake.local_root() {
-        Some(root) => Ok(root.join(JOBS_DIR).join(job.as_str())),
-        None => Err(ShardError::Job {
-            job: job.clone(),
-            message: format!(
-                "sharded jobs need a lake folder; {} is not one (object storage is not built)",
-                lake.root()
-            ),
-        }),
+impl From<JobFileError> for ShardError {
+    fn from(e: JobFileError) -> Self {
+        ShardError::File {
+            path: e.path,
+            message: e.message,
+        }
     }
 }
 
-/// FNV-1a, 64 bits: a stable fingerprint of a plan's bytes.
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
+/// The folder of job `job` in a lake folder.
+pub fn job_dir(lake: &Lake, job: &JobId) -> Result<PathBuf, ShardError> {
+    lake.job_dir(job).ok_or_else(|| ShardError::Job {
+        job: job.clone(),
+        message: format!(
+            "sharded jobs need a lake folder; {} is not one (object storage is not built)",
+            lake.root()
+        ),
     })
 }
 
@@ -142,23 +140,8 @@ fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
     [(p[0] / size).floor() as i64, (p[1] / size).floor() as i64]
 }
 
-fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), ShardError> {
-    let text = serde_json::to_vec_pretty(v).map_err(|e| file_err(path, e))?;
-    lts_core::atomic::write_bytes_atomic(path, &text).map_err(|e| file_err(path, e))
-}
-
-fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, ShardError> {
-    let bytes = std::fs::read(path).map_err(|e| file_err(path, e))?;
-    serde_json::from_slice(&bytes).map_err(|e| file_err(path, format!("not readable: {e}")))
-}
-
 fn coverage_path(dir: &Path, k: usize) -> PathBuf {
     dir.join("coverage").join(format!("{k:04}.json"))
-}
-
-/// The output file of task `index`.
-pub fn task_path(dir: &Path, index: usize) -> PathBuf {
-    dir.join("out").join(format!("task-{index:06}.bin"))
 }
 
 /// Plans labelling `site` as job `job`: one task per session and `tile_size_m` tile that holds
@@ -190,11 +173,7 @@ pub fn plan_labels(
     let inputs = run.as_inputs();
     for (k, (s, i)) in inputs.iter().zip(&run.inputs).enumerate() {
         let cov = observed_coverage(s, &i.observed, params);
-        let path = coverage_path(&dir, k);
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent).map_err(|e| file_err(parent, e))?;
-        }
-        write_json(&path, &cov)?;
+        write_json(&coverage_path(&dir, k), &cov)?;
     }
     let mut tasks = Vec::new();
     for (k, s) in inputs.iter().enumerate() {
@@ -213,6 +192,7 @@ pub fn plan_labels(
         }
     }
     let mut plan = LabelPlan {
+        kind: "label".into(),
         job: job.clone(),
         site: site.clone(),
         sessions: run.ids.clone(),
@@ -239,7 +219,7 @@ pub fn read_plan(lake: &Lake, job: &JobId) -> Result<LabelPlan, ShardError> {
             message: format!("no such job ({} is missing)", path.display()),
         });
     }
-    read_json(&path)
+    Ok(read_json(&path)?)
 }
 
 /// The site's inputs, checked against the plan: the same sessions with the same fingerprints.
@@ -420,7 +400,7 @@ pub fn run_tasks(
         let run = checked_inputs(lake, &plan)?;
         let coverage: Vec<Coverage> = (0..plan.sessions.len())
             .map(|k| read_json(&coverage_path(&dir, k)))
-            .collect::<Result<_, _>>()?;
+            .collect::<Result<_, JobFileError>>()?;
         let out_dir = dir.join("out");
         std::fs::create_dir_all(&out_dir).map_err(|e| file_err(&out_dir, e))?;
         for t in todo {

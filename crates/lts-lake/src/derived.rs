@@ -229,18 +229,33 @@ impl Lake {
         session: &SessionId,
         map: &PreparedMap,
     ) -> Result<i64> {
-        let batch = prepared_batch(site, session, map)?;
+        self.write_prepared_many(site, &[(session.clone(), map)])
+    }
+
+    /// Writes the prepared points of several sessions of `site` in one commit, replacing what
+    /// each had; returns the table version.
+    pub fn write_prepared_many(
+        &self,
+        site: &SiteId,
+        maps: &[(SessionId, &PreparedMap)],
+    ) -> Result<i64> {
+        let batches = maps
+            .iter()
+            .map(|(s, m)| prepared_batch(site, s, m))
+            .collect::<Result<Vec<_>>>()?;
+        let sessions: Vec<SessionId> = maps.iter().map(|(s, _)| s.clone()).collect();
         let mut meta = HashMap::new();
-        meta.insert("lts.session".into(), Value::from(session.as_str()));
-        self.replace_sessions(
-            &PREPARED,
-            site,
-            std::slice::from_ref(session),
-            false,
-            vec![batch],
-            "prep",
-            &meta,
-        )
+        meta.insert(
+            "lts.session".into(),
+            Value::from(
+                sessions
+                    .iter()
+                    .map(|s| s.as_str())
+                    .collect::<Vec<_>>()
+                    .join(","),
+            ),
+        );
+        self.replace_sessions(&PREPARED, site, &sessions, false, batches, "prep", &meta)
     }
 
     /// Reads the prepared points of a session (empty when it was not prepared).

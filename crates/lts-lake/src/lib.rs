@@ -23,6 +23,7 @@ mod error;
 mod files;
 pub mod hash;
 mod history;
+pub mod jobs;
 mod lake;
 pub mod lock;
 mod points;

@@ -19,6 +19,7 @@ pub mod ground;
 pub mod icp;
 mod knn;
 pub mod normals;
+pub mod shard;
 pub mod sor;
 pub mod stage;
 pub mod synth;

@@ -111,17 +111,14 @@ pub fn prepare_points(
     })
 }
 
-/// Prepares one session: normals oriented towards the sensor of each point's scan, the ground
-/// (CSF, kept only where the normal is near vertical: [`crate::ground`]), SOR outliers among the
-/// off-ground points.
-pub fn prep_session(
+/// Prepares one session of the lake in memory: reads its points and poses and runs
+/// [`prepare_points`]; returns the prepared map and the points version it was computed from.
+pub fn compute_prep(
     lake: &Lake,
     site: &SiteId,
     session: &SessionId,
     cfg: &PrepConfig,
-) -> Result<PrepReport, StageError> {
-    let start = std::time::Instant::now();
-    let _lock = lake.lock_site(site)?;
+) -> Result<(lts_core::PreparedMap, i64), StageError> {
     let record = lake.session(site, session)?.ok_or_else(|| {
         StageError::Input(format!(
             "session {session} of site {site} is not in the lake"
@@ -150,22 +147,70 @@ pub fn prep_session(
     // Normals of every point (the ground check needs them), oriented towards the sensor.
     let sensor: Vec<[f32; 3]> = (0..map.len()).map(sensor_of).collect();
     let prepared = prepare_points(map.xyz, Some(&sensor), cfg).map_err(err)?;
+    Ok((prepared, record.points_version))
+}
+
+/// Writes the prepared maps of sessions of `site` (each with the points version it was computed
+/// from) in one commit of the prepared table, then records the prep stage of each in the
+/// sessions table (their registrations and labels are to be redone). The caller holds the site
+/// lock; a session whose points changed since is refused.
+pub fn publish_prep(
+    lake: &Lake,
+    site: &SiteId,
+    maps: &[(SessionId, &lts_core::PreparedMap, i64)],
+    cfg: &PrepConfig,
+) -> Result<i64, StageError> {
+    for (session, _, points_version) in maps {
+        let now_version = lake.session(site, session)?.map(|r| r.points_version);
+        if now_version != Some(*points_version) {
+            return Err(StageError::Input(format!(
+                "session {session} of site {site} changed while it was prepared; prepare it again"
+            )));
+        }
+    }
+    let list: Vec<(SessionId, &lts_core::PreparedMap)> =
+        maps.iter().map(|(s, m, _)| (s.clone(), *m)).collect();
+    let version = lake.write_prepared_many(site, &list)?;
+    let ids: Vec<SessionId> = maps.iter().map(|(s, _, _)| s.clone()).collect();
+    let done_at = now();
+    lake.update_sessions(site, &ids, |r| {
+        if let Some((_, m, pv)) = maps.iter().find(|(s, _, _)| *s == r.session) {
+            let stage = PrepStage {
+                done_at: done_at.clone(),
+                points_version: *pv,
+                prepared_version: version,
+                ground_points: m.ground.iter().filter(|g| **g).count() as u64,
+                outliers: m.outlier.iter().filter(|o| **o).count() as u64,
+                params: serde_json::to_value(cfg).unwrap_or_default(),
+            };
+            r.set_stage("prep", &stage);
+            // Registration and labels rest on the prepared points: they must be redone.
+            r.stages.remove("register");
+        }
+    })?;
+    Ok(version)
+}
+
+/// Prepares one session: normals oriented towards the sensor of each point's scan, the ground
+/// (CSF, kept only where the normal is near vertical: [`crate::ground`]), SOR outliers among the
+/// off-ground points.
+pub fn prep_session(
+    lake: &Lake,
+    site: &SiteId,
+    session: &SessionId,
+    cfg: &PrepConfig,
+) -> Result<PrepReport, StageError> {
+    let start = std::time::Instant::now();
+    let _lock = lake.lock_site(site)?;
+    let (prepared, points_version) = compute_prep(lake, site, session, cfg)?;
     let n_ground = prepared.ground.iter().filter(|g| **g).count();
     let n_out = prepared.outlier.iter().filter(|o| **o).count();
-    let version = lake.write_prepared(site, session, &prepared)?;
-    let stage = PrepStage {
-        done_at: now(),
-        points_version: record.points_version,
-        prepared_version: version,
-        ground_points: n_ground as u64,
-        outliers: n_out as u64,
-        params: serde_json::to_value(cfg).unwrap_or_default(),
-    };
-    lake.update_session(site, session, |r| {
-        r.set_stage("prep", &stage);
-        // Registration and labels rest on the prepared points: they must be redone.
-        r.stages.remove("register");
-    })?;
+    publish_prep(
+        lake,
+        site,
+        &[(session.clone(), &prepared, points_version)],
+        cfg,
+    )?;
     Ok(PrepReport {
         session: session.clone(),
         points: prepared.len(),

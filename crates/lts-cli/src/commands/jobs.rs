@@ -1,5 +1,6 @@
-//! `lts plan`, `lts task` and `lts commit`: labelling as a sharded job (see
-//! [`lts_label::shard`]).
+//! `lts plan`, `lts task` and `lts commit`: labelling and prep as sharded jobs (see
+//! [`lts_label::shard`], [`lts_prep::shard`]); `task` and `commit` read the job's kind from
+//! its plan.
 
 use anyhow::Context as _;
 use lts_core::{JobId, SiteId};
@@ -10,13 +11,39 @@ use crate::cli::{CommitArgs, PlanArgs, PlanWhat, TaskArgs};
 use crate::commands::Context;
 use crate::progress::new_bar;
 
+/// The kind of a planned job (`label`, `prep`).
+fn kind_of(lake: &lts_lake::Lake, job: &JobId) -> anyhow::Result<String> {
+    let dir = job_dir(lake, job)?;
+    lts_lake::jobs::plan_kind(&dir).map_err(|e| anyhow::anyhow!("job {job}: {e}"))
+}
+
 pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
-    let PlanWhat::Label {
-        site,
-        tile_size,
-        out,
-        lambda,
-    } = a.what;
+    let (site, tile_size, out, lambda) = match a.what {
+        PlanWhat::Label {
+            site,
+            tile_size,
+            out,
+            lambda,
+        } => (site, tile_size, out, lambda),
+        PlanWhat::Prep { site, out, config } => {
+            let site = SiteId::new(&site).context("--site")?;
+            let job = JobId::new(&out).context("--out")?;
+            let cfg: lts_prep::stage::PrepConfig =
+                crate::commands::prep::read_config(config.as_deref())?;
+            let lake = ctx.open_lake()?;
+            let plan = lts_prep::shard::plan_prep(&lake, &site, &cfg, &job)?;
+            println!(
+                "planned job {job}: prep of {} sessions of {site} ({} tasks) in {}",
+                plan.tasks.len(),
+                plan.tasks.len(),
+                job_dir(&lake, &job)?.display()
+            );
+            println!(
+                "next: lts task {job} --index I --count N (for I in 0..N), then lts commit {job}"
+            );
+            return Ok(());
+        }
+    };
     let site = SiteId::new(&site).context("--site")?;
     let job = JobId::new(&out).context("--out")?;
     let mut params = LabelParams::default();
@@ -46,6 +73,18 @@ pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
 pub fn task(ctx: &Context, a: TaskArgs) -> anyhow::Result<()> {
     let job = JobId::new(&a.job).context("JOB")?;
     let lake = ctx.open_lake()?;
+    if kind_of(&lake, &job)? == "prep" {
+        let rep = lts_prep::shard::run_prep_tasks(&lake, &job, a.index, a.count, &mut |_, _| {})?;
+        println!(
+            "job {job}, worker {} of {}: {} sessions prepared, {} already done, in {:.2} s",
+            a.index,
+            a.count,
+            rep.sessions.len(),
+            rep.skipped,
+            rep.seconds
+        );
+        return Ok(());
+    }
     let bar = new_bar(ctx.quiet);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} tasks [{elapsed_precise}]")
@@ -71,6 +110,21 @@ pub fn task(ctx: &Context, a: TaskArgs) -> anyhow::Result<()> {
 pub fn commit(ctx: &Context, a: CommitArgs) -> anyhow::Result<()> {
     let job = JobId::new(&a.job).context("JOB")?;
     let lake = ctx.open_lake()?;
+    if kind_of(&lake, &job)? == "prep" {
+        let rep = lts_prep::shard::commit_prep(&lake, &job)?;
+        println!(
+            "job {job} committed: {} sessions prepared ({}), prepared table version {}",
+            rep.sessions.len(),
+            rep.sessions
+                .iter()
+                .map(|s| s.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+            rep.prepared_version
+                .map_or("unchanged".to_string(), |v| v.to_string())
+        );
+        return Ok(());
+    }
     let rep = commit_labels(&lake, &job)?;
     for (s, n) in rep.sessions.iter().zip(&rep.points) {
         println!("{s}: {n} points labelled");

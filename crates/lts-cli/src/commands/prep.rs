@@ -8,7 +8,7 @@ use crate::cli::{PrepArgs, RegisterArgs};
 use crate::commands::Context;
 use crate::progress::new_bar;
 
-fn read_config<T: for<'de> serde::Deserialize<'de> + Default>(
+pub(crate) fn read_config<T: for<'de> serde::Deserialize<'de> + Default>(
     path: Option<&std::path::Path>,
 ) -> anyhow::Result<T> {
     match path {
