@@ -437,3 +437,66 @@ fn concurrent_labels_prep_and_ingest_of_one_site_all_land() {
     }
     env.ok(&["verify"]);
 }
+
+/// Damaged derived tables are rebuilt from the raw points: a prepared file and a labels file
+/// deleted, `lts verify` names them, `lts prep --force` and `lts label --full` write them again,
+/// and the labels equal those before the damage.
+#[test]
+fn damaged_derived_tables_are_rebuilt_from_the_raw_points() {
+    let env = Env::new();
+    let sim = util::simulate_tiny(&env, serde_json::json!({}), 2, 22);
+    for k in 0..2 {
+        let id = format!("s{k:02}");
+        env.ok(&[
+            "ingest",
+            "--site",
+            "lot",
+            "--session",
+            &id,
+            "--voxel",
+            "0.05",
+            s(&sim.join(format!("{id}.mcap"))),
+        ]);
+    }
+    env.ok(&["prep", "--site", "lot"]);
+    env.ok(&["register", "--site", "lot"]);
+    env.ok(&["label", "--site", "lot"]);
+    let site = SiteId::new("lot").unwrap();
+    let ids: Vec<SessionId> = ["s00", "s01"].map(|x| SessionId::new(x).unwrap()).to_vec();
+    let before = env
+        .open_lake()
+        .read_labels(&site, &ids[1], &ids, None)
+        .unwrap();
+    let first_file = |table: &str, session: &str| {
+        let dir = env
+            .lake()
+            .join(format!("{table}/site=lot/session={session}"));
+        std::fs::read_dir(&dir)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path()
+    };
+    let (prepared, labels) = (first_file("prepared", "s01"), first_file("labels", "s01"));
+    std::fs::remove_file(&prepared).unwrap();
+    std::fs::remove_file(&labels).unwrap();
+    let line = env.fails(&["verify", "--no-sources"]);
+    assert!(line.contains("2 problems"), "{line}");
+    env.ok(&["prep", "--site", "lot", "--force"]);
+    env.ok(&["register", "--site", "lot"]);
+    env.ok(&["label", "--site", "lot", "--full"]);
+    assert!(env.ok(&["verify"]).contains("0 problems"));
+    let after = env
+        .open_lake()
+        .read_labels(&site, &ids[1], &ids, None)
+        .unwrap();
+    assert_eq!(before.xyz, after.xyz);
+    assert!(
+        before
+            .label
+            .iter()
+            .zip(&after.label)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
+}
