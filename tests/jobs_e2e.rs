@@ -157,6 +157,11 @@ fn sharded_labels_equal_a_single_process_run() {
     // A later lts label run finds nothing to add.
     let relabel = env.ok(&["label", "--site", "lot"]);
     assert!(relabel.contains("5 sessions"), "{relabel}");
+    // vacuum removes the committed job's folder.
+    let job = env.lake().join("_lts/jobs/relabel");
+    let out = env.ok(&["vacuum"]);
+    assert!(out.contains("_lts/jobs/relabel"), "{out}");
+    assert!(!job.exists());
 }
 
 #[test]

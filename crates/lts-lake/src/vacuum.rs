@@ -3,7 +3,8 @@
 //! A data file is needed when the latest snapshot references it or when any commit still in the
 //! log added it (time travel to that version reads it). Files that no commit ever added were left
 //! by interrupted jobs (or commits that lost a race) and are invisible to every reader: those are
-//! what vacuum removes, with the spill folders (`_lts/tmp`) of ingests that died.
+//! what vacuum removes, with the spill folders (`_lts/tmp`) of ingests that died and the folders
+//! of sharded jobs that were committed (`_lts/jobs/<job>` with `committed.json`).
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -16,7 +17,8 @@ use crate::schema::ALL_TABLES;
 /// What [`Lake::vacuum`] found (and removed unless it was a dry run).
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct VacuumReport {
-    /// Files no commit references, as paths on disk.
+    /// Files no commit references, as paths on disk (and folders: spill folders of dead ingests,
+    /// committed jobs).
     pub unreferenced: Vec<PathBuf>,
     /// Their total size in bytes.
     pub bytes: u64,
@@ -129,6 +131,31 @@ impl Lake {
                     .map(|f| matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock)))
                     .unwrap_or(false);
                 if in_use {
+                    continue;
+                }
+                let mut files = Vec::new();
+                let _ = walk(&dir, &mut files);
+                report.bytes += files
+                    .iter()
+                    .filter_map(|f| std::fs::metadata(f).ok())
+                    .map(|m| m.len())
+                    .sum::<u64>();
+                if !dry_run {
+                    std::fs::remove_dir_all(&dir).map_err(|e| LakeError::Io {
+                        path: dir.display().to_string(),
+                        source: e,
+                    })?;
+                }
+                report.unreferenced.push(dir);
+            }
+        }
+        // Sharded jobs whose results were committed: their task files are in the tables now.
+        // Jobs not committed yet are work in progress and stay.
+        let jobs = root.join(crate::jobs::JOBS_DIR);
+        if let Ok(entries) = std::fs::read_dir(&jobs) {
+            for e in entries.flatten() {
+                let dir = e.path();
+                if !dir.join(crate::jobs::COMMITTED_FILE).is_file() {
                     continue;
                 }
                 let mut files = Vec::new();
