@@ -43,8 +43,12 @@ pub fn pose_from_3x4(m: &[f64; 12]) -> Option<Pose> {
         return None;
     }
     let r = Matrix3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]);
-    let det = r.determinant();
-    if (det - 1.0).abs() > 0.05 {
+    // Every entry of R^T R - I and the determinant's distance from 1 within 0.05: a determinant
+    // of 1 alone lets shears through, and values whose products overflow make a NaN that passes
+    // a `> 0.05` test.
+    let near = |v: f64| v.abs() <= 0.05;
+    let gram = r.transpose() * r - Matrix3::identity();
+    if !(gram.iter().all(|v| near(*v)) && near(r.determinant() - 1.0)) {
         return None;
     }
     let rot = Rotation3::from_matrix_eps(&r, 1e-12, 100, Rotation3::identity());
@@ -197,6 +201,15 @@ mod tests {
         m[0] = 3.0;
         assert!(pose_from_3x4(&m).is_none());
         assert!(pose_from_parts([0.0; 3], [0.0; 4]).is_none());
+        // A shear with determinant 1, and entries whose products overflow (determinant NaN).
+        let shear = [
+            1.0, 1000.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ];
+        assert!(pose_from_3x4(&shear).is_none());
+        let huge = [
+            1e200, 1e200, 0.0, 0.0, 1e200, 1e200, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ];
+        assert!(pose_from_3x4(&huge).is_none());
     }
 
     #[test]
