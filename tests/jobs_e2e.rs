@@ -15,7 +15,7 @@ use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use lts_core::{SessionId, SiteId};
-use util::{Env, s, simulate_tiny};
+use util::{Env, ingest_voxelised, s, simulate_tiny};
 
 /// Every session's labels as bits (x, y, z, label, max_d, argmax, n_sessions), read at
 /// `version` of the labels table (None: the latest).
@@ -51,20 +51,7 @@ fn labels_version(env: &Env) -> i64 {
 }
 
 fn ingest_prepare(env: &Env, sim: &std::path::Path, sessions: std::ops::Range<usize>) {
-    for k in sessions {
-        let id = format!("s{k:02}");
-        let file = sim.join(format!("{id}.mcap"));
-        env.ok(&[
-            "ingest",
-            "--site",
-            "lot",
-            "--session",
-            &id,
-            "--voxel",
-            "0.05",
-            s(&file),
-        ]);
-    }
+    ingest_voxelised(env, sim, sessions);
     env.ok(&["prep", "--site", "lot"]);
     env.ok(&["register", "--site", "lot"]);
 }
@@ -199,20 +186,7 @@ fn sharded_prep_equals_lts_prep() {
     let clean = Env::new();
     let sim = simulate_tiny(&env, serde_json::json!({}), 3, 13);
     for e in [&env, &clean] {
-        for k in 0..3 {
-            let id = format!("s{k:02}");
-            let file = sim.join(format!("{id}.mcap"));
-            e.ok(&[
-                "ingest",
-                "--site",
-                "lot",
-                "--session",
-                &id,
-                "--voxel",
-                "0.05",
-                s(&file),
-            ]);
-        }
+        ingest_voxelised(e, &sim, 0..3);
     }
     clean.ok(&["prep", "--site", "lot"]);
     let before = env

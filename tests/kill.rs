@@ -274,20 +274,7 @@ fn killed_labels_and_trainings_leave_a_consistent_lake_and_model() {
     ]);
     let site = SiteId::new("lot").unwrap();
     for e in [&env, &clean] {
-        for k in 0..3 {
-            let id = format!("s{k:02}");
-            let file = out.join(format!("{id}.mcap"));
-            e.ok(&[
-                "ingest",
-                "--site",
-                "lot",
-                "--session",
-                &id,
-                "--voxel",
-                "0.05",
-                s(&file),
-            ]);
-        }
+        util::ingest_voxelised(e, &out, 0..3);
         e.ok(&["prep", "--site", "lot"]);
         e.ok(&["register", "--site", "lot"]);
     }

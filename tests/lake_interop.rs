@@ -347,23 +347,8 @@ fn concurrent_labels_prep_and_ingest_of_one_site_all_land() {
     let env = Env::new();
     let clean = Env::new();
     let sim = util::simulate_tiny(&env, serde_json::json!({}), 4, 21);
-    let ingest = |e: &Env, k: usize| {
-        let id = format!("s{k:02}");
-        e.ok(&[
-            "ingest",
-            "--site",
-            "lot",
-            "--session",
-            &id,
-            "--voxel",
-            "0.05",
-            s(&sim.join(format!("{id}.mcap"))),
-        ]);
-    };
     for e in [&env, &clean] {
-        for k in 0..3 {
-            ingest(e, k);
-        }
+        util::ingest_voxelised(e, &sim, 0..3);
         e.ok(&["prep", "--site", "lot"]);
         e.ok(&["register", "--site", "lot"]);
     }
@@ -405,7 +390,7 @@ fn concurrent_labels_prep_and_ingest_of_one_site_all_land() {
         );
     }
     // The same work one after the other; s03 is then prepared and labelled everywhere.
-    ingest(&clean, 3);
+    util::ingest_voxelised(&clean, &sim, 3..4);
     for e in [&env, &clean] {
         e.ok(&["prep", "--site", "lot"]);
         e.ok(&["register", "--site", "lot"]);
@@ -445,19 +430,7 @@ fn concurrent_labels_prep_and_ingest_of_one_site_all_land() {
 fn damaged_derived_tables_are_rebuilt_from_the_raw_points() {
     let env = Env::new();
     let sim = util::simulate_tiny(&env, serde_json::json!({}), 2, 22);
-    for k in 0..2 {
-        let id = format!("s{k:02}");
-        env.ok(&[
-            "ingest",
-            "--site",
-            "lot",
-            "--session",
-            &id,
-            "--voxel",
-            "0.05",
-            s(&sim.join(format!("{id}.mcap"))),
-        ]);
-    }
+    util::ingest_voxelised(&env, &sim, 0..2);
     env.ok(&["prep", "--site", "lot"]);
     env.ok(&["register", "--site", "lot"]);
     env.ok(&["label", "--site", "lot"]);

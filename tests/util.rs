@@ -230,6 +230,25 @@ pub fn simulated_site(
     out
 }
 
+/// Ingests the simulator's recordings `sim/sNN.mcap` for `sessions` as sessions `sNN` of site
+/// `lot`, with 5 cm voxels.
+pub fn ingest_voxelised(env: &Env, sim: &Path, sessions: std::ops::Range<usize>) {
+    for k in sessions {
+        let id = format!("s{k:02}");
+        let file = sim.join(format!("{id}.mcap"));
+        env.ok(&[
+            "ingest",
+            "--site",
+            "lot",
+            "--session",
+            &id,
+            "--voxel",
+            "0.05",
+            s(&file),
+        ]);
+    }
+}
+
 /// Simulates `sessions` sessions of the tiny site (with `changes` to its configuration) into
 /// `env/sim` without ingesting them; returns that folder.
 pub fn simulate_tiny(env: &Env, changes: serde_json::Value, sessions: usize, seed: u64) -> PathBuf {

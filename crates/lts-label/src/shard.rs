@@ -18,7 +18,8 @@ use std::path::{Path, PathBuf};
 use lts_core::{JobId, SessionId, SiteId};
 use lts_lake::Lake;
 use lts_lake::jobs::{
-    COMMITTED_FILE, JobFileError, PLAN_FILE, fnv1a, read_json, task_path, write_json,
+    COMMITTED_FILE, JobFileError, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a, read_json,
+    share, task_header, task_path, write_json,
 };
 use serde::{Deserialize, Serialize};
 
@@ -127,13 +128,7 @@ impl From<JobFileError> for ShardError {
 
 /// The folder of job `job` in a lake folder.
 pub fn job_dir(lake: &Lake, job: &JobId) -> Result<PathBuf, ShardError> {
-    lake.job_dir(job).ok_or_else(|| ShardError::Job {
-        job: job.clone(),
-        message: format!(
-            "sharded jobs need a lake folder; {} is not one (object storage is not built)",
-            lake.root()
-        ),
-    })
+    Ok(lake.job_dir(job)?)
 }
 
 fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
@@ -255,11 +250,8 @@ struct TaskOutput {
 
 fn encode(plan: &LabelPlan, task: &LabelTask, out: &TaskOutput) -> Vec<u8> {
     let n = out.idx.len();
-    let mut b = Vec::with_capacity(8 + 8 + 8 + 8 + n * RECORD);
-    b.extend_from_slice(MAGIC);
-    b.extend_from_slice(&plan.plan_hash.to_le_bytes());
-    b.extend_from_slice(&(task.index as u64).to_le_bytes());
-    b.extend_from_slice(&(n as u64).to_le_bytes());
+    let mut b = task_header(MAGIC, plan.plan_hash, task.index, n);
+    b.reserve(n * RECORD);
     for i in 0..n {
         b.extend_from_slice(&out.idx[i].to_le_bytes());
         b.extend_from_slice(&out.state.max_d[i].to_le_bytes());
@@ -272,22 +264,8 @@ fn encode(plan: &LabelPlan, task: &LabelTask, out: &TaskOutput) -> Vec<u8> {
 /// Reads a task's output; an error says what is wrong with it (missing, short, another plan's).
 fn decode(path: &Path, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOutput, String> {
     let b = std::fs::read(path).map_err(|e| e.to_string())?;
-    let word = |at: usize| -> Result<u64, String> {
-        b.get(at..at + 8)
-            .map(|s| u64::from_le_bytes(s.try_into().unwrap_or_default()))
-            .ok_or_else(|| "truncated header".to_string())
-    };
-    if b.get(..8) != Some(MAGIC.as_slice()) {
-        return Err("not a task output".into());
-    }
-    if word(8)? != plan.plan_hash {
-        return Err("written for another plan".into());
-    }
-    if word(16)? != task.index as u64 {
-        return Err("written by another task".into());
-    }
-    let n = word(24)? as usize;
-    if n != task.points || b.len() != 32 + n * RECORD {
+    let n = check_task_header(&b, MAGIC, plan.plan_hash, task.index)?;
+    if n != task.points || b.len() != TASK_HEADER + n * RECORD {
         return Err(format!(
             "holds {} bytes for {n} points; the plan says {} points",
             b.len(),
@@ -302,7 +280,7 @@ fn decode(path: &Path, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOutput,
             n_sessions: Vec::with_capacity(n),
         },
     };
-    for r in b[32..].chunks_exact(RECORD) {
+    for r in b[TASK_HEADER..].chunks_exact(RECORD) {
         let f4 = |o: usize| [r[o], r[o + 1], r[o + 2], r[o + 3]];
         out.idx.push(u32::from_le_bytes(f4(0)));
         out.state.max_d.push(f32::from_le_bytes(f4(4)));
@@ -374,10 +352,9 @@ pub fn run_tasks(
             message: "already committed".into(),
         });
     }
-    let share: Vec<&LabelTask> = plan
-        .tasks
-        .iter()
-        .filter(|t| t.index % count == index)
+    let share: Vec<&LabelTask> = share(plan.tasks.len(), index, count)
+        .into_iter()
+        .map(|t| &plan.tasks[t])
         .collect();
     let mut report = TaskReport {
         ran: Vec::new(),

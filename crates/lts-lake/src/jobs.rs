@@ -38,10 +38,17 @@ impl JobFileError {
 }
 
 impl Lake {
-    /// The folder of job `job`; None for a lake that is not a folder.
-    pub fn job_dir(&self, job: &JobId) -> Option<PathBuf> {
-        self.local_root()
-            .map(|root| root.join(JOBS_DIR).join(job.as_str()))
+    /// The folder of job `job`; an error for a lake that is not a folder.
+    pub fn job_dir(&self, job: &JobId) -> Result<PathBuf, JobFileError> {
+        match self.local_root() {
+            Some(root) => Ok(root.join(JOBS_DIR).join(job.as_str())),
+            None => Err(JobFileError {
+                path: self.root().to_string(),
+                message: format!(
+                    "job {job}: sharded jobs need a lake folder (object storage is not built)"
+                ),
+            }),
+        }
     }
 }
 
@@ -82,6 +89,46 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
         (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
     })
+}
+
+/// Bytes of a task output's header: [`task_header`].
+pub const TASK_HEADER: usize = 32;
+
+/// The header of a task's output: the kind's `magic`, the plan's hash, the task's position in
+/// the plan and how many records follow, each 8 bytes little-endian after the magic.
+pub fn task_header(magic: &[u8; 8], plan_hash: u64, index: usize, records: usize) -> Vec<u8> {
+    let mut b = Vec::with_capacity(TASK_HEADER);
+    b.extend_from_slice(magic);
+    b.extend_from_slice(&plan_hash.to_le_bytes());
+    b.extend_from_slice(&(index as u64).to_le_bytes());
+    b.extend_from_slice(&(records as u64).to_le_bytes());
+    b
+}
+
+/// Checks the header of a task's output against the kind's `magic`, the plan's hash and the
+/// task's position; returns how many records it announces, or what is wrong.
+pub fn check_task_header(
+    b: &[u8],
+    magic: &[u8; 8],
+    plan_hash: u64,
+    index: usize,
+) -> Result<usize, String> {
+    let word = |at: usize| -> Result<u64, String> {
+        b.get(at..at + 8)
+            .and_then(|s| s.try_into().ok())
+            .map(u64::from_le_bytes)
+            .ok_or_else(|| "truncated header".to_string())
+    };
+    if b.get(..8) != Some(magic.as_slice()) {
+        return Err("not an output of this kind of task".into());
+    }
+    if word(8)? != plan_hash {
+        return Err("written for another plan".into());
+    }
+    if word(16)? != index as u64 {
+        return Err("written by another task".into());
+    }
+    Ok(word(24)? as usize)
 }
 
 /// The output file of task `index` of the job in `dir`.

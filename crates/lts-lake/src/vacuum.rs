@@ -43,6 +43,25 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
     Ok(())
 }
 
+/// Counts a leftover folder's bytes into `report` and lists it; removes it unless `dry_run`.
+fn remove_folder(dir: PathBuf, dry_run: bool, report: &mut VacuumReport) -> Result<()> {
+    let mut files = Vec::new();
+    let _ = walk(&dir, &mut files);
+    report.bytes += files
+        .iter()
+        .filter_map(|f| std::fs::metadata(f).ok())
+        .map(|m| m.len())
+        .sum::<u64>();
+    if !dry_run {
+        std::fs::remove_dir_all(&dir).map_err(|e| LakeError::Io {
+            path: dir.display().to_string(),
+            source: e,
+        })?;
+    }
+    report.unreferenced.push(dir);
+    Ok(())
+}
+
 /// Paths of data files added by any commit JSON in `log_dir`.
 fn added_in_log(log_dir: &Path) -> std::io::Result<BTreeSet<String>> {
     let mut out = BTreeSet::new();
@@ -133,20 +152,7 @@ impl Lake {
                 if in_use {
                     continue;
                 }
-                let mut files = Vec::new();
-                let _ = walk(&dir, &mut files);
-                report.bytes += files
-                    .iter()
-                    .filter_map(|f| std::fs::metadata(f).ok())
-                    .map(|m| m.len())
-                    .sum::<u64>();
-                if !dry_run {
-                    std::fs::remove_dir_all(&dir).map_err(|e| LakeError::Io {
-                        path: dir.display().to_string(),
-                        source: e,
-                    })?;
-                }
-                report.unreferenced.push(dir);
+                remove_folder(dir, dry_run, &mut report)?;
             }
         }
         // Sharded jobs whose results were committed: their task files are in the tables now.
@@ -158,20 +164,7 @@ impl Lake {
                 if !dir.join(crate::jobs::COMMITTED_FILE).is_file() {
                     continue;
                 }
-                let mut files = Vec::new();
-                let _ = walk(&dir, &mut files);
-                report.bytes += files
-                    .iter()
-                    .filter_map(|f| std::fs::metadata(f).ok())
-                    .map(|m| m.len())
-                    .sum::<u64>();
-                if !dry_run {
-                    std::fs::remove_dir_all(&dir).map_err(|e| LakeError::Io {
-                        path: dir.display().to_string(),
-                        source: e,
-                    })?;
-                }
-                report.unreferenced.push(dir);
+                remove_folder(dir, dry_run, &mut report)?;
             }
         }
         report.unreferenced.sort();

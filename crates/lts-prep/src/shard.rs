@@ -9,7 +9,8 @@ use std::path::Path;
 use lts_core::{JobId, PreparedMap, SessionId, SiteId};
 use lts_lake::Lake;
 use lts_lake::jobs::{
-    COMMITTED_FILE, JobFileError, PLAN_FILE, fnv1a, read_json, share, task_path, write_json,
+    COMMITTED_FILE, JobFileError, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a, read_json,
+    share, task_header, task_path, write_json,
 };
 use serde::{Deserialize, Serialize};
 
@@ -87,15 +88,7 @@ fn job_err(job: &JobId, message: impl Into<String>) -> PrepJobError {
 }
 
 fn dir_of(lake: &Lake, job: &JobId) -> Result<std::path::PathBuf, PrepJobError> {
-    lake.job_dir(job).ok_or_else(|| {
-        job_err(
-            job,
-            format!(
-                "sharded jobs need a lake folder; {} is not one (object storage is not built)",
-                lake.root()
-            ),
-        )
-    })
+    Ok(lake.job_dir(job)?)
 }
 
 /// Plans preparing every session of `site` that needs it (as `lts prep` would) as job `job`.
@@ -153,11 +146,8 @@ pub fn read_prep_plan(lake: &Lake, job: &JobId) -> Result<PrepPlan, PrepJobError
 
 fn encode(plan: &PrepPlan, task: &PrepTask, m: &PreparedMap) -> Vec<u8> {
     let n = m.len();
-    let mut b = Vec::with_capacity(32 + n * 26);
-    b.extend_from_slice(MAGIC);
-    b.extend_from_slice(&plan.plan_hash.to_le_bytes());
-    b.extend_from_slice(&(task.index as u64).to_le_bytes());
-    b.extend_from_slice(&(n as u64).to_le_bytes());
+    let mut b = task_header(MAGIC, plan.plan_hash, task.index, n);
+    b.reserve(n * 26);
     for p in m.xyz.iter().chain(&m.normal) {
         for v in p {
             b.extend_from_slice(&v.to_le_bytes());
@@ -170,23 +160,8 @@ fn encode(plan: &PrepPlan, task: &PrepTask, m: &PreparedMap) -> Vec<u8> {
 
 fn decode(path: &Path, plan: &PrepPlan, task: &PrepTask) -> Result<PreparedMap, String> {
     let b = std::fs::read(path).map_err(|e| e.to_string())?;
-    let word = |at: usize| -> Result<u64, String> {
-        b.get(at..at + 8)
-            .and_then(|s| s.try_into().ok())
-            .map(u64::from_le_bytes)
-            .ok_or_else(|| "truncated header".to_string())
-    };
-    if b.get(..8) != Some(MAGIC.as_slice()) {
-        return Err("not a prep task output".into());
-    }
-    if word(8)? != plan.plan_hash {
-        return Err("written for another plan".into());
-    }
-    if word(16)? != task.index as u64 {
-        return Err("written by another task".into());
-    }
-    let n = word(24)? as usize;
-    if b.len() != 32 + n * 26 {
+    let n = check_task_header(&b, MAGIC, plan.plan_hash, task.index)?;
+    if n.checked_mul(26).and_then(|v| v.checked_add(TASK_HEADER)) != Some(b.len()) {
         return Err(format!("{} bytes for {n} points", b.len()));
     }
     let f = |at: usize| f32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]]);
@@ -194,7 +169,7 @@ fn decode(path: &Path, plan: &PrepPlan, task: &PrepTask) -> Result<PreparedMap, 
         let at = base + 12 * i;
         [f(at), f(at + 4), f(at + 8)]
     };
-    let (xyz0, nrm0, g0) = (32, 32 + 12 * n, 32 + 24 * n);
+    let (xyz0, nrm0, g0) = (TASK_HEADER, TASK_HEADER + 12 * n, TASK_HEADER + 24 * n);
     Ok(PreparedMap {
         xyz: (0..n).map(|i| vec3(xyz0, i)).collect(),
         normal: (0..n).map(|i| vec3(nrm0, i)).collect(),
