@@ -11,38 +11,12 @@
 
 mod util;
 
+use lts_core::{SessionId, SiteId};
+
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use lts_core::{SessionId, SiteId};
-use util::{Env, ingest_voxelised, s, simulate_tiny};
-
-/// Every session's labels as bits (x, y, z, label, max_d, argmax, n_sessions), read at
-/// `version` of the labels table (None: the latest).
-fn label_bits(lake: &lts_lake::Lake, n: usize, version: Option<i64>) -> Vec<Vec<[u32; 7]>> {
-    let site = SiteId::new("lot").unwrap();
-    let ids: Vec<SessionId> = (0..n)
-        .map(|k| SessionId::new(format!("s{k:02}")).unwrap())
-        .collect();
-    ids.iter()
-        .map(|id| {
-            let m = lake.read_labels(&site, id, &ids, version).unwrap();
-            (0..m.len())
-                .map(|i| {
-                    [
-                        m.xyz[i][0].to_bits(),
-                        m.xyz[i][1].to_bits(),
-                        m.xyz[i][2].to_bits(),
-                        m.label[i].to_bits(),
-                        m.max_d[i].to_bits(),
-                        m.argmax[i] as u32,
-                        m.n_sessions[i] as u32,
-                    ]
-                })
-                .collect()
-        })
-        .collect()
-}
+use util::{Env, ingest_voxelised, label_bits, s, simulate_tiny};
 
 fn labels_version(env: &Env) -> i64 {
     env.open_lake()

@@ -5,20 +5,47 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-/// A temporary folder with a lake in it, and a way to run `lts` against that lake.
+/// A temporary folder with a lake in it (or, for [`Env::on_s3`], beside a lake on a local S3
+/// server), and a way to run `lts` against that lake.
 pub struct Env {
     pub dir: tempfile::TempDir,
+    /// The lake's URL and the variables that reach it, for a lake on S3.
+    pub remote: Option<(String, Vec<(String, String)>)>,
 }
 
 impl Env {
     pub fn new() -> Self {
         Self {
             dir: tempfile::tempdir().expect("temp dir"),
+            remote: None,
+        }
+    }
+
+    /// An environment whose lake is `s3://BUCKET/lake/` on `server` (the bucket is made here).
+    pub fn on_s3(server: &S3Server, bucket: &str) -> Self {
+        server.make_bucket(bucket);
+        Self {
+            dir: tempfile::tempdir().expect("temp dir"),
+            remote: Some((format!("s3://{bucket}/lake"), server.vars())),
         }
     }
 
     pub fn lake(&self) -> PathBuf {
-        self.dir.path().join("lake")
+        match &self.remote {
+            Some((url, _)) => PathBuf::from(url),
+            None => self.dir.path().join("lake"),
+        }
+    }
+
+    /// `lts` with `--lake` and, for a lake on S3, the variables that reach it.
+    pub fn command(&self) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_lts"));
+        c.arg("--quiet").arg("--lake").arg(self.lake());
+        c.env_remove("LTS_LAKE");
+        if let Some((_, vars)) = &self.remote {
+            c.envs(vars.iter().map(|(k, v)| (k, v)));
+        }
+        c
     }
 
     pub fn path(&self, name: &str) -> PathBuf {
@@ -27,14 +54,7 @@ impl Env {
 
     /// Runs `lts --quiet --lake LAKE args...`.
     pub fn lts(&self, args: &[&str]) -> Output {
-        Command::new(env!("CARGO_BIN_EXE_lts"))
-            .arg("--quiet")
-            .arg("--lake")
-            .arg(self.lake())
-            .args(args)
-            .env_remove("LTS_LAKE")
-            .output()
-            .expect("run lts")
+        self.command().args(args).output().expect("run lts")
     }
 
     /// Runs lts and asserts success; returns stdout.
@@ -69,8 +89,43 @@ impl Env {
     }
 
     pub fn open_lake(&self) -> lts_lake::Lake {
-        lts_lake::Lake::open(self.lake().to_str().expect("utf8 path")).expect("open lake")
+        let options = match &self.remote {
+            Some((_, vars)) => vars
+                .iter()
+                .map(|(k, v)| (k.to_ascii_lowercase(), v.clone()))
+                .collect(),
+            None => HashMap::new(),
+        };
+        lts_lake::Lake::open_with_options(self.lake().to_str().expect("utf8 path"), options)
+            .expect("open lake")
     }
+}
+
+/// Every session's labels as bits (x, y, z, label, max_d, argmax, n_sessions), read at
+/// `version` of the labels table (None: the latest).
+pub fn label_bits(lake: &lts_lake::Lake, n: usize, version: Option<i64>) -> Vec<Vec<[u32; 7]>> {
+    let site = lts_core::SiteId::new("lot").expect("site");
+    let ids: Vec<lts_core::SessionId> = (0..n)
+        .map(|k| lts_core::SessionId::new(format!("s{k:02}")).expect("session"))
+        .collect();
+    ids.iter()
+        .map(|id| {
+            let m = lake.read_labels(&site, id, &ids, version).expect("labels");
+            (0..m.len())
+                .map(|i| {
+                    [
+                        m.xyz[i][0].to_bits(),
+                        m.xyz[i][1].to_bits(),
+                        m.xyz[i][2].to_bits(),
+                        m.label[i].to_bits(),
+                        m.max_d[i].to_bits(),
+                        m.argmax[i] as u32,
+                        m.n_sessions[i] as u32,
+                    ]
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// Versions of every lake table (to check that a failed command changed nothing).
@@ -274,4 +329,87 @@ pub fn simulate_tiny(env: &Env, changes: serde_json::Value, sessions: usize, see
         "--no-images",
     ]);
     out
+}
+
+/// A local S3-compatible server for the tests: `moto_server` from PyPI (`pip install
+/// "moto[server]"`, which `.ci/run` does), on the loopback, on a free port; stopped on drop.
+pub struct S3Server {
+    child: std::process::Child,
+    pub port: u16,
+}
+
+impl S3Server {
+    /// Starts one; `None` (the test is skipped, saying why) when `moto_server` is not installed,
+    /// unless `LTS_REQUIRE_S3=1`, which `.ci/run` sets, makes that a failure.
+    pub fn start() -> Option<S3Server> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
+        let child = Command::new("moto_server")
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn();
+        let child = match child {
+            Ok(c) => c,
+            Err(e) => {
+                assert!(
+                    std::env::var("LTS_REQUIRE_S3").as_deref() != Ok("1"),
+                    "LTS_REQUIRE_S3=1 but moto_server does not start: {e}"
+                );
+                eprintln!("skipping: moto_server not found ({e}); pip install \"moto[server]\"");
+                return None;
+            }
+        };
+        let server = S3Server { child, port };
+        let start = std::time::Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            assert!(
+                start.elapsed() < std::time::Duration::from_secs(60),
+                "moto_server did not listen on port {port} within 60 s"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        Some(server)
+    }
+
+    /// The variables that point object_store at this server.
+    pub fn vars(&self) -> Vec<(String, String)> {
+        [
+            ("AWS_ENDPOINT", format!("http://127.0.0.1:{}", self.port)),
+            ("AWS_ALLOW_HTTP", "true".into()),
+            ("AWS_REGION", "us-east-1".into()),
+            ("AWS_ACCESS_KEY_ID", "testing".into()),
+            ("AWS_SECRET_ACCESS_KEY", "testing".into()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_owned(), v))
+        .collect()
+    }
+
+    /// Creates `bucket` (a plain HTTP `PUT /bucket`).
+    pub fn make_bucket(&self, bucket: &str) {
+        use std::io::{Read, Write};
+        let mut c = std::net::TcpStream::connect(("127.0.0.1", self.port)).expect("connect");
+        write!(
+            c,
+            "PUT /{bucket} HTTP/1.1\r\nHost: 127.0.0.1:{}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+            self.port
+        )
+        .expect("send");
+        let mut reply = String::new();
+        c.read_to_string(&mut reply).expect("reply");
+        assert!(
+            reply.starts_with("HTTP/1.1 200"),
+            "creating bucket {bucket}: {reply}"
+        );
+    }
+}
+
+impl Drop for S3Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }

@@ -13,7 +13,8 @@ use clap::{Parser, Subcommand, ValueEnum};
     long_about = None
 )]
 pub struct Cli {
-    /// The lake (a folder or file:// URL); created when missing.
+    /// The lake (a folder, a file:// URL or, built with the `s3` feature, s3://bucket/prefix with
+    /// endpoint and credentials from AWS_* variables); created when missing.
     #[arg(long, global = true, env = "LTS_LAKE", default_value = "./lake")]
     pub lake: String,
     /// Worker threads for parallel work (default: all cores).

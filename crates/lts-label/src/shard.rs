@@ -13,13 +13,12 @@
 //! and keep their tile; they do not prune row groups.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 
 use lts_core::{JobId, SessionId, SiteId};
 use lts_lake::Lake;
 use lts_lake::jobs::{
-    COMMITTED_FILE, JobFileError, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a, read_json,
-    share, task_header, task_path, write_json,
+    COMMITTED_FILE, JobFileError, JobFiles, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a,
+    share, task_file, task_header,
 };
 use serde::{Deserialize, Serialize};
 
@@ -110,13 +109,6 @@ pub enum ShardError {
     },
 }
 
-fn file_err(path: &Path, message: impl std::fmt::Display) -> ShardError {
-    ShardError::File {
-        path: path.display().to_string(),
-        message: message.to_string(),
-    }
-}
-
 impl From<JobFileError> for ShardError {
     fn from(e: JobFileError) -> Self {
         ShardError::File {
@@ -126,17 +118,12 @@ impl From<JobFileError> for ShardError {
     }
 }
 
-/// The folder of job `job` in a lake folder.
-pub fn job_dir(lake: &Lake, job: &JobId) -> Result<PathBuf, ShardError> {
-    Ok(lake.job_dir(job)?)
-}
-
 fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
     [(p[0] / size).floor() as i64, (p[1] / size).floor() as i64]
 }
 
-fn coverage_path(dir: &Path, k: usize) -> PathBuf {
-    dir.join("coverage").join(format!("{k:04}.json"))
+fn coverage_file(k: usize) -> String {
+    format!("coverage/{k:04}.json")
 }
 
 /// Plans labelling `site` as job `job`: one task per session and `tile_size_m` tile that holds
@@ -156,11 +143,14 @@ pub fn plan_labels(
         });
     }
     params.validate().map_err(LabelStageError::from)?;
-    let dir = job_dir(lake, job)?;
-    if dir.join(PLAN_FILE).exists() {
+    let files = lake.job_files(job);
+    if files.exists(PLAN_FILE)? {
         return Err(ShardError::Job {
             job: job.clone(),
-            message: format!("already planned in {}; choose another name", dir.display()),
+            message: format!(
+                "already planned in {}; choose another name",
+                files.location("")
+            ),
         });
     }
     let _lock = lake.lock_site(site).map_err(LabelStageError::from)?;
@@ -168,7 +158,7 @@ pub fn plan_labels(
     let inputs = run.as_inputs();
     for (k, (s, i)) in inputs.iter().zip(&run.inputs).enumerate() {
         let cov = observed_coverage(s, &i.observed, params);
-        write_json(&coverage_path(&dir, k), &cov)?;
+        files.write_json(&coverage_file(k), &cov)?;
     }
     let mut tasks = Vec::new();
     for (k, s) in inputs.iter().enumerate() {
@@ -199,22 +189,25 @@ pub fn plan_labels(
         created_at: chrono::Utc::now().to_rfc3339(),
         plan_hash: 0,
     };
-    plan.plan_hash = fnv1a(&serde_json::to_vec(&plan).map_err(|e| file_err(&dir, e))?);
-    write_json(&dir.join(PLAN_FILE), &plan)?;
+    let bytes = serde_json::to_vec(&plan).map_err(|e| ShardError::File {
+        path: files.location(PLAN_FILE),
+        message: e.to_string(),
+    })?;
+    plan.plan_hash = fnv1a(&bytes);
+    files.write_json(PLAN_FILE, &plan)?;
     Ok(plan)
 }
 
 /// Reads job `job`'s plan.
 pub fn read_plan(lake: &Lake, job: &JobId) -> Result<LabelPlan, ShardError> {
-    let dir = job_dir(lake, job)?;
-    let path = dir.join(PLAN_FILE);
-    if !path.is_file() {
+    let files = lake.job_files(job);
+    if !files.exists(PLAN_FILE)? {
         return Err(ShardError::Job {
             job: job.clone(),
-            message: format!("no such job ({} is missing)", path.display()),
+            message: format!("no such job ({} is missing)", files.location(PLAN_FILE)),
         });
     }
-    Ok(read_json(&path)?)
+    Ok(files.read_json(PLAN_FILE)?)
 }
 
 /// The site's inputs, checked against the plan: the same sessions with the same fingerprints.
@@ -262,8 +255,8 @@ fn encode(plan: &LabelPlan, task: &LabelTask, out: &TaskOutput) -> Vec<u8> {
 }
 
 /// Reads a task's output; an error says what is wrong with it (missing, short, another plan's).
-fn decode(path: &Path, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOutput, String> {
-    let b = std::fs::read(path).map_err(|e| e.to_string())?;
+fn decode(files: &JobFiles, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOutput, String> {
+    let b = files.read(&task_file(task.index)).map_err(|e| e.message)?;
     let n = check_task_header(&b, MAGIC, plan.plan_hash, task.index)?;
     if n != task.points || b.len() != TASK_HEADER + n * RECORD {
         return Err(format!(
@@ -345,8 +338,8 @@ pub fn run_tasks(
         });
     }
     let plan = read_plan(lake, job)?;
-    let dir = job_dir(lake, job)?;
-    if dir.join(COMMITTED_FILE).exists() {
+    let files = lake.job_files(job);
+    if files.exists(COMMITTED_FILE)? {
         return Err(ShardError::Job {
             job: job.clone(),
             message: "already committed".into(),
@@ -366,7 +359,7 @@ pub fn run_tasks(
         .iter()
         .copied()
         .filter(|t| {
-            let done = decode(&task_path(&dir, t.index), &plan, t).is_ok();
+            let done = decode(&files, &plan, t).is_ok();
             if done {
                 report.skipped.push(t.index);
             }
@@ -376,10 +369,8 @@ pub fn run_tasks(
     if !todo.is_empty() {
         let run = checked_inputs(lake, &plan)?;
         let coverage: Vec<Coverage> = (0..plan.sessions.len())
-            .map(|k| read_json(&coverage_path(&dir, k)))
+            .map(|k| files.read_json(&coverage_file(k)))
             .collect::<Result<_, JobFileError>>()?;
-        let out_dir = dir.join("out");
-        std::fs::create_dir_all(&out_dir).map_err(|e| file_err(&out_dir, e))?;
         for t in todo {
             let out = run_task(&plan, t, &run, &coverage);
             if out.idx.len() != t.points {
@@ -393,9 +384,7 @@ pub fn run_tasks(
                     ),
                 });
             }
-            let path = task_path(&dir, t.index);
-            lts_core::atomic::write_bytes_atomic(&path, &encode(&plan, t, &out))
-                .map_err(|e| file_err(&path, e))?;
+            files.write(&task_file(t.index), &encode(&plan, t, &out))?;
             report.points += t.points as u64;
             report.ran.push(t.index);
             on_task(report.ran.len() + report.skipped.len(), share.len());
@@ -411,12 +400,11 @@ pub fn run_tasks(
 pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError> {
     let start = std::time::Instant::now();
     let plan = read_plan(lake, job)?;
-    let dir = job_dir(lake, job)?;
-    let committed = dir.join(COMMITTED_FILE);
-    if committed.exists() {
+    let files = lake.job_files(job);
+    if files.exists(COMMITTED_FILE)? {
         return Err(ShardError::Job {
             job: job.clone(),
-            message: format!("already committed ({})", committed.display()),
+            message: format!("already committed ({})", files.location(COMMITTED_FILE)),
         });
     }
     let _lock = lake.lock_site(&plan.site).map_err(LabelStageError::from)?;
@@ -433,7 +421,7 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
         .collect();
     let mut bad: Vec<String> = Vec::new();
     for t in &plan.tasks {
-        match decode(&task_path(&dir, t.index), &plan, t) {
+        match decode(&files, &plan, t) {
             Ok(out) => {
                 let (s, f) = (&mut states[t.session], &mut filled[t.session]);
                 for (n, &i) in out.idx.iter().enumerate() {
@@ -479,8 +467,8 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
         "sharded",
         &[],
     )?;
-    write_json(
-        &committed,
+    files.write_json(
+        COMMITTED_FILE,
         &serde_json::json!({ "labels_version": version, "at": chrono::Utc::now().to_rfc3339() }),
     )?;
     Ok(LabelReport {

@@ -9,7 +9,9 @@ use arrow::array::{
 use deltalake::kernel::{Action, Add};
 use deltalake::protocol::SaveMode;
 use deltalake::writer::{DeltaWriter, RecordBatchWriter};
+use futures::TryStreamExt;
 use lts_core::{LabelMap, PreparedMap, SessionId, SiteId};
+use object_store::ObjectStoreExt;
 use serde_json::Value;
 
 use crate::error::{LakeError, Result};
@@ -336,29 +338,34 @@ impl Lake {
 
     /// The commit infos of the labels table, oldest first: (version, lts metadata).
     pub fn label_commits(&self) -> Result<Vec<(i64, serde_json::Map<String, Value>)>> {
-        let Some(root) = self.local_root() else {
-            return Ok(Vec::new());
-        };
-        let log = root.join(LABELS.name).join("_delta_log");
+        let name = LABELS.name;
         let mut out = Vec::new();
-        let entries = std::fs::read_dir(&log).map_err(|e| LakeError::Io {
-            path: log.display().to_string(),
-            source: e,
+        let logs = self.block_on(async {
+            let table = self.load(&LABELS, None).await?;
+            let store = table.object_store();
+            let metas: Vec<_> = store
+                .list(Some(&deltalake::Path::from("_delta_log")))
+                .try_collect()
+                .await
+                .map_err(|e| LakeError::corrupt(name, format!("listing its log: {e}")))?;
+            let mut logs = Vec::new();
+            for meta in metas {
+                let file = meta.location.filename().unwrap_or_default().to_owned();
+                let Some(v) = file
+                    .strip_suffix(".json")
+                    .and_then(|stem| stem.parse::<i64>().ok())
+                else {
+                    continue;
+                };
+                let bytes = async { store.get(&meta.location).await?.bytes().await }
+                    .await
+                    .map_err(|e| LakeError::corrupt(name, format!("reading {file}: {e}")))?;
+                logs.push((v, bytes));
+            }
+            Ok::<_, LakeError>(logs)
         })?;
-        for e in entries.flatten() {
-            let p = e.path();
-            let Some(v) = p
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .and_then(|s| s.parse::<i64>().ok())
-                .filter(|_| p.extension().is_some_and(|x| x == "json"))
-            else {
-                continue;
-            };
-            let text = std::fs::read_to_string(&p).map_err(|e| LakeError::Io {
-                path: p.display().to_string(),
-                source: e,
-            })?;
+        for (v, bytes) in logs {
+            let text = String::from_utf8_lossy(&bytes);
             for line in text.lines() {
                 if let Ok(Value::Object(o)) = serde_json::from_str::<Value>(line)
                     && let Some(Value::Object(ci)) = o.get("commitInfo")

@@ -1,4 +1,4 @@
-//! Sharded jobs' files beside the tables: `LAKE/_lts/jobs/<job>/` holds a job's plan
+//! Sharded jobs' files beside the tables: `LAKE/_lts/jobs/<job>/` ([`JobFiles`]) holds a job's plan
 //! (`plan.json`, with its `kind`), what its tasks need, one output file per task, and
 //! `committed.json` once its results were published. The stages that shard (labels, prep) keep
 //! their own plan formats; this module has what they share.
@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use lts_core::JobId;
+use object_store::ObjectStoreExt;
 use serde::{Deserialize, Serialize};
 
 use crate::Lake;
@@ -38,50 +39,120 @@ impl JobFileError {
 }
 
 impl Lake {
-    /// The folder of job `job`; an error for a lake that is not a folder.
-    pub fn job_dir(&self, job: &JobId) -> Result<PathBuf, JobFileError> {
-        match self.local_root() {
-            Some(root) => Ok(root.join(JOBS_DIR).join(job.as_str())),
-            None => Err(JobFileError {
-                path: self.root().to_string(),
-                message: format!(
-                    "job {job}: sharded jobs need a lake folder (object storage is not built)"
-                ),
-            }),
+    /// The files of job `job`: `LAKE/_lts/jobs/<job>/`, a folder of a local lake or objects
+    /// under that prefix of a lake on object storage.
+    pub fn job_files(&self, job: &JobId) -> JobFiles<'_> {
+        JobFiles {
+            lake: self,
+            prefix: format!("{JOBS_DIR}/{job}"),
+            dir: self
+                .local_root()
+                .map(|r| r.join(JOBS_DIR).join(job.as_str())),
         }
     }
 }
 
-/// Writes `v` as JSON to `path`, atomically (temporary file, fsync, rename), creating folders.
-pub fn write_json<T: Serialize>(path: &Path, v: &T) -> Result<(), JobFileError> {
-    if let Some(parent) = path.parent() {
-        std::fs::create_dir_all(parent).map_err(|e| JobFileError::new(parent, e))?;
-    }
-    let text = serde_json::to_vec_pretty(v).map_err(|e| JobFileError::new(path, e))?;
-    lts_core::atomic::write_bytes_atomic(path, &text).map_err(|e| JobFileError::new(path, e))
+/// A job's files (see [`Lake::job_files`]), named relative to the job (`plan.json`,
+/// `out/task-000001.bin`). Writes are atomic: a temporary file, fsynced and renamed, in a
+/// folder; one put (whole or not at all) on object storage.
+pub struct JobFiles<'a> {
+    lake: &'a Lake,
+    prefix: String,
+    dir: Option<PathBuf>,
 }
 
-/// Reads JSON from `path`.
-pub fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, JobFileError> {
-    let bytes = std::fs::read(path).map_err(|e| JobFileError::new(path, e))?;
-    serde_json::from_slice(&bytes)
-        .map_err(|e| JobFileError::new(path, format!("not readable: {e}")))
-}
-
-/// The `kind` of the plan in `dir` (`label`, `prep`), or why there is none.
-pub fn plan_kind(dir: &Path) -> Result<String, JobFileError> {
-    let path = dir.join(PLAN_FILE);
-    if !path.is_file() {
-        return Err(JobFileError::new(
-            &path,
-            "no such job (its plan is missing)",
-        ));
+impl JobFiles<'_> {
+    /// Where `rel` lives, for messages: a path, or the object's URL.
+    pub fn location(&self, rel: &str) -> String {
+        match &self.dir {
+            Some(d) if rel.is_empty() => d.display().to_string(),
+            Some(d) => d.join(rel).display().to_string(),
+            None => format!("{}{}/{rel}", self.lake.root(), self.prefix),
+        }
     }
-    let v: serde_json::Value = read_json(&path)?;
-    v.get("kind")
-        .and_then(|k| k.as_str())
-        .map(str::to_owned)
-        .ok_or_else(|| JobFileError::new(&path, "the plan has no `kind`"))
+
+    fn err(&self, rel: &str, message: impl std::fmt::Display) -> JobFileError {
+        JobFileError {
+            path: self.location(rel),
+            message: message.to_string(),
+        }
+    }
+
+    fn key(&self, rel: &str) -> object_store::path::Path {
+        object_store::path::Path::from(format!("{}/{rel}", self.prefix))
+    }
+
+    /// Whether `rel` exists.
+    pub fn exists(&self, rel: &str) -> Result<bool, JobFileError> {
+        if let Some(d) = &self.dir {
+            return Ok(d.join(rel).is_file());
+        }
+        let store = self.lake.root_store().map_err(|e| self.err(rel, e))?;
+        match self.lake.block_on(store.head(&self.key(rel))) {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::NotFound { .. }) => Ok(false),
+            Err(e) => Err(self.err(rel, e)),
+        }
+    }
+
+    /// The bytes of `rel`.
+    pub fn read(&self, rel: &str) -> Result<Vec<u8>, JobFileError> {
+        if let Some(d) = &self.dir {
+            return std::fs::read(d.join(rel)).map_err(|e| self.err(rel, e));
+        }
+        let store = self.lake.root_store().map_err(|e| self.err(rel, e))?;
+        let key = self.key(rel);
+        let got = self
+            .lake
+            .block_on(async { store.get(&key).await?.bytes().await });
+        match got {
+            Ok(b) => Ok(b.to_vec()),
+            Err(object_store::Error::NotFound { .. }) => Err(self.err(rel, "not found")),
+            Err(e) => Err(self.err(rel, e)),
+        }
+    }
+
+    /// Writes `bytes` to `rel`, atomically, creating folders.
+    pub fn write(&self, rel: &str, bytes: &[u8]) -> Result<(), JobFileError> {
+        if let Some(d) = &self.dir {
+            let path = d.join(rel);
+            if let Some(parent) = path.parent() {
+                std::fs::create_dir_all(parent).map_err(|e| JobFileError::new(parent, e))?;
+            }
+            return lts_core::atomic::write_bytes_atomic(&path, bytes)
+                .map_err(|e| self.err(rel, e));
+        }
+        let store = self.lake.root_store().map_err(|e| self.err(rel, e))?;
+        let payload = object_store::PutPayload::from(bytes::Bytes::copy_from_slice(bytes));
+        self.lake
+            .block_on(store.put(&self.key(rel), payload))
+            .map(|_| ())
+            .map_err(|e| self.err(rel, e))
+    }
+
+    /// Writes `v` as JSON to `rel`.
+    pub fn write_json<T: Serialize>(&self, rel: &str, v: &T) -> Result<(), JobFileError> {
+        let text = serde_json::to_vec_pretty(v).map_err(|e| self.err(rel, e))?;
+        self.write(rel, &text)
+    }
+
+    /// Reads JSON from `rel`.
+    pub fn read_json<T: for<'de> Deserialize<'de>>(&self, rel: &str) -> Result<T, JobFileError> {
+        let bytes = self.read(rel)?;
+        serde_json::from_slice(&bytes).map_err(|e| self.err(rel, format!("not readable: {e}")))
+    }
+
+    /// The `kind` of the job's plan (`label`, `prep`), or why there is none.
+    pub fn plan_kind(&self) -> Result<String, JobFileError> {
+        if !self.exists(PLAN_FILE)? {
+            return Err(self.err(PLAN_FILE, "no such job (its plan is missing)"));
+        }
+        let v: serde_json::Value = self.read_json(PLAN_FILE)?;
+        v.get("kind")
+            .and_then(|k| k.as_str())
+            .map(str::to_owned)
+            .ok_or_else(|| self.err(PLAN_FILE, "the plan has no `kind`"))
+    }
 }
 
 /// FNV-1a, 64 bits: a stable fingerprint of a plan's bytes, written into its tasks' outputs.
@@ -131,9 +202,9 @@ pub fn check_task_header(
     Ok(word(24)? as usize)
 }
 
-/// The output file of task `index` of the job in `dir`.
-pub fn task_path(dir: &Path, index: usize) -> PathBuf {
-    dir.join("out").join(format!("task-{index:06}.bin"))
+/// The output file of task `index` of a job, relative to the job.
+pub fn task_file(index: usize) -> String {
+    format!("out/task-{index:06}.bin")
 }
 
 /// The positions of worker `index`'s share of `tasks` tasks among `count` workers.

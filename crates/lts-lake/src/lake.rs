@@ -24,6 +24,8 @@ pub struct Lake {
     local_root: Option<PathBuf>,
     rt: tokio::runtime::Runtime,
     held: crate::lock::HeldLocks,
+    store: std::sync::OnceLock<deltalake::logstore::ObjectStoreRef>,
+    options: HashMap<String, String>,
 }
 
 /// The version of each table after a commit.
@@ -56,7 +58,8 @@ impl std::fmt::Debug for Lake {
     }
 }
 
-/// Parses a lake location: a path (relative or absolute) or a `file://` URL.
+/// Parses a lake location: a path (relative or absolute), a `file://` URL or, with the `s3`
+/// feature, an `s3://bucket/prefix` URL.
 fn parse_location(location: &str) -> Result<(Url, Option<PathBuf>)> {
     let bad = |message: String| LakeError::Location {
         location: location.to_owned(),
@@ -73,14 +76,23 @@ fn parse_location(location: &str) -> Result<(Url, Option<PathBuf>)> {
                 let path = url
                     .to_file_path()
                     .map_err(|_| bad("not a local file URL".into()))?;
-                Ok((url, Some(path)))
+                local_folder(location, &path)
             }
+            "s3" | "s3a" => remote_root(location, url),
             other => Err(bad(format!(
-                "storage scheme {other}:// is not supported by this build (local paths and file:// are)"
+                "storage scheme {other}:// is not supported (local paths, file:// and s3:// are)"
             ))),
         };
     }
-    let path = Path::new(location);
+    local_folder(location, Path::new(location))
+}
+
+/// The URL and folder of a local lake at `path`, creating the folder.
+fn local_folder(location: &str, path: &Path) -> Result<(Url, Option<PathBuf>)> {
+    let bad = |message: String| LakeError::Location {
+        location: location.to_owned(),
+        message,
+    };
     let abs = if path.is_absolute() {
         path.to_path_buf()
     } else {
@@ -103,6 +115,38 @@ fn parse_location(location: &str) -> Result<(Url, Option<PathBuf>)> {
     Ok((url, Some(abs)))
 }
 
+/// The root URL of a lake on S3: a bucket and an optional prefix, ending in `/`.
+#[cfg(feature = "s3")]
+fn remote_root(location: &str, mut url: Url) -> Result<(Url, Option<PathBuf>)> {
+    let bad = |message: &str| LakeError::Location {
+        location: location.to_owned(),
+        message: message.to_owned(),
+    };
+    if url.host_str().is_none_or(str::is_empty) {
+        return Err(bad("no bucket (want s3://bucket/prefix)"));
+    }
+    if url.query().is_some() || url.fragment().is_some() {
+        return Err(bad("a lake URL takes no query or fragment"));
+    }
+    if url.path().split('/').any(|seg| seg == "." || seg == "..") {
+        return Err(bad("the prefix may not contain . or .."));
+    }
+    if !url.path().ends_with('/') {
+        let path = format!("{}/", url.path());
+        url.set_path(&path);
+    }
+    Ok((url, None))
+}
+
+/// Without the `s3` feature, object storage is refused with the way to get it.
+#[cfg(not(feature = "s3"))]
+fn remote_root(location: &str, _url: Url) -> Result<(Url, Option<PathBuf>)> {
+    Err(LakeError::Location {
+        location: location.to_owned(),
+        message: "this build of lts has no S3 support (build with `--features s3`)".to_owned(),
+    })
+}
+
 /// True for the errors that mean "another writer committed first": rebuild and retry.
 fn is_conflict(e: &DeltaTableError) -> bool {
     use deltalake::kernel::transaction::TransactionError as T;
@@ -119,8 +163,16 @@ fn is_conflict(e: &DeltaTableError) -> bool {
 }
 
 impl Lake {
-    /// Opens (and creates where missing) the lake at `location`: a folder path or `file://` URL.
+    /// Opens (and creates where missing) the lake at `location`: a folder path, a `file://` URL
+    /// or (with the `s3` feature) an `s3://bucket/prefix` URL, whose endpoint and credentials
+    /// come from the usual `AWS_*` environment variables.
     pub fn open(location: &str) -> Result<Lake> {
+        Self::open_with_options(location, HashMap::new())
+    }
+
+    /// [`Lake::open`] with object-store options (`aws_endpoint`, `aws_region`,
+    /// `aws_access_key_id`...), which take precedence over the environment.
+    pub fn open_with_options(location: &str, options: HashMap<String, String>) -> Result<Lake> {
         let (root, local_root) = parse_location(location)?;
         // delta-rs' kernel runs blocking work on its own executor from inside async calls; a
         // multi-threaded runtime keeps that from stalling the caller's thread.
@@ -138,6 +190,8 @@ impl Lake {
             local_root,
             rt,
             held: Default::default(),
+            store: Default::default(),
+            options,
         };
         for spec in schema::ALL_TABLES {
             lake.rt.block_on(lake.ensure_table(spec))?;
@@ -152,6 +206,21 @@ impl Lake {
     /// The lake's root URL.
     pub fn root(&self) -> &Url {
         &self.root
+    }
+
+    /// The object store at the lake's root (`_lts/...` files live here; each table has its own).
+    pub(crate) fn root_store(&self) -> Result<deltalake::logstore::ObjectStoreRef> {
+        if let Some(store) = self.store.get() {
+            return Ok(store.clone());
+        }
+        let store =
+            deltalake::logstore::store_for(&self.root, self.options.clone()).map_err(|e| {
+                LakeError::Location {
+                    location: self.root.to_string(),
+                    message: e.to_string(),
+                }
+            })?;
+        Ok(self.store.get_or_init(|| store).clone())
     }
 
     /// The lake's root folder, for a local lake.
@@ -176,8 +245,9 @@ impl Lake {
     /// Loads a table at its latest version (or at `version`).
     pub(crate) async fn load(&self, spec: &TableSpec, version: Option<i64>) -> Result<DeltaTable> {
         let url = self.table_url(spec)?;
-        let mut builder =
-            DeltaTableBuilder::from_url(url).map_err(|e| LakeError::delta(spec.name, e))?;
+        let mut builder = DeltaTableBuilder::from_url(url)
+            .map_err(|e| LakeError::delta(spec.name, e))?
+            .with_storage_options(self.options.clone());
         if let Some(v) = version {
             builder = builder.with_version(v.max(0) as u64);
         }
@@ -208,14 +278,18 @@ impl Lake {
                     source: e,
                 })?;
                 DeltaTableBuilder::from_url(url)
-                    .and_then(|b| b.build())
+                    .and_then(|b| b.with_storage_options(self.options.clone()).build())
                     .map_err(|e| LakeError::delta(spec.name, e))?
             }
             None => {
-                let table = DeltaTable::try_from_url(url)
+                let table = DeltaTableBuilder::from_url(url)
+                    .and_then(|b| b.with_storage_options(self.options.clone()).build())
+                    .map_err(|e| LakeError::delta(spec.name, e))?;
+                let exists = table
+                    .verify_deltatable_existence()
                     .await
                     .map_err(|e| LakeError::delta(spec.name, e))?;
-                if table.version().is_some() {
+                if exists {
                     return Ok(());
                 }
                 table
@@ -379,7 +453,18 @@ mod tests {
         let (url, local) = parse_location(p.to_str().unwrap()).unwrap();
         assert_eq!(url.scheme(), "file");
         assert!(local.unwrap().is_dir());
+        #[cfg(not(feature = "s3"))]
         assert!(parse_location("s3://bucket/x").is_err());
+        #[cfg(feature = "s3")]
+        {
+            let (url, local) = parse_location("s3://bucket/x").unwrap();
+            assert_eq!(url.as_str(), "s3://bucket/x/", "the root ends in /");
+            assert!(local.is_none());
+            for bad in ["s3:///x", "s3://bucket/x?versionId=1", "s3://bucket/x#f"] {
+                assert!(parse_location(bad).is_err(), "{bad}");
+            }
+        }
+        assert!(parse_location("gs://bucket/x").is_err());
         assert!(parse_location("").is_err());
         let f = dir.path().join("file");
         std::fs::write(&f, b"x").unwrap();

@@ -1,6 +1,6 @@
 //! The lts lake: Delta Lake tables addressed by one URL.
 //!
-//! A lake is a folder (or, later, an object-store prefix) holding one Delta table per kind of
+//! A lake is a folder (or, with the `s3` feature, an S3 prefix) holding one Delta table per kind of
 //! data, each partitioned by site and session in hive-style folders:
 //!
 //! ```text
@@ -14,7 +14,8 @@
 //! Delta commit; an ingest commits the points, then the poses, then the catalog row, so a session
 //! exists only once all its data is in (see [`Lake::commit_session`]). Commits that lose a race
 //! against another writer are rebuilt on the new snapshot and retried; writers of one site are
-//! serialised by a lock the kernel releases when its holder dies ([`lock`]).
+//! serialised by a lock the kernel releases when its holder dies ([`lock`]; on object storage a
+//! lease object, see `lease.rs`).
 //!
 //! The schemas are in [`schema`] and, for people, in `schemas/*.json`.
 
@@ -25,6 +26,7 @@ pub mod hash;
 mod history;
 pub mod jobs;
 mod lake;
+mod lease;
 pub mod lock;
 mod points;
 mod poses;

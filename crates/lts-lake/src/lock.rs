@@ -5,7 +5,8 @@
 //! Writers of one site therefore take an exclusive advisory lock (`flock`) on
 //! `LAKE/_lts/locks/<site>.lock` around those commits. The kernel releases it when the holder
 //! exits or is killed, so a crashed writer never blocks the lake. The file also records who holds
-//! it, for the message a waiting writer prints.
+//! it, for the message a waiting writer prints. A lake on object storage has no files to lock:
+//! there the lock is a lease object taken with a conditional put ([`crate::lease`]).
 
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, SeekFrom, Write};
@@ -25,7 +26,16 @@ pub const DEFAULT_WAIT: Duration = Duration::from_secs(600);
 /// whole run, then updates the catalog) gets a second guard on the same lock instead of waiting
 /// for itself.
 pub(crate) type HeldLocks =
-    std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, (File, usize)>>>;
+    std::sync::Arc<std::sync::Mutex<std::collections::HashMap<String, (Held, usize)>>>;
+
+/// What a held site lock is: a locked file (a local lake) or a lease (object storage).
+#[derive(Debug)]
+pub(crate) enum Held {
+    /// `flock` on `_lts/locks/<site>.lock`.
+    File(File),
+    /// The lease object `_lts/locks/<site>.lock` (see [`crate::lease`]).
+    Lease(#[allow(dead_code)] crate::lease::Lease),
+}
 
 /// A held site lock; released when the last guard of the process drops (or when it dies).
 #[derive(Debug)]
@@ -47,16 +57,22 @@ impl Drop for SiteLock {
         if let Some(entry) = map.get_mut(&self.site) {
             entry.1 -= 1;
             if entry.1 == 0
-                && let Some((file, _)) = map.remove(&self.site)
+                && let Some((held, _)) = map.remove(&self.site)
             {
-                let _ = file.unlock();
+                match held {
+                    Held::File(file) => {
+                        let _ = file.unlock();
+                    }
+                    // Its drop stops the renewals and deletes the object.
+                    Held::Lease(lease) => drop(lease),
+                }
             }
         }
     }
 }
 
 impl SiteLock {
-    /// The lock file.
+    /// The lock file (for a lake on object storage, the lease object's key).
     pub fn path(&self) -> &std::path::Path {
         &self.path
     }
@@ -72,16 +88,20 @@ fn wait_limit() -> Duration {
 }
 
 impl Lake {
+    /// Where the lock of `site` lives: a file of a local lake, or the object's key.
+    fn lock_path(&self, site: &SiteId) -> PathBuf {
+        let rel = PathBuf::from("_lts")
+            .join("locks")
+            .join(format!("{site}.lock"));
+        match self.local_root() {
+            Some(root) => root.join(rel),
+            None => rel,
+        }
+    }
+
     /// Takes the write lock of `site`, waiting (up to `LTS_LOCK_TIMEOUT_S`, default 600 s) while
     /// another process holds it.
     pub fn lock_site(&self, site: &SiteId) -> Result<SiteLock> {
-        let Some(root) = self.local_root() else {
-            return Ok(SiteLock {
-                site: site.to_string(),
-                held: None,
-                path: PathBuf::new(),
-            });
-        };
         let held = self.held_locks();
         {
             let mut map = match held.lock() {
@@ -93,10 +113,30 @@ impl Lake {
                 return Ok(SiteLock {
                     site: site.to_string(),
                     held: Some(held.clone()),
-                    path: root.join("_lts").join("locks").join(format!("{site}.lock")),
+                    path: self.lock_path(site),
                 });
             }
         }
+        let Some(root) = self.local_root() else {
+            let key = format!("_lts/locks/{site}.lock");
+            let lease = crate::lease::acquire(
+                self.root_store()?,
+                &key,
+                site,
+                wait_limit(),
+                crate::lease::lease_time(),
+            )?;
+            let mut map = match held.lock() {
+                Ok(m) => m,
+                Err(poisoned) => poisoned.into_inner(),
+            };
+            map.insert(site.to_string(), (Held::Lease(lease), 1));
+            return Ok(SiteLock {
+                site: site.to_string(),
+                held: Some(held.clone()),
+                path: self.lock_path(site),
+            });
+        };
         let dir = root.join("_lts").join("locks");
         let io = |path: &std::path::Path, e| LakeError::Io {
             path: path.display().to_string(),
@@ -149,7 +189,7 @@ impl Lake {
             Ok(m) => m,
             Err(poisoned) => poisoned.into_inner(),
         };
-        map.insert(site.to_string(), (file, 1));
+        map.insert(site.to_string(), (Held::File(file), 1));
         Ok(SiteLock {
             site: site.to_string(),
             held: Some(held.clone()),

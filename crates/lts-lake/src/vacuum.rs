@@ -100,7 +100,12 @@ impl Lake {
     /// Lists (and unless `dry_run`, deletes) data files that no commit references.
     pub fn vacuum(&self, dry_run: bool) -> Result<VacuumReport> {
         let Some(root) = self.local_root() else {
-            return Ok(VacuumReport::default());
+            return Err(LakeError::Location {
+                location: self.root().to_string(),
+                message: "vacuum works on lake folders only; on object storage, expire \
+                          unreferenced objects with the store's lifecycle rules"
+                    .into(),
+            });
         };
         let mut report = VacuumReport {
             removed: !dry_run,

@@ -4,13 +4,11 @@
 //! one commit of the prepared table (then the sessions table), refusing, naming them, while
 //! tasks are missing. The result equals `lts prep` bit for bit.
 
-use std::path::Path;
-
 use lts_core::{JobId, PreparedMap, SessionId, SiteId};
 use lts_lake::Lake;
 use lts_lake::jobs::{
-    COMMITTED_FILE, JobFileError, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a, read_json,
-    share, task_header, task_path, write_json,
+    COMMITTED_FILE, JobFileError, JobFiles, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a,
+    share, task_file, task_header,
 };
 use serde::{Deserialize, Serialize};
 
@@ -87,10 +85,6 @@ fn job_err(job: &JobId, message: impl Into<String>) -> PrepJobError {
     }
 }
 
-fn dir_of(lake: &Lake, job: &JobId) -> Result<std::path::PathBuf, PrepJobError> {
-    Ok(lake.job_dir(job)?)
-}
-
 /// Plans preparing every session of `site` that needs it (as `lts prep` would) as job `job`.
 pub fn plan_prep(
     lake: &Lake,
@@ -98,11 +92,14 @@ pub fn plan_prep(
     cfg: &PrepConfig,
     job: &JobId,
 ) -> Result<PrepPlan, PrepJobError> {
-    let dir = dir_of(lake, job)?;
-    if dir.join(PLAN_FILE).exists() {
+    let files = lake.job_files(job);
+    if files.exists(PLAN_FILE)? {
         return Err(job_err(
             job,
-            format!("already planned in {}; choose another name", dir.display()),
+            format!(
+                "already planned in {}; choose another name",
+                files.location("")
+            ),
         ));
     }
     let records = lake.sessions(Some(site)).map_err(StageError::from)?;
@@ -128,20 +125,23 @@ pub fn plan_prep(
         created_at: chrono::Utc::now().to_rfc3339(),
         plan_hash: 0,
     };
-    let bytes = serde_json::to_vec(&plan).map_err(|e| JobFileError::new(&dir, e))?;
+    let bytes = serde_json::to_vec(&plan).map_err(|e| JobFileError {
+        path: files.location(PLAN_FILE),
+        message: e.to_string(),
+    })?;
     plan.plan_hash = fnv1a(&bytes);
-    write_json(&dir.join(PLAN_FILE), &plan)?;
+    files.write_json(PLAN_FILE, &plan)?;
     Ok(plan)
 }
 
 /// Reads job `job`'s prep plan.
 pub fn read_prep_plan(lake: &Lake, job: &JobId) -> Result<PrepPlan, PrepJobError> {
-    let dir = dir_of(lake, job)?;
-    let kind = lts_lake::jobs::plan_kind(&dir)?;
+    let files = lake.job_files(job);
+    let kind = files.plan_kind()?;
     if kind != "prep" {
         return Err(job_err(job, format!("a {kind} job, not a prep job")));
     }
-    Ok(read_json(&dir.join(PLAN_FILE))?)
+    Ok(files.read_json(PLAN_FILE)?)
 }
 
 fn encode(plan: &PrepPlan, task: &PrepTask, m: &PreparedMap) -> Vec<u8> {
@@ -158,8 +158,8 @@ fn encode(plan: &PrepPlan, task: &PrepTask, m: &PreparedMap) -> Vec<u8> {
     b
 }
 
-fn decode(path: &Path, plan: &PrepPlan, task: &PrepTask) -> Result<PreparedMap, String> {
-    let b = std::fs::read(path).map_err(|e| e.to_string())?;
+fn decode(files: &JobFiles, plan: &PrepPlan, task: &PrepTask) -> Result<PreparedMap, String> {
+    let b = files.read(&task_file(task.index)).map_err(|e| e.message)?;
     let n = check_task_header(&b, MAGIC, plan.plan_hash, task.index)?;
     if n.checked_mul(26).and_then(|v| v.checked_add(TASK_HEADER)) != Some(b.len()) {
         return Err(format!("{} bytes for {n} points", b.len()));
@@ -195,12 +195,10 @@ pub fn run_prep_tasks(
         ));
     }
     let plan = read_prep_plan(lake, job)?;
-    let dir = dir_of(lake, job)?;
-    if dir.join(COMMITTED_FILE).exists() {
+    let files = lake.job_files(job);
+    if files.exists(COMMITTED_FILE)? {
         return Err(job_err(job, "already committed"));
     }
-    let out_dir = dir.join("out");
-    std::fs::create_dir_all(&out_dir).map_err(|e| JobFileError::new(&out_dir, e))?;
     let mine = share(plan.tasks.len(), index, count);
     let mut report = PrepJobReport {
         sessions: Vec::new(),
@@ -210,8 +208,7 @@ pub fn run_prep_tasks(
     };
     for (done, &t) in mine.iter().enumerate() {
         let task = &plan.tasks[t];
-        let path = task_path(&dir, t);
-        if decode(&path, &plan, task).is_ok() {
+        if decode(&files, &plan, task).is_ok() {
             report.skipped += 1;
         } else {
             let (m, pv) = compute_prep(lake, &plan.site, &task.session, &plan.params)?;
@@ -224,8 +221,7 @@ pub fn run_prep_tasks(
                     ),
                 ));
             }
-            lts_core::atomic::write_bytes_atomic(&path, &encode(&plan, task, &m))
-                .map_err(|e| JobFileError::new(&path, e))?;
+            files.write(&task_file(t), &encode(&plan, task, &m))?;
             report.sessions.push(task.session.clone());
         }
         on_task(done + 1, mine.len());
@@ -239,18 +235,17 @@ pub fn run_prep_tasks(
 pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobError> {
     let start = std::time::Instant::now();
     let plan = read_prep_plan(lake, job)?;
-    let dir = dir_of(lake, job)?;
-    let committed = dir.join(COMMITTED_FILE);
-    if committed.exists() {
+    let files = lake.job_files(job);
+    if files.exists(COMMITTED_FILE)? {
         return Err(job_err(
             job,
-            format!("already committed ({})", committed.display()),
+            format!("already committed ({})", files.location(COMMITTED_FILE)),
         ));
     }
     let mut maps = Vec::new();
     let mut bad = Vec::new();
     for task in &plan.tasks {
-        match decode(&task_path(&dir, task.index), &plan, task) {
+        match decode(&files, &plan, task) {
             Ok(m) => maps.push((task.session.clone(), m, task.points_version)),
             Err(why) => bad.push(format!("{} ({}: {why})", task.index, task.session)),
         }
@@ -274,8 +269,8 @@ pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobErr
     } else {
         Some(publish_prep(lake, &plan.site, &refs, &plan.params)?)
     };
-    write_json(
-        &committed,
+    files.write_json(
+        COMMITTED_FILE,
         &serde_json::json!({ "prepared_version": version, "at": chrono::Utc::now().to_rfc3339() }),
     )?;
     Ok(PrepJobReport {

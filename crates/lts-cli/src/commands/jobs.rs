@@ -5,7 +5,7 @@
 use anyhow::Context as _;
 use lts_core::{JobId, SiteId};
 use lts_label::labels::LabelParams;
-use lts_label::shard::{commit_labels, job_dir, plan_labels, run_tasks};
+use lts_label::shard::{commit_labels, plan_labels, run_tasks};
 
 use crate::cli::{CommitArgs, PlanArgs, PlanWhat, TaskArgs};
 use crate::commands::Context;
@@ -13,8 +13,9 @@ use crate::progress::new_bar;
 
 /// The kind of a planned job (`label`, `prep`).
 fn kind_of(lake: &lts_lake::Lake, job: &JobId) -> anyhow::Result<String> {
-    let dir = job_dir(lake, job)?;
-    lts_lake::jobs::plan_kind(&dir).map_err(|e| anyhow::anyhow!("job {job}: {e}"))
+    lake.job_files(job)
+        .plan_kind()
+        .map_err(|e| anyhow::anyhow!("job {job}: {e}"))
 }
 
 pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
@@ -36,7 +37,7 @@ pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
                 "planned job {job}: prep of {} sessions of {site} ({} tasks) in {}",
                 plan.tasks.len(),
                 plan.tasks.len(),
-                job_dir(&lake, &job)?.display()
+                lake.job_files(&job).location("")
             );
             println!(
                 "next: lts task {job} --index I --count N (for I in 0..N), then lts commit {job}"
@@ -62,7 +63,7 @@ pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
         points,
         plan.tile_size_m,
         plan.margin_m,
-        job_dir(&lake, &job)?.display()
+        lake.job_files(&job).location("")
     );
     println!(
         "next: lts task {job} --index I --count N (for I in 0..N, anywhere the lake is), then lts commit {job}"
