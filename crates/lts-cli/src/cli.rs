@@ -53,6 +53,8 @@ pub enum Command {
     Eval(EvalArgs),
     /// Stability of each tile of an area for every session, in time order.
     History(HistoryArgs),
+    /// SQL over the lake's tables (DataFusion; built with the `sql` feature).
+    Sql(SqlArgs),
     /// Stream a site to Rerun: sessions on a timeline, labels, predictions, trajectories, history.
     View(ViewArgs),
     /// Check every data file the lake's tables reference; non-zero exit when any is damaged.
@@ -472,7 +474,7 @@ pub struct HistoryArgs {
     #[arg(long)]
     pub site: String,
     /// Area as XMIN,YMIN,XMAX,YMAX (world coordinates of the reference session).
-    #[arg(long, value_delimiter = ',', num_args = 4)]
+    #[arg(long, value_delimiter = ',')]
     pub bbox: Option<Vec<f64>>,
     /// Tile side, metres.
     #[arg(long, default_value_t = 10.0)]
@@ -483,6 +485,40 @@ pub struct HistoryArgs {
     /// Output format.
     #[arg(long, value_enum, default_value_t = TableFormat::Table)]
     pub format: TableFormat,
+    /// How to compute it: `native` reads the labels directly; `sql` runs it as a DataFusion
+    /// query over the labels and sessions tables (built with the `sql` feature).
+    #[arg(long, value_enum, default_value_t = HistoryEngine::Native)]
+    pub engine: HistoryEngine,
+}
+
+/// How `lts history` computes its table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HistoryEngine {
+    /// Reads the labels directly.
+    Native,
+    /// A DataFusion query over the lake's tables.
+    Sql,
+}
+
+/// `lts sql`.
+#[derive(Debug, clap::Args)]
+pub struct SqlArgs {
+    /// The query, e.g. "SELECT session, count(*) FROM labels GROUP BY session". Tables: points,
+    /// poses, sessions, prepared, labels, predictions (columns in schemas/). `EXPLAIN ANALYZE
+    /// SELECT ...` shows the plan with the files and row groups each scan read and skipped.
+    pub query: String,
+    /// Read TABLE at VERSION (e.g. labels=3); repeatable. Other tables: latest, or --as-of.
+    #[arg(long = "version", value_name = "TABLE=VERSION")]
+    pub versions: Vec<String>,
+    /// Read every table (not given a --version) as it stood at this moment (RFC 3339).
+    #[arg(long)]
+    pub as_of: Option<String>,
+    /// Output format (parquet needs --out).
+    #[arg(long, default_value = "table", value_parser = ["table", "csv", "json", "parquet"])]
+    pub format: String,
+    /// Write the result to this file (atomically) instead of standard output.
+    #[arg(long)]
+    pub out: Option<std::path::PathBuf>,
 }
 
 /// `lts view`.

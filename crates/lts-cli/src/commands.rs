@@ -13,6 +13,7 @@ pub(crate) mod prep;
 mod run;
 mod sessions;
 pub(crate) mod simulate;
+mod sql;
 pub(crate) mod train;
 mod vacuum;
 mod verify;
@@ -38,6 +39,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Export(a) => export::run(&ctx, a),
         Command::Eval(a) => eval::run(&ctx, a),
         Command::History(a) => history::run(&ctx, a),
+        Command::Sql(a) => sql::run(&ctx, a),
         Command::View(a) => view::run(&ctx, a),
         Command::Verify(a) => verify::run(&ctx, a),
         Command::Vacuum(a) => vacuum::run(&ctx, a),

@@ -238,6 +238,36 @@ impl Lake {
             })
     }
 
+    /// Runs `f` to completion on the lake's runtime (where its tables' object stores live); for
+    /// crates that query the tables with async engines (`lts-sql`).
+    pub fn run_async<F: std::future::Future>(&self, f: F) -> F::Output {
+        self.rt.block_on(f)
+    }
+
+    /// The Delta table `spec` at its latest version, at `version`, or as it stood at `as_of`.
+    pub fn delta_table(
+        &self,
+        spec: &TableSpec,
+        version: Option<i64>,
+        as_of: Option<chrono::DateTime<chrono::Utc>>,
+    ) -> Result<DeltaTable> {
+        self.block_on(async {
+            match as_of {
+                None => self.load(spec, version).await,
+                Some(t) => {
+                    let url = self.table_url(spec)?;
+                    DeltaTableBuilder::from_url(url)
+                        .map_err(|e| LakeError::delta(spec.name, e))?
+                        .with_storage_options(self.options.clone())
+                        .with_timestamp(t)
+                        .load()
+                        .await
+                        .map_err(|e| LakeError::delta(spec.name, e))
+                }
+            }
+        })
+    }
+
     pub(crate) fn block_on<F: std::future::Future>(&self, f: F) -> F::Output {
         self.rt.block_on(f)
     }

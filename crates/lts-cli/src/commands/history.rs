@@ -4,7 +4,7 @@ use anyhow::Context as _;
 use lts_core::SiteId;
 use lts_lake::HistoryQuery;
 
-use crate::cli::{HistoryArgs, TableFormat};
+use crate::cli::{HistoryArgs, HistoryEngine, TableFormat};
 use crate::commands::Context;
 
 pub fn run(ctx: &Context, a: HistoryArgs) -> anyhow::Result<()> {
@@ -32,14 +32,15 @@ pub fn write_history(
         }
     };
     let lake = ctx.open_lake()?;
-    let rows = lake.label_history(
-        &site,
-        &HistoryQuery {
-            tile_m: a.tile_size,
-            bbox,
-            threshold: a.threshold,
-        },
-    )?;
+    let q = HistoryQuery {
+        tile_m: a.tile_size,
+        bbox,
+        threshold: a.threshold,
+    };
+    let rows = match a.engine {
+        HistoryEngine::Native => lake.label_history(&site, &q)?,
+        HistoryEngine::Sql => crate::commands::sql::history(&lake, &site, &q)?,
+    };
     if rows.is_empty() {
         anyhow::bail!(
             "--site {site}: no labelled session (run lts label) or nothing inside --bbox"

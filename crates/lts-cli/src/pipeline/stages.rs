@@ -1046,6 +1046,7 @@ impl<'a> Runner<'a> {
                 Some("json") => TableFormat::Json,
                 _ => TableFormat::Table,
             },
+            engine: crate::cli::HistoryEngine::Native,
         };
         let mut buf = Vec::new();
         crate::commands::history::write_history(&self.ctx, &args, &mut buf)
