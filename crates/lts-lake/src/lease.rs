@@ -186,9 +186,40 @@ pub(crate) fn acquire(
                             version: r.version,
                         }
                     }
-                    Err(e) => {
-                        tracing::error!("{location}: could not renew the site lock: {e}");
+                    // Another writer holds it now: ours ran out (this process stalled for a
+                    // whole lease time). Say so; there is nothing left to renew or delete.
+                    Err(object_store::Error::Precondition { .. }) => {
+                        // A renewal whose reply was lost leaves the object ours with an ETag we
+                        // never saw: adopt it.
+                        let current = rt.block_on(async {
+                            let got = store.get(&path).await?;
+                            let meta = got.meta.clone();
+                            Ok::<_, object_store::Error>((got.bytes().await?, meta))
+                        });
+                        if let Ok((b, meta)) = current
+                            && String::from_utf8_lossy(&b).contains(&token)
+                        {
+                            last = UpdateVersion {
+                                e_tag: meta.e_tag,
+                                version: meta.version,
+                            };
+                            continue;
+                        }
+                        tracing::error!(
+                            "{location}: the site lock was taken over (not renewed for a whole lease time)"
+                        );
                         return;
+                    }
+                    Err(object_store::Error::NotFound { .. }) => {
+                        tracing::error!(
+                            "{location}: the site lock was taken over (not renewed for a whole lease time)"
+                        );
+                        return;
+                    }
+                    // A failed request (the store unreachable for a moment): try again at the
+                    // next renewal; the lease lasts a whole lease time since the last one.
+                    Err(e) => {
+                        tracing::warn!("{location}: could not renew the site lock: {e}; retrying")
                     }
                 }
             }

@@ -67,11 +67,8 @@ pub fn write_batches(
             for b in batches {
                 w.write(b).map_err(out_err)?;
             }
+            // No rows give `[]`, still JSON.
             w.finish().map_err(out_err)?;
-            if batches.iter().all(|b| b.num_rows() == 0) {
-                // The writer prints nothing for no rows; an empty array is still JSON.
-                write!(out, "[]").map_err(out_err)?;
-            }
             writeln!(out).map_err(out_err)?;
         }
         OutputFormat::Parquet => {
