@@ -16,19 +16,7 @@ use lts_core::{SessionId, SiteId};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use util::{Env, ingest_voxelised, label_bits, s, simulate_tiny};
-
-fn labels_version(env: &Env) -> i64 {
-    env.open_lake()
-        .table_version(&lts_lake::schema::LABELS)
-        .unwrap()
-}
-
-fn ingest_prepare(env: &Env, sim: &std::path::Path, sessions: std::ops::Range<usize>) {
-    ingest_voxelised(env, sim, sessions);
-    env.ok(&["prep", "--site", "lot"]);
-    env.ok(&["register", "--site", "lot"]);
-}
+use util::{Env, ingest_prepare, ingest_voxelised, label_bits, labels_version, s, simulate_tiny};
 
 #[test]
 fn sharded_labels_equal_a_single_process_run() {

@@ -13,19 +13,7 @@ mod util;
 use std::process::Stdio;
 use std::time::Instant;
 
-use util::{Env, S3Server, ingest_voxelised, label_bits, simulate_tiny};
-
-fn prepare(env: &Env, sim: &std::path::Path, sessions: std::ops::Range<usize>) {
-    ingest_voxelised(env, sim, sessions);
-    env.ok(&["prep", "--site", "lot"]);
-    env.ok(&["register", "--site", "lot"]);
-}
-
-fn labels_version(env: &Env) -> i64 {
-    env.open_lake()
-        .table_version(&lts_lake::schema::LABELS)
-        .unwrap()
-}
+use util::{Env, S3Server, ingest_prepare, label_bits, labels_version, simulate_tiny};
 
 #[test]
 fn a_lake_on_s3_gives_what_a_folder_gives() {
@@ -37,10 +25,10 @@ fn a_lake_on_s3_gives_what_a_folder_gives() {
     let sim = simulate_tiny(&local, serde_json::json!({}), 4, 7);
     let mut history = Vec::new();
     for env in [&local, &remote] {
-        prepare(env, &sim, 0..3);
+        ingest_prepare(env, &sim, 0..3);
         env.ok(&["label", "--site", "lot"]);
         // A fourth session arrives: labelled incrementally.
-        prepare(env, &sim, 3..4);
+        ingest_prepare(env, &sim, 3..4);
         let out = env.ok(&["label", "--site", "lot"]);
         assert!(out.contains("4 sessions"), "{out}");
         env.ok(&["verify"]);
@@ -85,7 +73,7 @@ fn two_writers_of_one_site_on_s3_both_land() {
     };
     let remote = Env::on_s3(&server, "lts-writers");
     let sim = simulate_tiny(&remote, serde_json::json!({}), 3, 5);
-    prepare(&remote, &sim, 0..1);
+    ingest_prepare(&remote, &sim, 0..1);
     // Two ingests of the same site at once: one waits for the other's lease.
     let spawn = |k: usize| {
         let id = format!("s{k:02}");
@@ -135,9 +123,9 @@ fn sharded_labels_on_s3_equal_a_single_process_run() {
     let clean = Env::new();
     let sim = simulate_tiny(&clean, serde_json::json!({}), 5, 11);
     for e in [&remote, &clean] {
-        prepare(e, &sim, 0..4);
+        ingest_prepare(e, &sim, 0..4);
         e.ok(&["label", "--site", "lot"]);
-        prepare(e, &sim, 4..5);
+        ingest_prepare(e, &sim, 4..5);
     }
     clean.ok(&["label", "--site", "lot"]);
     let want = label_bits(&clean.open_lake(), 5, None);

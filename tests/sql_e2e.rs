@@ -9,13 +9,7 @@
 mod util;
 
 use lts_core::{SessionId, SiteId};
-use util::{Env, ingest_voxelised, s, simulate_tiny};
-
-fn prepare(env: &Env, sim: &std::path::Path, sessions: std::ops::Range<usize>) {
-    ingest_voxelised(env, sim, sessions);
-    env.ok(&["prep", "--site", "lot"]);
-    env.ok(&["register", "--site", "lot"]);
-}
+use util::{Env, ingest_prepare, s, simulate_tiny};
 
 /// (session, labelled points) as the lake's reader gives them.
 fn label_counts(env: &Env, n: usize, version: Option<i64>) -> Vec<(String, usize)> {
@@ -49,7 +43,7 @@ const COUNTS: &str = "SELECT session, count(*) AS n FROM labels GROUP BY session
 fn sql_answers_travel_in_time_and_give_the_history() {
     let env = Env::new();
     let sim = simulate_tiny(&env, serde_json::json!({}), 4, 3);
-    prepare(&env, &sim, 0..3);
+    ingest_prepare(&env, &sim, 0..3);
     env.ok(&["label", "--site", "lot"]);
     let three = env
         .open_lake()
@@ -58,7 +52,7 @@ fn sql_answers_travel_in_time_and_give_the_history() {
     std::thread::sleep(std::time::Duration::from_millis(1100));
     let between = chrono::Utc::now().to_rfc3339();
     std::thread::sleep(std::time::Duration::from_millis(1100));
-    prepare(&env, &sim, 3..4);
+    ingest_prepare(&env, &sim, 3..4);
     env.ok(&["label", "--site", "lot"]);
 
     // The labels table by name, with the counts the lake's reader gives.

@@ -242,6 +242,20 @@ pub fn tiny_config() -> PathBuf {
     ))
 }
 
+/// Ingests `sessions` (as [`ingest_voxelised`]), then prepares and registers site `lot`.
+pub fn ingest_prepare(env: &Env, sim: &Path, sessions: std::ops::Range<usize>) {
+    ingest_voxelised(env, sim, sessions);
+    env.ok(&["prep", "--site", "lot"]);
+    env.ok(&["register", "--site", "lot"]);
+}
+
+/// The labels table's latest version.
+pub fn labels_version(env: &Env) -> i64 {
+    env.open_lake()
+        .table_version(&lts_lake::schema::LABELS)
+        .expect("labels version")
+}
+
 /// Simulates `sessions` sessions of the tiny site with `changes` applied to its configuration
 /// (a JSON object of fields), and ingests every one as session `sNN` of site `lot`. Returns the
 /// simulator's output folder.
