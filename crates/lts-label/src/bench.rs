@@ -297,7 +297,7 @@ impl Default for BenchConfig {
             points_per_session: 1_000_000,
             npy_dir: None,
             params: LabelParams::default(),
-            repeats: 3,
+            repeats: 5,
         }
     }
 }

@@ -4,8 +4,14 @@
 //! A point of session k is compared with session j only where j [`Coverage::covers`] it, so
 //! that what j never observed cannot make k's points look dynamic.
 
+use rayon::prelude::*;
+
 /// Largest grid (cells) before the cell edge is enlarged.
 const MAX_CELLS: u64 = 1 << 30;
+/// Points per parallel task when marking observed cells.
+const CHUNK: usize = 1 << 16;
+/// Largest grid (64-cell words) marked in parallel: each task keeps its own copy.
+const MAX_PAR_WORDS: usize = 1 << 17;
 
 /// A session's observed area on the ground plane (x, y), as a bitset over its bounding box.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -34,14 +40,27 @@ impl Coverage {
             1.0
         };
         let finite = |p: &&[f32; 3]| p[0].is_finite() && p[1].is_finite();
-        let mut lo = [f32::INFINITY; 2];
-        let mut hi = [f32::NEG_INFINITY; 2];
-        for p in points.iter().filter(finite) {
-            for a in 0..2 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
+        let (lo, hi) = points
+            .par_iter()
+            .filter(finite)
+            .fold(
+                || ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]),
+                |(lo, hi), p| {
+                    (
+                        [lo[0].min(p[0]), lo[1].min(p[1])],
+                        [hi[0].max(p[0]), hi[1].max(p[1])],
+                    )
+                },
+            )
+            .reduce(
+                || ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]),
+                |(l1, h1), (l2, h2)| {
+                    (
+                        [l1[0].min(l2[0]), l1[1].min(l2[1])],
+                        [h1[0].max(h2[0]), h1[1].max(h2[1])],
+                    )
+                },
+            );
         if lo[0] > hi[0] {
             return Self {
                 origin: [0.0; 2],
@@ -70,12 +89,33 @@ impl Coverage {
             ny,
             bits: vec![0u64; (nx * ny).div_ceil(64)],
         };
-        let mut seen = vec![0u64; cov.bits.len()];
-        for p in points.iter().filter(finite) {
-            if let Some(i) = cov.index(p[0], p[1]) {
-                seen[i / 64] |= 1 << (i % 64);
+        // Observed cells; on grids of up to MAX_PAR_WORDS words, marked per chunk of points in
+        // parallel and merged.
+        let words = cov.bits.len();
+        let mark = |mut seen: Vec<u64>, chunk: &[[f32; 3]]| {
+            for p in chunk.iter().filter(finite) {
+                if let Some(i) = cov.index(p[0], p[1]) {
+                    seen[i / 64] |= 1 << (i % 64);
+                }
             }
-        }
+            seen
+        };
+        let seen = if words <= MAX_PAR_WORDS {
+            points
+                .par_chunks(CHUNK)
+                .fold(|| vec![0u64; words], mark)
+                .reduce(
+                    || vec![0u64; words],
+                    |mut a, b| {
+                        for (a, b) in a.iter_mut().zip(b) {
+                            *a |= b;
+                        }
+                        a
+                    },
+                )
+        } else {
+            mark(vec![0u64; words], points)
+        };
         // Dilate: mark the (2d+1)^2 neighbourhood of every observed cell.
         let r = dilate as isize;
         for (w, word) in seen.iter().enumerate() {
@@ -140,9 +180,10 @@ impl Coverage {
 
     #[inline]
     fn index(&self, x: f32, y: f32) -> Option<usize> {
-        let fx = ((x - self.origin[0]) * self.inv).floor();
-        let fy = ((y - self.origin[1]) * self.inv).floor();
-        // NaN fails both comparisons.
+        let fx = (x - self.origin[0]) * self.inv;
+        let fy = (y - self.origin[1]) * self.inv;
+        // NaN fails every comparison. For v >= 0, floor(v) < n exactly when v < n, and the
+        // truncation below is the floor (without a libm call per query).
         if fx >= 0.0 && fy >= 0.0 && fx < self.nx as f32 && fy < self.ny as f32 {
             let (ix, iy) = (fx as usize, fy as usize);
             (ix < self.nx && iy < self.ny).then_some(iy * self.nx + ix)

@@ -242,34 +242,10 @@ fn coverage_of(s: &SessionInput<'_>, p: &LabelParams) -> Coverage {
     )
 }
 
-/// Capped distances from `pts` to `target`, NaN where `target` does not cover the point.
-fn pair_distances(target: &PreparedSession, pts: &[[f32; 3]]) -> Vec<f32> {
-    distances(&target.index, &target.coverage, pts)
-}
-
-/// Capped distances from `pts` to the points of `index`, NaN where `coverage` does not cover
-/// the point.
-pub(crate) fn distances(index: &GridIndex, coverage: &Coverage, pts: &[[f32; 3]]) -> Vec<f32> {
-    let mut out = vec![f32::NAN; pts.len()];
-    out.par_chunks_mut(CHUNK)
-        .zip(pts.par_chunks(CHUNK))
-        .for_each(|(o, q)| {
-            let mut blocks = index.blocks();
-            let mut pos = Vec::with_capacity(q.len());
-            let mut sel = Vec::with_capacity(q.len());
-            for (i, p) in q.iter().enumerate() {
-                if coverage.covers(*p) {
-                    pos.push(i);
-                    sel.push(*p);
-                }
-            }
-            let mut d = vec![0.0f32; sel.len()];
-            blocks.nearest_into(&sel, &mut d);
-            for (i, d) in pos.into_iter().zip(d) {
-                o[i] = d;
-            }
-        });
-    out
+/// Merges `target`'s capped distances from `pts` (the points of `state`) into `state`, as
+/// session `j`.
+fn merge_pair(state: &mut SessionLabels, target: &PreparedSession, pts: &[[f32; 3]], j: i32) {
+    merge_distances(state, &target.index, &target.coverage, pts, j);
 }
 
 #[inline]
@@ -280,22 +256,45 @@ fn merge(cur_d: &mut f32, cur_a: &mut i32, d: f32, j: i32) {
     }
 }
 
-/// Merges session `j`'s distances (NaN = not covered) into `state`.
-pub(crate) fn merge_all(state: &mut SessionLabels, d: &[f32], j: i32) {
+/// Merges session `j`'s capped distances from `pts` (the points of `state`, in order) to the
+/// points of `index` into `state`, for the points that `coverage` covers. One pass: each chunk
+/// of points is searched and merged at once, with buffers kept across the chunks of a task.
+pub(crate) fn merge_distances(
+    state: &mut SessionLabels,
+    index: &GridIndex,
+    coverage: &Coverage,
+    pts: &[[f32; 3]],
+    j: i32,
+) {
+    debug_assert_eq!(state.len(), pts.len());
     state
         .max_d
         .par_chunks_mut(CHUNK)
         .zip(state.argmax.par_chunks_mut(CHUNK))
         .zip(state.n_sessions.par_chunks_mut(CHUNK))
-        .zip(d.par_chunks(CHUNK))
-        .for_each(|(((md, am), ns), d)| {
-            for (((md, am), ns), d) in md.iter_mut().zip(am).zip(ns).zip(d) {
-                if !d.is_nan() {
-                    *ns += 1;
-                    merge(md, am, *d, j);
+        .zip(pts.par_chunks(CHUNK))
+        .for_each_init(
+            || (index.blocks(), Vec::new(), Vec::new(), Vec::new()),
+            |(blocks, pos, sel, d), (((md, am), ns), q)| {
+                pos.clear();
+                sel.clear();
+                for (i, p) in q.iter().enumerate() {
+                    if coverage.covers(*p) {
+                        pos.push(i);
+                        sel.push(*p);
+                    }
                 }
-            }
-        });
+                d.clear();
+                d.resize(sel.len(), 0.0f32);
+                blocks.nearest_into(sel, d);
+                for (&i, &dv) in pos.iter().zip(d.iter()) {
+                    if !dv.is_nan() {
+                        ns[i] += 1;
+                        merge(&mut md[i], &mut am[i], dv, j);
+                    }
+                }
+            },
+        );
 }
 
 fn check_sessions(n: usize) -> Result<(), LabelError> {
@@ -356,8 +355,7 @@ pub fn label_all_prepared(
             let mut state = SessionLabels::new(s.points.len());
             for (j, pj) in prep.iter().enumerate() {
                 if j != k {
-                    let d = pair_distances(pj, s.points);
-                    merge_all(&mut state, &d, j as i32);
+                    merge_pair(&mut state, pj, s.points, j as i32);
                 }
             }
             state
@@ -414,13 +412,11 @@ pub fn add_session_prepared(
     }
     let j_new = sessions_before.len() as i32;
     for (state, s) in existing.iter_mut().zip(sessions_before) {
-        let d = pair_distances(new_prep, s.points);
-        merge_all(state, &d, j_new);
+        merge_pair(state, new_prep, s.points, j_new);
     }
     let mut state = SessionLabels::new(new.points.len());
     for (j, pj) in prep_before.iter().enumerate() {
-        let d = pair_distances(pj, new.points);
-        merge_all(&mut state, &d, j as i32);
+        merge_pair(&mut state, pj, new.points, j as i32);
     }
     existing.push(state);
     Ok(())
@@ -482,8 +478,7 @@ fn drop_session_from(
     let mut sub_state = SessionLabels::new(sub.len());
     for j in 0..lazy.sessions.len() {
         if j != k && j != r {
-            let d = pair_distances(lazy.get(j), &sub);
-            merge_all(&mut sub_state, &d, j as i32);
+            merge_pair(&mut sub_state, lazy.get(j), &sub, j as i32);
         }
     }
     for (t, &i) in affected.iter().enumerate() {
@@ -562,15 +557,13 @@ pub fn replace_session(
     for (k, state) in existing.iter_mut().enumerate() {
         if k != r {
             drop_session_from(state, k, r, sessions[k].points, &cov_old, &mut lazy);
-            let d = pair_distances(&new_prep, sessions[k].points);
-            merge_all(state, &d, r as i32);
+            merge_pair(state, &new_prep, sessions[k].points, r as i32);
         }
     }
     let mut state = SessionLabels::new(new.points.len());
     for j in 0..sessions.len() {
         if j != r {
-            let d = pair_distances(lazy.get(j), new.points);
-            merge_all(&mut state, &d, j as i32);
+            merge_pair(&mut state, lazy.get(j), new.points, j as i32);
         }
     }
     existing[r] = state;

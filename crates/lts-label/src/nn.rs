@@ -18,7 +18,6 @@
 //! so the starting bound is already close to the result and the search touches one or two cells.
 
 use rayon::prelude::*;
-use std::collections::HashSet;
 
 /// Squared distance in f32, evaluated as `(dx*dx + dy*dy) + dz*dz` (no fused multiply-add).
 #[inline]
@@ -83,56 +82,141 @@ const fn axis_masks(axis: u32) -> [[u64; 4]; 4] {
 
 const MASKS: [[[u64; 4]; 4]; 3] = [axis_masks(0), axis_masks(1), axis_masks(2)];
 
-/// `(key_of(p), index of p)` for every point, sorted. When a key and an index fit in 64 bits
-/// together they are sorted packed in one word (half the memory traffic of pairs); the order
-/// is the same, since the indices are distinct.
-fn sorted_keys<F>(pts: &[[f32; 3]], key_of: F, bdims: [i32; 3]) -> Vec<(u64, u32)>
-where
-    F: Fn(&[f32; 3]) -> u64 + Sync,
-{
-    let idx_bits = usize::BITS - pts.len().leading_zeros();
-    let top = key_of_bricks(bdims);
-    let key_bits = u64::BITS - top.leading_zeros();
-    if key_bits + idx_bits <= 64 && idx_bits < 64 {
-        let mask = (1u64 << idx_bits) - 1;
-        let mut packed: Vec<u64> = pts
-            .par_iter()
+/// The grid's tables and the order of its points: sorted by brick (in Morton order of the
+/// brick coordinates), then by cell within the brick, then by input index.
+struct Layout {
+    /// Dense brick table: occupied-brick number, or [`EMPTY`].
+    brick_table: Vec<u32>,
+    /// Non-empty cells of each occupied brick.
+    brick_mask: Vec<u64>,
+    /// Each occupied brick's first entry in `cell_start`.
+    brick_first: Vec<u32>,
+    /// Each non-empty cell's first position in `order`, and the point count at the end.
+    cell_start: Vec<u32>,
+    /// Input index of each stored point.
+    order: Vec<u32>,
+}
+
+impl Layout {
+    /// Lays out points given as `codes` (`brick << 6 | cell`: the brick's entry in the dense
+    /// table of `bdims` bricks, the cell's bit in the brick). A counting sort by brick, then a
+    /// counting sort of each brick's points by cell: linear in the points, where one comparison
+    /// sort of all of them is not.
+    fn new(codes: &[u32], bdims: [i32; 3]) -> Self {
+        let nb_total = bdims.iter().map(|d| *d as usize).product::<usize>();
+        let mut brick_table = vec![0u32; nb_total];
+        for &c in codes {
+            brick_table[(c >> 6) as usize] += 1;
+        }
+        // Occupied bricks with their Morton keys and counts; the rest of the table is EMPTY.
+        let (bx, by) = (bdims[0] as usize, bdims[1] as usize);
+        let mut occupied: Vec<(u64, u32, u32)> = brick_table
+            .par_iter_mut()
             .enumerate()
-            .map(|(i, p)| (key_of(p) << idx_bits) | i as u64)
+            .filter_map(|(lin, v)| {
+                if *v == 0 {
+                    *v = EMPTY;
+                    return None;
+                }
+                let (x, y, z) = (lin % bx, (lin / bx) % by, lin / (bx * by));
+                let key = lts_core::spatial::morton3(x as u32, y as u32, z as u32);
+                Some((key, lin as u32, *v))
+            })
             .collect();
-        packed.par_sort_unstable();
-        packed
-            .par_iter()
-            .map(|k| (k >> idx_bits, (k & mask) as u32))
-            .collect()
-    } else {
-        let mut keys: Vec<(u64, u32)> = pts
-            .par_iter()
-            .enumerate()
-            .map(|(i, p)| (key_of(p), i as u32))
+        occupied.par_sort_unstable();
+        let mut start = Vec::with_capacity(occupied.len() + 1);
+        let mut acc = 0u32;
+        for (rank, &(_, lin, count)) in occupied.iter().enumerate() {
+            start.push(acc);
+            acc += count;
+            brick_table[lin as usize] = rank as u32;
+        }
+        start.push(acc);
+        drop(occupied);
+
+        // Stable scatter by brick: each brick's points in input order.
+        let mut order = vec![0u32; codes.len()];
+        let mut fill = start[..start.len() - 1].to_vec();
+        for (i, &c) in codes.iter().enumerate() {
+            let f = &mut fill[brick_table[(c >> 6) as usize] as usize];
+            order[*f as usize] = i as u32;
+            *f += 1;
+        }
+        drop(fill);
+
+        // Within each brick: a counting sort by cell, stable, so each cell keeps input order.
+        let brick_mask: Vec<u64> = split_by(&mut order, &start)
+            .into_par_iter()
+            .map_init(Vec::new, |buf: &mut Vec<u32>, o| {
+                let mut at = [0u32; 65];
+                for &i in o.iter() {
+                    at[(codes[i as usize] & 63) as usize + 1] += 1;
+                }
+                let mut mask = 0u64;
+                for bit in 0..64 {
+                    if at[bit + 1] != 0 {
+                        mask |= 1u64 << bit;
+                    }
+                    at[bit + 1] += at[bit];
+                }
+                buf.clear();
+                buf.resize(o.len(), 0);
+                for &i in o.iter() {
+                    let a = &mut at[(codes[i as usize] & 63) as usize];
+                    buf[*a as usize] = i;
+                    *a += 1;
+                }
+                o.copy_from_slice(buf);
+                mask
+            })
             .collect();
-        keys.par_sort_unstable();
-        keys
+        let mut brick_first = Vec::with_capacity(brick_mask.len() + 1);
+        let mut cells = 0u32;
+        for m in &brick_mask {
+            brick_first.push(cells);
+            cells += m.count_ones();
+        }
+        brick_first.push(cells);
+        let mut cell_start = vec![0u32; cells as usize + 1];
+        let (cells_part, last) = cell_start.split_at_mut(cells as usize);
+        last[0] = codes.len() as u32;
+        split_by(cells_part, &brick_first)
+            .into_par_iter()
+            .zip(split_by(&mut order, &start))
+            .zip(start.par_iter())
+            .for_each(|((cs, o), &s)| {
+                let mut c = 0usize;
+                let mut prev = u32::MAX;
+                for (k, &i) in o.iter().enumerate() {
+                    let bit = codes[i as usize] & 63;
+                    if bit != prev {
+                        cs[c] = s + k as u32;
+                        c += 1;
+                        prev = bit;
+                    }
+                }
+            });
+        brick_first.pop();
+        Self {
+            brick_table,
+            brick_mask,
+            brick_first,
+            cell_start,
+            order,
+        }
     }
 }
 
-/// An upper bound of every cell key of a grid of `bdims` bricks.
-fn key_of_bricks(bdims: [i32; 3]) -> u64 {
-    let m = spread3((bdims[0].max(1) - 1) as u32)
-        | (spread3((bdims[1].max(1) - 1) as u32) << 1)
-        | (spread3((bdims[2].max(1) - 1) as u32) << 2);
-    // Morton codes are not monotone per axis; every bit below the highest set one may be set.
-    let m = if m == 0 {
-        0
-    } else {
-        u64::MAX >> m.leading_zeros()
-    };
-    (m << 6) | 63
-}
-
-/// Spreads the low 19 bits of `v` for a 3-D Morton key.
-fn spread3(v: u32) -> u64 {
-    lts_core::spatial::morton3(v, 0, 0)
+/// Splits `v` into the consecutive runs `bounds[i]..bounds[i + 1]` (bounds start at 0 and end
+/// at `v.len()`).
+fn split_by<'a, T>(mut v: &'a mut [T], bounds: &[u32]) -> Vec<&'a mut [T]> {
+    let mut out = Vec::with_capacity(bounds.len().saturating_sub(1));
+    for w in bounds.windows(2) {
+        let (a, b) = std::mem::take(&mut v).split_at_mut((w[1] - w[0]) as usize);
+        out.push(a);
+        v = b;
+    }
+    out
 }
 
 /// An exact nearest-neighbour index over one point set, for distances up to a cap.
@@ -184,7 +268,7 @@ impl GridIndex {
         let ext = [max[0] - min[0], max[1] - min[1], max[2] - min[2]];
         let mut c = match cell {
             Some(c) if c.is_finite() && c > 0.0 => c,
-            _ => auto_cell(&pts, ext),
+            _ => auto_cell(&pts, min, ext),
         };
         let max_ext = ext[0].max(ext[1]).max(ext[2]);
         c = c.max(max_ext * 1e-6).max(1e-6);
@@ -218,58 +302,40 @@ impl GridIndex {
 
         // `p - min` is never negative, so truncation is the floor (and needs no libm call).
         let cell_of = |p: &[f32; 3]| -> [i32; 3] {
-            [0, 1, 2].map(|a| {
-                let v = ((p[a] - min[a]) * inv_cell) as i32;
-                v.clamp(0, dims[a] - 1)
+            let c = |a: usize| (((p[a] - min[a]) * inv_cell) as i32).clamp(0, dims[a] - 1);
+            [c(0), c(1), c(2)]
+        };
+        // Each point's brick (its entry in the dense brick table) and its cell in the brick.
+        let codes: Vec<u32> = pts
+            .par_iter()
+            .map(|p| {
+                let c = cell_of(p);
+                let lin = (c[0] >> 2) as u32
+                    + bdims[0] as u32 * ((c[1] >> 2) as u32 + bdims[1] as u32 * (c[2] >> 2) as u32);
+                let bit = (c[0] & 3) | ((c[1] & 3) << 2) | ((c[2] & 3) << 4);
+                (lin << 6) | bit as u32
             })
-        };
-        let key_of = |p: &[f32; 3]| -> u64 {
-            let c = cell_of(p);
-            let m = spread3((c[0] >> 2) as u32)
-                | (spread3((c[1] >> 2) as u32) << 1)
-                | (spread3((c[2] >> 2) as u32) << 2);
-            let bit = (c[0] & 3) | ((c[1] & 3) << 2) | ((c[2] & 3) << 4);
-            (m << 6) | bit as u64
-        };
-        let keys = sorted_keys(&pts, key_of, bdims);
-
-        let nb_total = (bdims[0] as usize) * (bdims[1] as usize) * (bdims[2] as usize);
-        let mut brick_table = vec![EMPTY; nb_total];
-        let mut brick_mask = Vec::new();
-        let mut brick_first = Vec::new();
-        let mut cell_start = Vec::new();
+            .collect();
+        let layout = Layout::new(&codes, bdims);
         let n = pts.len();
-        let (mut xs, mut ys, mut zs) = (
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-            Vec::with_capacity(n),
-        );
-        let mut cur_brick = u64::MAX;
-        let mut cur_key = u64::MAX;
-        for (i, &(key, idx)) in keys.iter().enumerate() {
-            let p = pts[idx as usize];
-            xs.push(p[0]);
-            ys.push(p[1]);
-            zs.push(p[2]);
-            if key >> 6 != cur_brick {
-                cur_brick = key >> 6;
-                let c = cell_of(&p);
-                let lin = (c[0] >> 2) as usize
-                    + bdims[0] as usize
-                        * ((c[1] >> 2) as usize + bdims[1] as usize * (c[2] >> 2) as usize);
-                brick_table[lin] = brick_mask.len() as u32;
-                brick_mask.push(0u64);
-                brick_first.push(cell_start.len() as u32);
-            }
-            if key != cur_key {
-                cur_key = key;
-                cell_start.push(i as u32);
-                if let Some(m) = brick_mask.last_mut() {
-                    *m |= 1u64 << (key & 63);
+        let (mut xs, mut ys, mut zs) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+        xs.par_chunks_mut(CHUNK)
+            .zip(ys.par_chunks_mut(CHUNK))
+            .zip(zs.par_chunks_mut(CHUNK))
+            .zip(layout.order.par_chunks(CHUNK))
+            .for_each(|(((x, y), z), o)| {
+                for (k, &i) in o.iter().enumerate() {
+                    let p = pts[i as usize];
+                    (x[k], y[k], z[k]) = (p[0], p[1], p[2]);
                 }
-            }
-        }
-        cell_start.push(n as u32);
+            });
+        let Layout {
+            brick_table,
+            brick_mask,
+            brick_first,
+            cell_start,
+            ..
+        } = layout;
         tracing::debug!(
             points = n,
             cell_m = c,
@@ -730,19 +796,27 @@ fn bbox(pts: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
         )
 }
 
-/// Sample points per occupied cell of edge `t`.
-fn per_cell(sample: &[[f32; 3]], t: f32) -> f32 {
+/// Sample points per occupied cell of edge `t`, on a grid starting at `origin` (at or below
+/// every sample point).
+fn per_cell(sample: &[[f32; 3]], origin: [f32; 3], t: f32) -> f32 {
     let inv = 1.0 / t;
-    let cells: HashSet<[i64; 3]> = sample
-        .iter()
-        .map(|p| p.map(|v| (v * inv).floor() as i64))
+    // `p - origin` is never negative, so truncation is the floor. [`auto_cell`]'s edges keep
+    // the grid under 2^17 cells a side; the clamp only guards the 21-bit packing.
+    let mut cells: Vec<u64> = sample
+        .par_iter()
+        .map(|p| {
+            let c = |a: usize| (((p[a] - origin[a]) * inv) as u64).min((1 << 21) - 1);
+            c(0) | (c(1) << 21) | (c(2) << 42)
+        })
         .collect();
+    cells.par_sort_unstable();
+    cells.dedup();
     sample.len() as f32 / cells.len().max(1) as f32
 }
 
 /// A cell edge giving about [`TARGET_PER_CELL`] points per occupied cell, assuming points on
 /// surfaces (count per cell ~ edge squared), estimated on a strided sample.
-fn auto_cell(pts: &[[f32; 3]], ext: [f32; 3]) -> f32 {
+fn auto_cell(pts: &[[f32; 3]], origin: [f32; 3], ext: [f32; 3]) -> f32 {
     let max_ext = ext[0].max(ext[1]).max(ext[2]);
     if pts.len() < 2 || max_ext <= 0.0 {
         return 1.0;
@@ -752,14 +826,14 @@ fn auto_cell(pts: &[[f32; 3]], ext: [f32; 3]) -> f32 {
     // Aim the sample at ~8 points per cell so that its occupancy matches the full set's.
     let aim = 8.0f32.min(sample.len() as f32 / 4.0).max(1.0);
     let mut t = max_ext / (sample.len() as f32).sqrt();
-    let mut m = per_cell(&sample, t);
+    let mut m = per_cell(&sample, origin, t);
     for _ in 0..4 {
         let f = (aim / m).sqrt().clamp(0.25, 4.0);
         if (f - 1.0).abs() < 0.1 {
             break;
         }
         t *= f;
-        m = per_cell(&sample, t);
+        m = per_cell(&sample, origin, t);
     }
     let full = m * stride as f32;
     t * (TARGET_PER_CELL / full).sqrt()
@@ -816,6 +890,75 @@ mod tests {
         check(&t, &q, 2.0, None);
         let ix = GridIndex::build(&t, 2.0, None);
         assert_eq!(ix.nearest([100.0, 0.0, 0.0]), 2.0);
+    }
+
+    /// The reference layout: one comparison sort of (brick Morton key, cell bit, index), then
+    /// the tables read off the sorted sequence.
+    fn reference_layout(codes: &[u32], bdims: [i32; 3]) -> Layout {
+        let (bx, by) = (bdims[0] as u32, bdims[1] as u32);
+        let key = |c: u32| {
+            let lin = c >> 6;
+            let m = lts_core::spatial::morton3(lin % bx, (lin / bx) % by, lin / (bx * by));
+            (m, c & 63)
+        };
+        let mut order: Vec<u32> = (0..codes.len() as u32).collect();
+        order.sort_by_key(|&i| (key(codes[i as usize]), i));
+        let nb_total = bdims.iter().map(|d| *d as usize).product::<usize>();
+        let (mut table, mut mask, mut first, mut starts) =
+            (vec![EMPTY; nb_total], Vec::new(), Vec::new(), Vec::new());
+        let mut prev: Option<u32> = None;
+        for (k, &i) in order.iter().enumerate() {
+            let c = codes[i as usize];
+            if prev.is_none_or(|p| p >> 6 != c >> 6) {
+                table[(c >> 6) as usize] = mask.len() as u32;
+                mask.push(0u64);
+                first.push(starts.len() as u32);
+            }
+            if prev != Some(c) {
+                starts.push(k as u32);
+                *mask.last_mut().unwrap() |= 1 << (c & 63);
+            }
+            prev = Some(c);
+        }
+        starts.push(codes.len() as u32);
+        Layout {
+            brick_table: table,
+            brick_mask: mask,
+            brick_first: first,
+            cell_start: starts,
+            order,
+        }
+    }
+
+    #[test]
+    fn layout_equals_one_comparison_sort() {
+        let mut r = Rng::new(11);
+        for (n, bdims) in [
+            (0usize, [1, 1, 1]),
+            (1, [2, 1, 1]),
+            (5000, [7, 5, 3]),
+            (20_000, [3, 40, 2]),
+        ] {
+            let nb = bdims.iter().product::<i32>() as u32;
+            // Clustered codes: a few bricks hold most points, many cells repeat.
+            let codes: Vec<u32> = (0..n)
+                .map(|_| {
+                    let b = if r.f32() < 0.7 {
+                        (r.f32() * 4.0) as u32 % nb
+                    } else {
+                        (r.f32() * nb as f32) as u32 % nb
+                    };
+                    (b << 6) | ((r.f32() * 64.0) as u32 & 63)
+                })
+                .collect();
+            let got = Layout::new(&codes, bdims);
+            let want = reference_layout(&codes, bdims);
+            assert_eq!(got.order, want.order, "n={n}");
+            assert_eq!(got.brick_table, want.brick_table);
+            assert_eq!(got.brick_mask, want.brick_mask);
+            assert_eq!(got.brick_first, want.brick_first);
+            assert_eq!(got.cell_start, want.cell_start);
+        }
     }
 
     #[test]

@@ -25,7 +25,7 @@ use lts_lake::jobs::{
 use serde::{Deserialize, Serialize};
 
 use crate::coverage::Coverage;
-use crate::labels::{LabelParams, SessionLabels, distances, merge_all, observed_coverage};
+use crate::labels::{LabelParams, SessionLabels, merge_distances, observed_coverage};
 use crate::nn::GridIndex;
 use crate::stage::{LabelReport, LabelStageError, RunInputs, publish, run_inputs};
 
@@ -361,8 +361,7 @@ fn run_task(
                 .collect();
             GridIndex::build(&near, plan.params.max_distance_m, plan.params.nn_cell_m)
         });
-        let d = distances(index, &coverage[j], &query);
-        merge_all(&mut state, &d, j as i32);
+        merge_distances(&mut state, index, &coverage[j], &query, j as i32);
     }
     TaskOutput { idx, state }
 }
