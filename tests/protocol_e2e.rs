@@ -61,8 +61,10 @@ fn a_protocol_pipeline_reports_and_reruns_only_what_changed() {
     let labels = report["labels"].as_array().unwrap();
     assert_eq!(labels.len(), 6, "a row per session of both areas");
     for r in labels {
-        let auc = r["roc_auc"].as_f64().unwrap();
-        assert!(auc > 0.5 && auc <= 1.0, "{r}");
+        for k in ["roc_auc", "roc_auc_moved"] {
+            let auc = r[k].as_f64().unwrap();
+            assert!(auc > 0.5 && auc <= 1.0, "{k}: {r}");
+        }
     }
     // One map of each area besides the training map, for each experiment.
     let preds = report["predictions"].as_array().unwrap();
@@ -77,7 +79,9 @@ fn a_protocol_pipeline_reports_and_reruns_only_what_changed() {
     }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
-        md.contains("## Table 1") && md.contains("## Table 2"),
+        md.contains("## Table 1")
+            && md.contains("cars that never move left out")
+            && md.contains("## Table 2"),
         "{md}"
     );
     for f in [

@@ -95,6 +95,10 @@ pub struct SessionEntry {
     pub objects: BTreeMap<String, usize>,
     /// Cars that stand in the same place in every session.
     pub permanent_cars: usize,
+    /// Their instance ids in the truth (`dynamic` = 1, yet no other session shows them
+    /// elsewhere: what labels made from distances cannot flag).
+    #[serde(default)]
+    pub permanent_car_instances: Vec<u32>,
 }
 
 /// `manifest.json`: what was simulated and where it went.
@@ -360,5 +364,9 @@ pub fn record_session(
         },
         objects,
         permanent_cars: session.permanent_cars,
+        permanent_car_instances: session.cars[..session.permanent_cars]
+            .iter()
+            .map(|c| crate::site::FLEET_INSTANCE_BASE + c.vehicle as u32)
+            .collect(),
     })
 }

@@ -222,6 +222,33 @@ fn truth_agrees_with_recording_manifest_and_geometry() {
 
         // Every class with an object in the session has points.
         let session = build_session(&site, plan, &config);
+
+        // The permanent cars: listed by instance, in the same pose in every session, cars in
+        // the truth.
+        assert_eq!(entry.permanent_car_instances.len(), entry.permanent_cars);
+        assert_eq!(
+            entry.permanent_car_instances,
+            manifest.sessions[0].permanent_car_instances
+        );
+        for inst in &entry.permanent_car_instances {
+            let here: Vec<_> = session
+                .objects
+                .iter()
+                .filter(|o| o.instance == *inst)
+                .collect();
+            assert_eq!(here.len(), 1, "permanent car {inst} in {}", entry.id);
+            let first = site
+                .permanent
+                .iter()
+                .find(|c| lts_sim::site::FLEET_INSTANCE_BASE + c.vehicle as u32 == *inst);
+            let first = first.expect("a permanent car of the site");
+            assert_eq!(here[0].position, first.center);
+            for (i, c) in instance.iter().zip(class) {
+                if *i as u32 == *inst {
+                    assert_eq!(*c as u8, Class::Car.id());
+                }
+            }
+        }
         for o in &session.objects {
             for p in &o.parts {
                 assert!(
@@ -268,6 +295,10 @@ fn truth_agrees_with_recording_manifest_and_geometry() {
                 .to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
         );
     }
+    assert!(
+        manifest.sessions[0].permanent_cars >= 1,
+        "the check above needs a permanent car"
+    );
     assert!(manifest.sessions[0].recorded_at.starts_with("2024-01-15"));
     assert!(manifest.sessions[1].recorded_at.starts_with("2024-02-15"));
 }

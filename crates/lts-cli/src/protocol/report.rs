@@ -27,6 +27,10 @@ pub struct LabelRow {
     pub unmatched: usize,
     /// ROC AUC of the labels against `dynamic`.
     pub roc_auc: f64,
+    /// The same without the points of the cars that never move (the manifest's
+    /// `permanent_car_instances`): dynamic by the truth, and the same in every session, so no
+    /// distance can flag them. NaN when a class is left empty.
+    pub roc_auc_moved: f64,
     /// The G-mean-optimal threshold of the labels.
     pub gmean_threshold: f64,
     /// mIoU of stable / dynamic at that threshold.
@@ -121,12 +125,14 @@ struct MapScores {
 }
 
 /// The truth of each reference-frame point of a session, from its truth file (in its world
-/// frame): 1 dynamic, 0 stable, NaN where no truth point lies within 10 cm.
+/// frame): 1 dynamic, 0 stable, NaN where no truth point lies within 10 cm or where the
+/// matched truth point belongs to an instance of `leave_out`.
 fn truth_of_points(
     lake: &Lake,
     area: &Area,
     session: &str,
     xyz: &[[f32; 3]],
+    leave_out: &[u32],
 ) -> anyhow::Result<Vec<f32>> {
     let s = area
         .manifest
@@ -153,9 +159,23 @@ fn truth_of_points(
         .scalar("dynamic")
         .context("truth without dynamic")?
         .values;
+    let instance = if leave_out.is_empty() {
+        None
+    } else {
+        Some(
+            &truth
+                .scalar("instance")
+                .context("truth without instance")?
+                .values,
+        )
+    };
+    let left_out = |i: usize| instance.is_some_and(|v| leave_out.contains(&(v[i] as u32)));
     let m = match_nearest(&truth.xyz, &world, 0.1)?;
     Ok(m.iter()
-        .map(|mm| mm.map_or(f32::NAN, |i| dynamic[i] as f32))
+        .map(|mm| match mm {
+            Some(i) if !left_out(*i) => dynamic[*i] as f32,
+            _ => f32::NAN,
+        })
         .collect())
 }
 
@@ -177,10 +197,16 @@ fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<Ro
             .collect();
         let labels = lake.read_labels(&area.site, &session, &ids, None)?;
         let m = Matched::new(
-            truth_of_points(lake, area, &s.id, &labels.xyz)?,
+            truth_of_points(lake, area, &s.id, &labels.xyz, &[])?,
             &labels.label,
         );
         let roc = RocCurve::new(&m.scores, &m.truth)?;
+        let moved = Matched::new(
+            truth_of_points(lake, area, &s.id, &labels.xyz, &s.permanent_car_instances)?,
+            &labels.label,
+        );
+        let roc_auc_moved =
+            RocCurve::new(&moved.scores, &moved.truth).map_or(f64::NAN, |r| r.auc());
         let best = roc.gmean_optimal();
         let c = Confusion::new(&m.scores, &m.truth, best.threshold)?;
         // Registration error against the simulator's offsets.
@@ -199,6 +225,7 @@ fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<Ro
             points: m.scores.len(),
             unmatched: m.unmatched,
             roc_auc: roc.auc(),
+            roc_auc_moved,
             gmean_threshold: best.threshold,
             miou: c.miou(),
             registration_error_m: dt,
@@ -221,7 +248,7 @@ fn scores_of(
     let sid = SessionId::new(session)?;
     let map = lts_model::dataset::load_session(lake, &area.site, &sid, true)?;
     let labels = map.target.clone().unwrap_or_default();
-    let truth = truth_of_points(lake, area, session, &map.xyz)?;
+    let truth = truth_of_points(lake, area, session, &map.xyz, &[])?;
     let mut res = Vec::new();
     for (_, name) in NETWORKS {
         let dir = proto.model_dir(&exp.name, name);
@@ -519,6 +546,7 @@ fn write_report(
         "points",
         "unmatched",
         "ROC AUC",
+        "AUC, cars that never move left out",
         "G-mean threshold",
         "mIoU at it",
         "registration error",
@@ -530,6 +558,7 @@ fn write_report(
             r.points.to_string(),
             r.unmatched.to_string(),
             format!("{:.4}", r.roc_auc),
+            format!("{:.4}", r.roc_auc_moved),
             fmt3(r.gmean_threshold),
             fmt3(r.miou),
             format!(
@@ -540,7 +569,11 @@ fn write_report(
         ]);
     }
     md.push_str(&t1.to_markdown());
-    md.push_str("\nPaper (NCLT): ROC AUC 0.988 to 0.999.\n\n");
+    md.push_str(
+        "\nPaper (NCLT): ROC AUC 0.988 to 0.999. The simulator keeps some cars in the same bay \
+         in every session (dynamic by the truth, the case the network must learn to fix): no \
+         distance between sessions can flag them, and the second AUC leaves them out.\n\n",
+    );
     for a in areas {
         md.push_str(&format!(
             "![ROC of the labels, {0}](figures/roc_labels_{0}.png)\n\n",
@@ -621,13 +654,14 @@ impl Summary {
         let aucs: Vec<String> = areas
             .iter()
             .map(|a| {
-                let m = mean(
-                    self.labels
-                        .iter()
-                        .filter(|r| r.site == *a)
-                        .map(|r| r.roc_auc),
-                );
-                format!("{m:.4} on {a}")
+                let of = |f: fn(&LabelRow) -> f64| {
+                    mean(self.labels.iter().filter(|r| r.site == *a).map(f))
+                };
+                format!(
+                    "{:.4} on {a} ({:.4} without the cars that never move)",
+                    of(|r| r.roc_auc),
+                    of(|r| r.roc_auc_moved)
+                )
             })
             .collect();
         lines.push(format!(
