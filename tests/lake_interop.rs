@@ -222,6 +222,44 @@ fn files_of_an_uncommitted_ingest_are_invisible_and_vacuumed() {
 }
 
 #[test]
+fn a_sessions_point_files_read_back_in_the_order_they_were_written() {
+    // File names are random; the order must come from the writer, not the names.
+    let env = Env::new();
+    let a = grid_ply(&env, "a.ply", 0.0);
+    env.ok(&["ingest", "--site", "lot", "--session", "s1", s(&a)]);
+    let lake = env.open_lake();
+    let site = SiteId::new("lot").unwrap();
+    let s1 = SessionId::new("s1").unwrap();
+    let template = lake.session(&site, &s1).unwrap().unwrap();
+    let poses = lake.read_poses(&site, &s1, None).unwrap();
+    // Eight one-point chunks, each its own file, written in a known order.
+    let chunks: Vec<lts_core::SessionMap> = (0..8)
+        .map(|k| lts_core::SessionMap {
+            xyz: vec![[k as f32, (7 - k) as f32, 0.5]],
+            scan: vec![0],
+            intensity: None,
+        })
+        .collect();
+    for name in ["s2", "s3", "s4"] {
+        let session = SessionId::new(name).unwrap();
+        let mut w = lake.points_writer(&site, &session).unwrap();
+        for c in &chunks {
+            w.write_chunk(c).unwrap();
+        }
+        let pending = w.finish();
+        assert_eq!(pending.files(), 8);
+        let record = lts_lake::SessionRecord {
+            session: session.clone(),
+            ..template.clone()
+        };
+        lake.commit_session(record, pending, &poses, false).unwrap();
+        let back = lake.read_points(&site, &session, None).unwrap();
+        let want: Vec<[f32; 3]> = chunks.iter().map(|c| c.xyz[0]).collect();
+        assert_eq!(back.xyz, want, "{name}");
+    }
+}
+
+#[test]
 fn concurrent_ingests_of_different_sessions_all_land() {
     let env = Env::new();
     let a = grid_ply(&env, "a.ply", 0.0);

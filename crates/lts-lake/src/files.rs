@@ -21,6 +21,9 @@ pub(crate) struct DataFile {
     pub size: i64,
     /// Rows, as the log's statistics record them.
     pub num_records: Option<usize>,
+    /// The log's modification time (ms since the epoch); strictly increasing in write order
+    /// among a session's point files (see [`crate::points::PointsWriter`]).
+    pub modification_time: i64,
     /// Partition values parsed from the path.
     pub partition: BTreeMap<String, String>,
     /// The file as a Delta `remove` action, should a commit drop it.
@@ -62,6 +65,7 @@ pub(crate) async fn list_files(
                 partition: partition_of(&path),
                 size: v.size(),
                 num_records: v.num_records(),
+                modification_time: v.modification_time(),
                 remove: v.remove_action(true),
                 path,
             }
