@@ -40,27 +40,18 @@ impl Coverage {
             1.0
         };
         let finite = |p: &&[f32; 3]| p[0].is_finite() && p[1].is_finite();
+        type Box2 = ([f32; 2], [f32; 2]);
+        let union = |(l1, h1): Box2, (l2, h2): Box2| -> Box2 {
+            (
+                [l1[0].min(l2[0]), l1[1].min(l2[1])],
+                [h1[0].max(h2[0]), h1[1].max(h2[1])],
+            )
+        };
         let (lo, hi) = points
             .par_iter()
             .filter(finite)
-            .fold(
-                || ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]),
-                |(lo, hi), p| {
-                    (
-                        [lo[0].min(p[0]), lo[1].min(p[1])],
-                        [hi[0].max(p[0]), hi[1].max(p[1])],
-                    )
-                },
-            )
-            .reduce(
-                || ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]),
-                |(l1, h1), (l2, h2)| {
-                    (
-                        [l1[0].min(l2[0]), l1[1].min(l2[1])],
-                        [h1[0].max(h2[0]), h1[1].max(h2[1])],
-                    )
-                },
-            );
+            .map(|p| ([p[0], p[1]], [p[0], p[1]]))
+            .reduce(|| ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]), union);
         if lo[0] > hi[0] {
             return Self {
                 origin: [0.0; 2],
