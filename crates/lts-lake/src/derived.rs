@@ -128,6 +128,7 @@ impl Lake {
                     .map_err(|e| LakeError::delta(spec.name, e))?,
             );
         }
+        files::in_write_order(&mut adds);
         Ok(adds)
     }
 
@@ -193,7 +194,7 @@ impl Lake {
         })
     }
 
-    /// The decoded data files of one session's partition of `spec`, in path order.
+    /// The decoded data files of one session's partition of `spec`, in write order.
     pub(crate) async fn read_session(
         &self,
         spec: &TableSpec,
@@ -209,7 +210,9 @@ impl Lake {
         .await
     }
 
-    /// The decoded data files of `spec` whose partition values match `filters`, in path order.
+    /// The decoded data files of `spec` whose partition values match `filters`, in the order
+    /// they were written ([`files::in_write_order`]; by path between equal times, so files
+    /// written before that are in a fixed order too).
     pub(crate) async fn read_partition(
         &self,
         spec: &TableSpec,
@@ -220,7 +223,9 @@ impl Lake {
         let list = files::list_files(spec.name, &table, filters).await?;
         let fetched = files::fetch(spec.name, &table, &list).await?;
         let mut decoded = files::decode(spec.name, fetched)?;
-        decoded.sort_by(|a, b| a.0.path.cmp(&b.0.path));
+        decoded.sort_by(|a, b| {
+            (a.0.modification_time, &a.0.path).cmp(&(b.0.modification_time, &b.0.path))
+        });
         Ok(decoded)
     }
 

@@ -22,12 +22,23 @@ pub(crate) struct DataFile {
     /// Rows, as the log's statistics record them.
     pub num_records: Option<usize>,
     /// The log's modification time (ms since the epoch); strictly increasing in write order
-    /// among a session's point files (see [`crate::points::PointsWriter`]).
+    /// among the files lts writes in one go (see [`in_write_order`]).
     pub modification_time: i64,
     /// Partition values parsed from the path.
     pub partition: BTreeMap<String, String>,
     /// The file as a Delta `remove` action, should a commit drop it.
     pub remove: deltalake::kernel::Remove,
+}
+
+/// Makes the logged modification times of `adds` strictly increasing in the order they were
+/// written (a millisecond later where two flushes share one). File names are random
+/// (`part-00000-<uuid>`), so these times are what gives a partition's files back in write order
+/// ([`crate::Lake`]'s readers sort by them).
+pub(crate) fn in_write_order(adds: &mut [deltalake::kernel::Add]) {
+    for i in 1..adds.len() {
+        let prev = adds[i - 1].modification_time;
+        adds[i].modification_time = adds[i].modification_time.max(prev + 1);
+    }
 }
 
 /// Parses `a=1/b=2/file` into `{a: 1, b: 2}`.

@@ -32,10 +32,9 @@ pub(crate) fn writer_properties() -> WriterProperties {
 /// file of row groups of [`ROW_GROUP_ROWS`]), then [`PointsWriter::finish`]; the files become
 /// part of the lake only through [`Lake::commit_session`].
 ///
-/// File names are random (`part-00000-<uuid>`), so they cannot give the chunks' order back. The
-/// writer makes each file's logged modification time strictly greater than the previous one's
-/// (by a millisecond where two flushes share one), and [`Lake::read_points`] reads the files in
-/// that order: the same points come back in the same order in every lake they are written to.
+/// The files' logged modification times are made strictly increasing in write order
+/// ([`crate::files::in_write_order`]), so [`Lake::read_points`] gives the chunks back in the
+/// order they were written, in every lake they are written to.
 pub struct PointsWriter<'a> {
     lake: &'a Lake,
     site: SiteId,
@@ -89,20 +88,16 @@ impl<'a> PointsWriter<'a> {
             self.writer.write(batch).await?;
             self.writer.flush().await
         });
-        let mut adds = adds.map_err(|e| LakeError::delta(POINTS.name, e))?;
-        for a in &mut adds {
-            if let Some(last) = self.pending.adds.last() {
-                a.modification_time = a.modification_time.max(last.modification_time + 1);
-            }
-            self.pending.adds.push(a.clone());
-        }
+        let adds = adds.map_err(|e| LakeError::delta(POINTS.name, e))?;
         self.pending.rows += chunk.len() as u64;
         self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();
+        self.pending.adds.extend(adds);
         Ok(())
     }
 
     /// The files written so far, to hand to [`Lake::commit_session`].
-    pub fn finish(self) -> PendingPoints {
+    pub fn finish(mut self) -> PendingPoints {
+        crate::files::in_write_order(&mut self.pending.adds);
         self.pending
     }
 }
@@ -168,10 +163,7 @@ impl Lake {
         session: &SessionId,
         version: Option<i64>,
     ) -> Result<SessionMap> {
-        let mut decoded = self.block_on(self.read_session(&POINTS, site, session, version))?;
-        decoded.sort_by(|a, b| {
-            (a.0.modification_time, &a.0.path).cmp(&(b.0.modification_time, &b.0.path))
-        });
+        let decoded = self.block_on(self.read_session(&POINTS, site, session, version))?;
         let mut out = SessionMap::default();
         let mut all_intensity = true;
         let mut intensity = Vec::new();
