@@ -92,12 +92,14 @@ fn run_torch(python: &str, dir: &Path, batches: usize) -> anyhow::Result<TorchBe
         );
     }
     let out = String::from_utf8_lossy(&o.stdout);
-    let line = out
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .context("the PyTorch run printed no result")?;
+    let line = last_json_line(&out).context("the PyTorch run printed no result")?;
     serde_json::from_str(line).context("the PyTorch run's result")
+}
+
+/// The last line of a Python reference's output that holds its JSON result (the packages it
+/// runs may print progress before it).
+fn last_json_line(stdout: &str) -> Option<&str> {
+    stdout.lines().rev().find(|l| l.starts_with('{'))
 }
 
 /// Training and inference throughput of each configuration, measured in the same run; where
@@ -323,10 +325,7 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         .output();
     let py: serde_json::Value = match py {
         // The CSF package prints its progress to stdout: the JSON is the last line.
-        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout)
-            .lines()
-            .rev()
-            .find(|l| l.starts_with('{'))
+        Ok(o) if o.status.success() => last_json_line(&String::from_utf8_lossy(&o.stdout))
             .and_then(|l| serde_json::from_str(l).ok())
             .unwrap_or_default(),
         Ok(o) => {
