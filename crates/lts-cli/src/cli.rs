@@ -439,6 +439,10 @@ pub struct PredictArgs {
     /// Submaps per forward pass.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
+    /// Passes over the map at different headings, averaged (default: the model's
+    /// `infer.rotations`, with which its threshold was chosen).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub rotations: Option<u32>,
 }
 
 /// `lts eval`.

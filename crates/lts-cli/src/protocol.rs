@@ -301,7 +301,7 @@ pub fn run_experiment(
             let map = lts_model::dataset::load_session(lake, &area.site, &sid, true)?;
             for (model, name) in &models {
                 let t0 = std::time::Instant::now();
-                let (score, votes) = model.predict(&map, 8, &mut |_, _| {})?;
+                let (score, votes) = model.predict(&map, 8, None, &mut |_, _| {})?;
                 let mut meta = std::collections::HashMap::new();
                 meta.insert(
                     "lts.threshold".into(),

@@ -32,7 +32,8 @@ pub struct ModelBench {
     pub backward_s: f64,
     /// Training throughput, submaps per second (forward + backward + step).
     pub train_submaps_per_s: f64,
-    /// Inference throughput on the whole lot, points per second (planning included).
+    /// Inference throughput on the whole lot in one pass, points per second (planning
+    /// included); a configuration's `infer.rotations` passes take that many times as long.
     pub infer_points_per_s: f64,
 }
 
@@ -122,6 +123,7 @@ pub fn run_model_bench(
         cfg,
         &map,
         cfg.train.batch_size.max(4),
+        1,
         &dev,
         &mut |_, _| {},
     )?;

@@ -88,6 +88,23 @@ pub struct TrainConfig {
     pub seed: u64,
 }
 
+/// How a whole map is scored.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InferConfig {
+    /// Passes over the map, each with every submap turned about z by a further
+    /// 360 degrees / `rotations`; a point's score is the mean over all passes and all the
+    /// submaps that hold it (1: one pass, no rotation).
+    pub rotations: usize,
+}
+
+impl Default for InferConfig {
+    /// One pass: what models saved without this section were scored and thresholded with.
+    fn default() -> Self {
+        InferConfig { rotations: 1 }
+    }
+}
+
 /// The whole configuration of a model, as stored beside its weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -102,7 +119,16 @@ pub struct ModelConfig {
     pub submap: SubmapConfig,
     /// Training.
     pub train: TrainConfig,
+    /// Inference (absent in models saved before it existed: one pass).
+    #[serde(default)]
+    pub infer: InferConfig,
 }
+
+/// Rotation passes of the built-in configurations (`tiny` excepted). A network trained with
+/// random rotations still scores a submap differently at different headings; averaging four
+/// headings raised LTS-NET's mIoU on the simulated areas by 0.01 to 0.03 (`small`, 40 epochs:
+/// see `pipelines/paper-small.toml`) for four times the inference work.
+const ROTATIONS: usize = 4;
 
 fn sa(centroids: usize, radius: f32, neighbours: usize, mlp: &[usize]) -> SaConfig {
     SaConfig {
@@ -162,6 +188,9 @@ impl ModelConfig {
                 prefetch: 4,
                 seed: 1,
             },
+            infer: InferConfig {
+                rotations: ROTATIONS,
+            },
         }
     }
 
@@ -197,7 +226,7 @@ impl ModelConfig {
         c
     }
 
-    /// A very small network for tests.
+    /// A very small network for tests, scored in one pass.
     pub fn tiny() -> Self {
         let mut c = ModelConfig::small();
         c.sa = vec![
@@ -213,10 +242,12 @@ impl ModelConfig {
         c.submap.min_points = 16;
         c.train.batch_size = 2;
         c.train.prefetch = 2;
+        c.infer.rotations = 1;
         c
     }
 
-    /// The `tiny` network on 1024 points per submap, 40 epochs, DenseWeight alpha 0.5 (from
+    /// The `tiny` network on 1024 points per submap, 40 epochs, four rotation passes at
+    /// inference, DenseWeight alpha 0.5 (from
     /// `small`): what `lts demo` trains, a minute per network on 2 CPU cores for a 40 x 30 m
     /// map. With alpha 1 the commonest labels get almost no weight: trained on the 70 x 90 m
     /// simulated lot, its mIoU on another area was 0.58 against 0.85 with 0.5.
@@ -224,6 +255,7 @@ impl ModelConfig {
         let mut c = ModelConfig::tiny();
         c.submap.points = 1024;
         c.train.epochs = 40;
+        c.infer.rotations = ROTATIONS;
         c
     }
 
@@ -311,6 +343,9 @@ impl ModelConfig {
         if !(0.0..=1.0).contains(&t.label_threshold) {
             return Err("train: label_threshold must lie in [0, 1]".into());
         }
+        if self.infer.rotations == 0 {
+            return Err("infer: rotations must be at least 1".into());
+        }
         Ok(())
     }
 
@@ -349,5 +384,17 @@ mod tests {
         std::fs::write(&path, "[submap]\nsize_m = -1\n").expect("w");
         let err = ModelConfig::load(path.to_str().expect("utf8")).expect_err("bad");
         assert!(err.to_string().contains("c.toml"), "{err}");
+    }
+
+    #[test]
+    fn a_config_saved_without_an_infer_section_scores_in_one_pass() {
+        let mut v = serde_json::to_value(ModelConfig::small()).expect("ser");
+        assert_eq!(v["infer"]["rotations"], 4);
+        v.as_object_mut().expect("object").remove("infer");
+        let old: ModelConfig = serde_json::from_value(v).expect("older config");
+        assert_eq!(old.infer.rotations, 1);
+        let mut zero = ModelConfig::small();
+        zero.infer.rotations = 0;
+        assert!(zero.validate().is_err());
     }
 }

@@ -172,11 +172,13 @@ impl TrainedModel {
         })
     }
 
-    /// Scores every point of `map` (see [`crate::predict::predict_map`]).
+    /// Scores every point of `map` (see [`crate::predict::predict_map`]) in `rotations`
+    /// passes, by default the model configuration's.
     pub fn predict(
         &self,
         map: &MapInput,
         batch_size: usize,
+        rotations: Option<usize>,
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<(Vec<f32>, Vec<u32>)> {
         crate::predict::predict_map(
@@ -184,6 +186,7 @@ impl TrainedModel {
             &self.config,
             map,
             batch_size,
+            rotations.unwrap_or(self.config.infer.rotations),
             &self.device,
             progress,
         )

@@ -54,22 +54,38 @@ impl Votes {
     }
 }
 
+/// The augmentation of each of `rotations` passes: headings 0, 360 / `rotations`, ... degrees.
+fn passes(rotations: usize) -> impl Iterator<Item = Augment> {
+    let n = rotations.max(1);
+    (0..n).map(move |k| Augment {
+        yaw: k as f32 * std::f32::consts::TAU / n as f32,
+        ..Augment::NONE
+    })
+}
+
 /// Scores every point of `map`: tiles as in training, each tile's points split over as many
-/// submaps as needed, `batch_size` submaps per forward pass, overlapping tiles averaged.
-/// `progress(done, total)` is called after every batch.
+/// submaps as needed, `batch_size` submaps per forward pass, all of it `rotations` times with
+/// the submaps turned about z by a further 360 degrees / `rotations` each time, and every
+/// point's scores averaged (over overlapping tiles and passes). `progress(done, total)` is
+/// called after every batch.
 pub fn predict_map(
     net: &PointNet2,
     cfg: &ModelConfig,
     map: &MapInput,
     batch_size: usize,
+    rotations: usize,
     device: &Device,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(Vec<f32>, Vec<u32>)> {
     let mut rng = Rng::new(cfg.train.seed ^ 0x5EED);
+    let map_tiles = tiles(map, &cfg.submap);
+    // Which points each submap holds: cheap to keep; the submaps are built batch by batch.
     let mut jobs = Vec::new();
-    for t in tiles(map, &cfg.submap) {
-        for part in cover_tile(&t.members, cfg.submap.points, &mut rng) {
-            jobs.push(make_submap(map, &t, part, Augment::NONE, &mut rng));
+    for aug in passes(rotations) {
+        for (k, t) in map_tiles.iter().enumerate() {
+            for part in cover_tile(&t.members, cfg.submap.points, &mut rng) {
+                jobs.push((aug, k, part));
+            }
         }
     }
     let total = jobs.len();
@@ -77,7 +93,11 @@ pub fn predict_map(
     let mut done = 0;
     let mut queue = jobs.into_iter().peekable();
     while queue.peek().is_some() {
-        let chunk: Vec<_> = queue.by_ref().take(batch_size.max(1)).collect();
+        let chunk: Vec<_> = queue
+            .by_ref()
+            .take(batch_size.max(1))
+            .map(|(aug, k, part)| make_submap(map, &map_tiles[k], part, aug, &mut rng))
+            .collect();
         let n = chunk.len();
         let batch = Batch::new(cfg, vec![0; n], chunk);
         let t = BatchTensors::new(&batch.plan, &batch.features, device)?;
@@ -108,5 +128,18 @@ mod tests {
         assert!((mean[1] - 0.6).abs() < 1e-6);
         assert!((mean[2] - 0.5).abs() < 1e-6);
         assert!(mean[3].is_nan());
+    }
+
+    #[test]
+    fn passes_turn_by_equal_steps_from_zero() {
+        let yaws: Vec<f32> = passes(4).map(|a| a.yaw).collect();
+        let quarter = std::f32::consts::FRAC_PI_2;
+        assert_eq!(yaws.len(), 4);
+        for (k, y) in yaws.iter().enumerate() {
+            assert!((y - k as f32 * quarter).abs() < 1e-6, "{yaws:?}");
+        }
+        assert_eq!(passes(1).map(|a| a.yaw).collect::<Vec<_>>(), [0.0]);
+        assert_eq!(passes(0).count(), 1, "no rotations still means one pass");
+        assert!(passes(3).all(|a| a.jitter == (0.0, 0.0)));
     }
 }

@@ -74,12 +74,13 @@ fn score_metrics(scores: &[f32], labels: &[f32], thr: f32) -> (f64, f64) {
     (auc, rmse)
 }
 
-/// Scores every map with `net` (tiled inference) and returns all scores and all labels, map
-/// after map.
+/// Scores every map with `net` (tiled inference in `rotations` passes) and returns all scores
+/// and all labels, map after map.
 fn score_maps(
     net: &PointNet2,
     cfg: &ModelConfig,
     maps: &[MapInput],
+    rotations: usize,
     opts: &TrainOptions,
 ) -> Result<(Vec<f32>, Vec<f32>)> {
     let (mut scores, mut labels) = (Vec::new(), Vec::new());
@@ -89,6 +90,7 @@ fn score_maps(
             cfg,
             m,
             opts.eval_batch,
+            rotations,
             &opts.device,
             &mut |_, _| {},
         )?;
@@ -354,7 +356,9 @@ pub fn train(
         let validate =
             !val.is_empty() && (epoch % opts.validate_every.max(1) == 0 || epoch == t.epochs);
         if validate {
-            let (s_all, l_all) = score_maps(&net, cfg, val, opts)?;
+            // One pass is enough to rank the epochs; the kept weights' threshold (below) is
+            // found with the passes inference will use.
+            let (s_all, l_all) = score_maps(&net, cfg, val, 1, opts)?;
             let (auc, rmse) = score_metrics(&s_all, &l_all, thr);
             record.val_auc = Some(auc);
             record.val_rmse = Some(rmse);
@@ -403,7 +407,7 @@ pub fn train(
 
     // The kept weights, scored on the training maps: threshold and training metrics.
     ps.load(&out.join(WEIGHTS))?;
-    let (s_all, l_all) = score_maps(&net, cfg, train, opts)?;
+    let (s_all, l_all) = score_maps(&net, cfg, train, cfg.infer.rotations, opts)?;
     // One ROC curve of the training scores gives both the threshold and the AUC.
     let roc = lts_eval::RocCurve::new(&s_all, &binarise(&l_all, thr)).ok();
     let threshold = roc.as_ref().map_or(0.5, |r| r.gmean_optimal().threshold);

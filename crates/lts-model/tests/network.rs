@@ -158,9 +158,20 @@ fn training_resumes_where_it_stopped_and_inference_scores_every_point() -> lts_m
         assert!(d < 1e-4, "{name} differs by {d} after resuming");
     }
     let model = TrainedModel::load(&straight, &Device::Cpu)?;
-    let (scores, votes) = model.predict(&val[0], 3, &mut |_, _| {})?;
+    let (scores, votes) = model.predict(&val[0], 3, None, &mut |_, _| {})?;
     assert_eq!(scores.len(), val[0].xyz.len());
     assert!(votes.iter().all(|&v| v >= 1), "a point was never scored");
     assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)));
+    // Three passes at different headings: every point scored three times as often, and the
+    // headings change what the network sees.
+    let (turned, votes3) = model.predict(&val[0], 3, Some(3), &mut |_, _| {})?;
+    assert!(votes3.iter().zip(&votes).all(|(&t, &o)| t == 3 * o));
+    assert!(
+        turned
+            .iter()
+            .zip(&scores)
+            .any(|(t, s)| (t - s).abs() > 1e-6)
+    );
+    assert!(turned.iter().all(|s| (0.0..=1.0).contains(s)));
     Ok(())
 }

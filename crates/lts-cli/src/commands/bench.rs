@@ -119,11 +119,13 @@ fn bench_model(configs: &[String], batches: usize) -> anyhow::Result<()> {
         "infer pts/s"
     );
     let mut compared = Vec::new();
+    let mut passes = Vec::new();
     for name in configs {
         let cfg = lts_model::ModelConfig::load(name).with_context(|| format!("--config {name}"))?;
         let dir = tempfile::tempdir().context("temporary folder")?;
         let dump = torch.is_ok().then(|| dir.path());
         let b = lts_model::bench::run_model_bench(&cfg, batches, dump)?;
+        passes.push(format!("{name} {}", cfg.infer.rotations));
         println!(
             "{:<8} {:>10} {:>6} {:>9.3} {:>9.3} {:>10.3} {:>13.2} {:>14.0}",
             name,
@@ -139,6 +141,10 @@ fn bench_model(configs: &[String], batches: usize) -> anyhow::Result<()> {
             compared.push((name, b, run_torch(&python, dir.path(), batches)));
         }
     }
+    println!(
+        "(infer: one pass over a 40 x 30 m lot; `lts predict` makes infer.rotations passes: {})",
+        passes.join(", ")
+    );
     match torch {
         Err(why) => println!(
             "(PyTorch cannot be imported by {python} ({why}), so no same-run PyTorch ratio is printed; set LTS_PYTHON to a Python that has it.)"

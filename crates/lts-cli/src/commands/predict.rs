@@ -87,6 +87,7 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
+    let rotations = a.rotations.map(|r| r as usize);
     let start = std::time::Instant::now();
     let mut progress = |done: usize, total: usize| {
         bar.set_length(total as u64);
@@ -98,7 +99,7 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
             let session = SessionId::new(session).context("--session")?;
             let lake = ctx.open_lake()?;
             let map = lts_model::dataset::load_session(&lake, &site, &session, false)?;
-            let (score, votes) = model.predict(&map, a.batch, &mut progress)?;
+            let (score, votes) = model.predict(&map, a.batch, rotations, &mut progress)?;
             bar.finish_and_clear();
             let n = score.len();
             let rate = n as f64 / start.elapsed().as_secs_f64().max(1e-9);
@@ -124,6 +125,10 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
                         serde_json::json!(model.info.threshold),
                     );
                     meta.insert(
+                        "lts.rotations".into(),
+                        serde_json::json!(rotations.unwrap_or(model.config.infer.rotations)),
+                    );
+                    meta.insert(
                         "lts.kind".into(),
                         serde_json::json!(model.info.kind.to_string()),
                     );
@@ -145,7 +150,7 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
         }
         (_, _, Some(input)) => {
             let (map, frame) = load_file(input)?;
-            let (score, _) = model.predict(&map, a.batch, &mut progress)?;
+            let (score, _) = model.predict(&map, a.batch, rotations, &mut progress)?;
             bar.finish_and_clear();
             let out = a
                 .out

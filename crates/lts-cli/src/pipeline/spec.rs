@@ -232,6 +232,8 @@ pub struct PredictSpec {
     pub sessions: Option<SessionsSpec>,
     /// Submaps per forward pass.
     pub batch: Option<usize>,
+    /// Passes at different headings; default: the model's `infer.rotations`.
+    pub rotations: Option<u32>,
     /// Name of the model in the lake; default: the model folder's name.
     pub model_id: Option<String>,
 }
@@ -835,6 +837,9 @@ impl Pipeline {
             }
             if p.batch == Some(0) {
                 return Err(bad(path, "predict.batch", "want at least 1"));
+            }
+            if p.rotations.is_some_and(|r| !(1..=64).contains(&r)) {
+                return Err(bad(path, "predict.rotations", "want 1 to 64"));
             }
         }
         for (i, e) in file.export.iter_mut().enumerate() {

@@ -839,12 +839,16 @@ impl<'a> Runner<'a> {
         });
         let model_id = crate::commands::predict::model_id(&model_dir, Some(&id_name))
             .map_err(|e| self.err("predict.model_id", e))?;
-        let model = json!({
+        let mut model = json!({
             "weights": sha_of(&model_dir.join(lts_model::model_dir::WEIGHTS)),
             "info": sha_of(&model_dir.join(lts_model::model_dir::INFO)),
             "id": model_id.to_string(),
             "batch": spec.batch.unwrap_or(8),
         });
+        // Only when given, so that pipelines written before the setting keep their fingerprints.
+        if let Some(r) = spec.rotations {
+            model["rotations"] = json!(r);
+        }
         let old_items = self
             .old
             .stages
@@ -908,6 +912,7 @@ impl<'a> Runner<'a> {
                 out: None,
                 model_id: Some(model_id.to_string()),
                 batch: spec.batch.unwrap_or(8),
+                rotations: spec.rotations,
             };
             crate::commands::predict::run(&self.ctx, args).with_context(|| {
                 format!("{}: [predict] session {session}", self.p.path.display())
