@@ -126,8 +126,8 @@ pub struct ModelConfig {
 
 /// Rotation passes of the built-in configurations (`tiny` excepted). A network trained with
 /// random rotations still scores a submap differently at different headings; averaging four
-/// headings raised LTS-NET's mIoU on the simulated areas by 0.01 to 0.03 (`small`, 40 epochs:
-/// see `pipelines/paper-small.toml`) for four times the inference work.
+/// headings raised LTS-NET's mIoU on the six simulated maps measured by 0.005 to 0.031 (`small`,
+/// 40 epochs: see the README) for four times the inference work.
 const ROTATIONS: usize = 4;
 
 fn sa(centroids: usize, radius: f32, neighbours: usize, mlp: &[usize]) -> SaConfig {
@@ -146,7 +146,8 @@ fn fp(mlp: &[usize]) -> FpConfig {
 impl ModelConfig {
     /// The paper's network: 5 set-abstraction layers of 1024/512/256/128/32 centroids with radii
     /// 0.1/0.2/0.4/0.8/1.4 m, PointNet++'s segmentation widths extended by one level, 10 x 10 m
-    /// submaps with 50 % overlap and 4096 points, SGD with momentum 0.9 and lr 0.001.
+    /// submaps with 50 % overlap and 4096 points, SGD with momentum 0.9 and lr 0.001; scored
+    /// in four rotation passes (an addition to the paper, which averages overlapping tiles only).
     pub fn paper() -> Self {
         ModelConfig {
             sa: vec![
@@ -343,8 +344,8 @@ impl ModelConfig {
         if !(0.0..=1.0).contains(&t.label_threshold) {
             return Err("train: label_threshold must lie in [0, 1]".into());
         }
-        if self.infer.rotations == 0 {
-            return Err("infer: rotations must be at least 1".into());
+        if !(1..=64).contains(&self.infer.rotations) {
+            return Err("infer: rotations must lie in 1..=64".into());
         }
         Ok(())
     }
@@ -387,14 +388,18 @@ mod tests {
     }
 
     #[test]
-    fn a_config_saved_without_an_infer_section_scores_in_one_pass() {
+    fn a_config_saved_without_an_infer_section_scores_in_one_pass_and_passes_are_bounded() {
         let mut v = serde_json::to_value(ModelConfig::small()).expect("ser");
         assert_eq!(v["infer"]["rotations"], 4);
         v.as_object_mut().expect("object").remove("infer");
         let old: ModelConfig = serde_json::from_value(v).expect("older config");
         assert_eq!(old.infer.rotations, 1);
-        let mut zero = ModelConfig::small();
-        zero.infer.rotations = 0;
-        assert!(zero.validate().is_err());
+        let mut c = ModelConfig::small();
+        c.infer.rotations = 0;
+        assert!(c.validate().is_err());
+        c.infer.rotations = 65;
+        assert!(c.validate().is_err());
+        c.infer.rotations = 64;
+        assert!(c.validate().is_ok());
     }
 }

@@ -162,10 +162,23 @@ fn training_resumes_where_it_stopped_and_inference_scores_every_point() -> lts_m
     assert_eq!(scores.len(), val[0].xyz.len());
     assert!(votes.iter().all(|&v| v >= 1), "a point was never scored");
     assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)));
-    // Three passes at different headings: every point scored three times as often, and the
-    // headings change what the network sees.
+    // Every point is scored at least once by every tile that holds it (more often where it
+    // fills up a short submap); in three passes at different headings, at least three times
+    // as often, and the headings change what the network sees.
+    let mut held = vec![0u32; val[0].xyz.len()];
+    for t in tiles(&val[0], &model.config.submap) {
+        for &m in &t.members {
+            held[m as usize] += 1;
+        }
+    }
+    assert!(votes.iter().zip(&held).all(|(&v, &h)| v >= h && h >= 1));
     let (turned, votes3) = model.predict(&val[0], 3, Some(3), &mut |_, _| {})?;
-    assert!(votes3.iter().zip(&votes).all(|(&t, &o)| t == 3 * o));
+    assert!(votes3.iter().zip(&held).all(|(&v, &h)| v >= 3 * h));
+    let (once, thrice) = (votes.iter().sum::<u32>(), votes3.iter().sum::<u32>());
+    assert!(
+        thrice > 2 * once,
+        "{thrice} votes in three passes, {once} in one"
+    );
     assert!(
         turned
             .iter()
