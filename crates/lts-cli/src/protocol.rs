@@ -302,15 +302,7 @@ pub fn run_experiment(
             for (model, name) in &models {
                 let t0 = std::time::Instant::now();
                 let (score, votes) = model.predict(&map, 8, None, &mut |_, _| {})?;
-                let mut meta = std::collections::HashMap::new();
-                meta.insert(
-                    "lts.threshold".into(),
-                    serde_json::json!(model.info.threshold),
-                );
-                meta.insert(
-                    "lts.kind".into(),
-                    serde_json::json!(model.info.kind.to_string()),
-                );
+                let mut meta = crate::commands::predict::prediction_meta(model, None);
                 meta.insert("lts.experiment".into(), serde_json::json!(exp.name));
                 lake.write_predictions(
                     &area.site,

@@ -172,8 +172,13 @@ impl TrainedModel {
         })
     }
 
-    /// Scores every point of `map` (see [`crate::predict::predict_map`]) in `rotations`
-    /// passes, by default the model configuration's.
+    /// The passes a prediction makes: `rotations` where given, else the configuration's.
+    pub fn passes(&self, rotations: Option<usize>) -> usize {
+        rotations.unwrap_or(self.config.infer.rotations)
+    }
+
+    /// Scores every point of `map` (see [`crate::predict::predict_map`]) in
+    /// [`TrainedModel::passes`] passes.
     pub fn predict(
         &self,
         map: &MapInput,
@@ -186,7 +191,7 @@ impl TrainedModel {
             &self.config,
             map,
             batch_size,
-            rotations.unwrap_or(self.config.infer.rotations),
+            self.passes(rotations),
             &self.device,
             progress,
         )

@@ -29,6 +29,28 @@ pub fn model_id(dir: &Path, given: Option<&str>) -> anyhow::Result<ModelId> {
     })
 }
 
+/// The commit metadata of predictions made by `model` in `rotations` passes (default: the
+/// model's): its threshold, kind and pass count.
+pub fn prediction_meta(
+    model: &TrainedModel,
+    rotations: Option<usize>,
+) -> HashMap<String, serde_json::Value> {
+    HashMap::from([
+        (
+            "lts.threshold".to_owned(),
+            serde_json::json!(model.info.threshold),
+        ),
+        (
+            "lts.rotations".to_owned(),
+            serde_json::json!(model.passes(rotations)),
+        ),
+        (
+            "lts.kind".to_owned(),
+            serde_json::json!(model.info.kind.to_string()),
+        ),
+    ])
+}
+
 /// Reads a point-cloud file and prepares it like a session (sensor unknown: normals upwards).
 fn load_file(path: &Path) -> anyhow::Result<(MapInput, lts_core::LocalFrame)> {
     let ext = path
@@ -119,19 +141,7 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
                 }
                 None => {
                     let id = model_id(&a.model, a.model_id.as_deref())?;
-                    let mut meta = HashMap::new();
-                    meta.insert(
-                        "lts.threshold".into(),
-                        serde_json::json!(model.info.threshold),
-                    );
-                    meta.insert(
-                        "lts.rotations".into(),
-                        serde_json::json!(rotations.unwrap_or(model.config.infer.rotations)),
-                    );
-                    meta.insert(
-                        "lts.kind".into(),
-                        serde_json::json!(model.info.kind.to_string()),
-                    );
+                    let mut meta = prediction_meta(&model, rotations);
                     meta.insert(
                         "lts.model_dir".into(),
                         serde_json::json!(a.model.display().to_string()),

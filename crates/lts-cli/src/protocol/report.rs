@@ -124,16 +124,45 @@ struct MapScores {
     trained_on_it: bool,
 }
 
+/// The truth of each reference-frame point of a session, matched once to its truth file.
+struct PointTruth {
+    /// 1 dynamic, 0 stable, NaN where no truth point lies within 10 cm.
+    dynamic: Vec<f32>,
+    /// The matched truth point's instance (NaN where unmatched); `None` when the truth file
+    /// has no `instance` property.
+    instance: Option<Vec<f64>>,
+}
+
+impl PointTruth {
+    /// [`PointTruth::dynamic`] with NaN also for the points of the instances in `leave_out`.
+    fn without(&self, leave_out: &[u32]) -> anyhow::Result<Vec<f32>> {
+        if leave_out.is_empty() {
+            return Ok(self.dynamic.clone());
+        }
+        let instance = self.instance.as_ref().context("truth without instance")?;
+        Ok(self
+            .dynamic
+            .iter()
+            .zip(instance)
+            .map(|(&d, &i)| {
+                if !i.is_nan() && leave_out.contains(&(i as u32)) {
+                    f32::NAN
+                } else {
+                    d
+                }
+            })
+            .collect())
+    }
+}
+
 /// The truth of each reference-frame point of a session, from its truth file (in its world
-/// frame): 1 dynamic, 0 stable, NaN where no truth point lies within 10 cm or where the
-/// matched truth point belongs to an instance of `leave_out`.
+/// frame), matched to the nearest truth point within 10 cm.
 fn truth_of_points(
     lake: &Lake,
     area: &Area,
     session: &str,
     xyz: &[[f32; 3]],
-    leave_out: &[u32],
-) -> anyhow::Result<Vec<f32>> {
+) -> anyhow::Result<PointTruth> {
     let s = area
         .manifest
         .sessions
@@ -159,24 +188,18 @@ fn truth_of_points(
         .scalar("dynamic")
         .context("truth without dynamic")?
         .values;
-    let instance = if leave_out.is_empty() {
-        None
-    } else {
-        Some(
-            &truth
-                .scalar("instance")
-                .context("truth without instance")?
-                .values,
-        )
-    };
-    let left_out = |i: usize| instance.is_some_and(|v| leave_out.contains(&(v[i] as u32)));
     let m = match_nearest(&truth.xyz, &world, 0.1)?;
-    Ok(m.iter()
-        .map(|mm| match mm {
-            Some(i) if !left_out(*i) => dynamic[*i] as f32,
-            _ => f32::NAN,
-        })
-        .collect())
+    Ok(PointTruth {
+        dynamic: m
+            .iter()
+            .map(|mm| mm.map_or(f32::NAN, |i| dynamic[i] as f32))
+            .collect(),
+        instance: truth.scalar("instance").map(|inst| {
+            m.iter()
+                .map(|mm| mm.map_or(f64::NAN, |i| inst.values[i]))
+                .collect()
+        }),
+    })
 }
 
 fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<RocCurve>)> {
@@ -196,15 +219,10 @@ fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<Ro
             .filter_map(|x| SessionId::new(x).ok())
             .collect();
         let labels = lake.read_labels(&area.site, &session, &ids, None)?;
-        let m = Matched::new(
-            truth_of_points(lake, area, &s.id, &labels.xyz, &[])?,
-            &labels.label,
-        );
+        let truth = truth_of_points(lake, area, &s.id, &labels.xyz)?;
+        let moved = Matched::new(truth.without(&s.permanent_car_instances)?, &labels.label);
+        let m = Matched::new(truth.dynamic, &labels.label);
         let roc = RocCurve::new(&m.scores, &m.truth)?;
-        let moved = Matched::new(
-            truth_of_points(lake, area, &s.id, &labels.xyz, &s.permanent_car_instances)?,
-            &labels.label,
-        );
         let roc_auc_moved =
             RocCurve::new(&moved.scores, &moved.truth).map_or(f64::NAN, |r| r.auc());
         let best = roc.gmean_optimal();
@@ -248,7 +266,7 @@ fn scores_of(
     let sid = SessionId::new(session)?;
     let map = lts_model::dataset::load_session(lake, &area.site, &sid, true)?;
     let labels = map.target.clone().unwrap_or_default();
-    let truth = truth_of_points(lake, area, session, &map.xyz, &[])?;
+    let truth = truth_of_points(lake, area, session, &map.xyz)?.dynamic;
     let mut res = Vec::new();
     for (_, name) in NETWORKS {
         let dir = proto.model_dir(&exp.name, name);
