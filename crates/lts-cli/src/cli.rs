@@ -2,7 +2,19 @@
 
 use std::path::PathBuf;
 
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::{Parser, Subcommand, ValueEnum};
+use lts_model::ModelKind;
+use lts_pipeline::plans::export::{ExportFrame, ExportWhat};
+use lts_pipeline::plans::history::{HistoryEngine, TableFormat};
+
+/// A value parser for a type that parses itself from one of `values` (the help lists them).
+fn one_of<T>(values: &'static [&'static str]) -> impl TypedValueParser<Value = T>
+where
+    T: std::str::FromStr<Err = String> + Clone + Send + Sync + 'static,
+{
+    PossibleValuesParser::new(values).try_map(|s| s.parse::<T>())
+}
 
 /// Long-term stability of LiDAR archives: which points of a site's map stay put over months.
 #[derive(Debug, Parser)]
@@ -324,24 +336,6 @@ pub struct LabelArgs {
     pub full: bool,
 }
 
-/// What `lts export` writes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ExportWhat {
-    /// The automatic stability labels.
-    Labels,
-    /// The network's predictions.
-    Prediction,
-}
-
-/// The frame of exported coordinates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ExportFrame {
-    /// The site's reference session (all sessions aligned).
-    Reference,
-    /// The session's own world frame, as ingested.
-    Session,
-}
-
 /// `lts export`.
 #[derive(Debug, clap::Args)]
 pub struct ExportArgs {
@@ -355,10 +349,10 @@ pub struct ExportArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Coordinates in the reference frame or the session's own.
-    #[arg(long, value_enum, default_value_t = ExportFrame::Reference)]
+    #[arg(long, default_value = "reference", value_parser = one_of::<ExportFrame>(&["reference", "session"]))]
     pub frame: ExportFrame,
     /// Labels or predictions.
-    #[arg(long, value_enum, default_value_t = ExportWhat::Labels)]
+    #[arg(long, default_value = "labels", value_parser = one_of::<ExportWhat>(&["labels", "prediction"]))]
     pub what: ExportWhat,
     /// Keep only points scored below the threshold (a map of the long-term stable points).
     #[arg(long)]
@@ -369,15 +363,6 @@ pub struct ExportArgs {
     /// With --what prediction: which model's predictions (default: the only one).
     #[arg(long)]
     pub model_id: Option<String>,
-}
-
-/// What a model learns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum KindArg {
-    /// LTS-NET: regression of the stability label (weighted RMSE).
-    Regression,
-    /// The paper's baseline: binary classifier on thresholded labels (class-weighted NLL).
-    Classifier,
 }
 
 /// `lts train`.
@@ -397,8 +382,8 @@ pub struct TrainArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Regression (LTS-NET) or the classifier baseline.
-    #[arg(long, value_enum, default_value_t = KindArg::Regression)]
-    pub kind: KindArg,
+    #[arg(long, default_value = "regression", value_parser = one_of::<ModelKind>(&["regression", "classifier"]))]
+    pub kind: ModelKind,
     /// Epochs (default: the configuration's).
     #[arg(long)]
     pub epochs: Option<usize>,
@@ -476,17 +461,6 @@ pub struct SessionsArgs {
     pub json: bool,
 }
 
-/// Output formats of `history`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum TableFormat {
-    /// Aligned columns.
-    Table,
-    /// Comma-separated values with a header.
-    Csv,
-    /// A JSON array.
-    Json,
-}
-
 /// `lts history`.
 #[derive(Debug, clap::Args)]
 pub struct HistoryArgs {
@@ -503,7 +477,7 @@ pub struct HistoryArgs {
     #[arg(long, default_value_t = 0.5)]
     pub threshold: f64,
     /// Output format.
-    #[arg(long, value_enum, default_value_t = TableFormat::Table)]
+    #[arg(long, default_value = "table", value_parser = one_of::<TableFormat>(&["table", "csv", "json"]))]
     pub format: TableFormat,
     /// How to compute it: `native` reads the labels directly; `sql` runs it as a DataFusion
     /// query over the labels and sessions tables (built with the `sql` feature);
@@ -514,30 +488,6 @@ pub struct HistoryArgs {
         value_name = "native|sql|df://HOST:PORT"
     )]
     pub engine: HistoryEngine,
-}
-
-/// How `lts history` computes its table.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum HistoryEngine {
-    /// Reads the labels directly.
-    Native,
-    /// A DataFusion query over the lake's tables, in this process.
-    Sql,
-    /// The same query on the Ballista scheduler at this `df://HOST:PORT`.
-    Ballista(String),
-}
-
-impl std::str::FromStr for HistoryEngine {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "native" => Ok(HistoryEngine::Native),
-            "sql" => Ok(HistoryEngine::Sql),
-            s if s.starts_with("df://") => Ok(HistoryEngine::Ballista(s.to_owned())),
-            _ => Err("want native, sql or df://HOST:PORT (a Ballista scheduler)".into()),
-        }
-    }
 }
 
 /// `lts sql`.

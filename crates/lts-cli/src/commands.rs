@@ -4,21 +4,21 @@ mod bench;
 mod bench_shards;
 mod demo;
 mod eval;
-pub(crate) mod export;
-pub(crate) mod history;
-pub(crate) mod ingest;
+mod export;
+mod history;
+mod ingest;
 mod jobs;
-pub(crate) mod label;
-pub(crate) mod predict;
-pub(crate) mod prep;
+mod label;
+mod predict;
+mod prep;
 mod run;
 mod sessions;
-pub(crate) mod simulate;
+mod simulate;
 mod sql;
-pub(crate) mod train;
+mod train;
 mod vacuum;
 mod verify;
-pub(crate) mod view;
+mod view;
 
 use crate::cli::{Cli, Command};
 
@@ -59,6 +59,18 @@ pub struct Context {
     pub lake: String,
     /// No progress output.
     pub quiet: bool,
+}
+
+/// An optional session flag (`--session`, `--reference`) as an id; the error names the flag.
+pub fn session_flag(
+    value: Option<&str>,
+    flag: &'static str,
+) -> anyhow::Result<Option<lts_core::SessionId>> {
+    use anyhow::Context as _;
+    value
+        .map(lts_core::SessionId::new)
+        .transpose()
+        .context(flag)
 }
 
 impl Context {

@@ -3,9 +3,7 @@
 mod cli;
 mod commands;
 mod memory;
-mod pipeline;
 mod progress;
-mod protocol;
 
 use std::process::ExitCode;
 
@@ -13,23 +11,11 @@ use clap::Parser;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();
-    // Our crates at info (warn with --quiet); dependencies only when they warn.
-    let filter = if args.quiet {
-        "warn".to_owned()
-    } else {
-        [
-            "lts_cli",
-            "lts_core",
-            "lts_formats",
-            "lts_lake",
-            "lts_ingest",
-            "lts_sim",
-        ]
-        .iter()
-        .fold("warn".to_owned(), |acc, c| format!("{acc},{c}=info"))
-    };
+    // Every lts crate at info (warn with --quiet), dependencies only when they warn: a target
+    // directive matches by prefix, so `lts` covers lts_cli, lts_prep and any crate added later.
+    let filter = if args.quiet { "warn" } else { "warn,lts=info" };
     let env = tracing_subscriber::EnvFilter::try_from_env("LTS_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&filter));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(filter));
     tracing_subscriber::fmt()
         .with_env_filter(env)
         .with_writer(std::io::stderr)

@@ -1,18 +1,19 @@
-//! Progress bars (hidden with `--quiet` or when stderr is not a terminal).
+//! The terminal's side of [`lts_core::Progress`]: one bar on stderr, restyled for each phase
+//! (hidden with `--quiet` or when stderr is not a terminal), and lines printed above it.
 
+use std::sync::Mutex;
 use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use lts_core::{Progress, Unit};
 
-/// A progress bar over bytes, with a scan counter in the message.
-pub struct IngestBar {
-    bar: ProgressBar,
-    scans: std::sync::atomic::AtomicU64,
-    total_scans: std::sync::atomic::AtomicU64,
+/// A progress bar on stderr for whatever phase the work is in.
+pub struct Bar {
+    bar: Mutex<ProgressBar>,
+    quiet: bool,
 }
 
-/// A bar that draws to stderr unless `quiet`.
-pub fn new_bar(quiet: bool) -> ProgressBar {
+fn new_bar(quiet: bool) -> ProgressBar {
     let bar = ProgressBar::new(0);
     if quiet {
         bar.set_draw_target(ProgressDrawTarget::hidden());
@@ -23,54 +24,80 @@ pub fn new_bar(quiet: bool) -> ProgressBar {
     bar
 }
 
-impl IngestBar {
-    /// A bar for one ingest.
+fn style(total: Option<u64>, unit: Unit) -> ProgressStyle {
+    let template = match (total, unit) {
+        (None, _) => "{spinner} [{elapsed_precise}] {prefix} {msg}",
+        (Some(_), Unit::Items) => {
+            "{spinner} [{elapsed_precise}] {prefix} {bar:30} {pos}/{len} {msg}"
+        }
+        (Some(_), Unit::Bytes) => {
+            "{spinner} [{elapsed_precise}] {prefix} {bar:30} {bytes}/{total_bytes} ({bytes_per_sec}) {msg}"
+        }
+    };
+    ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar())
+}
+
+impl Bar {
+    /// A bar that draws to stderr unless `quiet`; lines go to the log when `quiet`.
     pub fn new(quiet: bool) -> Self {
-        let bar = new_bar(quiet);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] {bar:30} {bytes}/{total_bytes} ({bytes_per_sec}) {msg}",
-            )
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        Self {
-            bar,
-            scans: 0.into(),
-            total_scans: 0.into(),
+        Bar {
+            bar: Mutex::new(new_bar(quiet)),
+            quiet,
         }
     }
 
-    /// Removes the bar from the terminal.
-    pub fn finish(&self) {
-        self.bar.finish_and_clear();
+    fn with<R>(&self, f: impl FnOnce(&ProgressBar) -> R) -> R {
+        let bar = self.bar.lock().unwrap_or_else(|e| e.into_inner());
+        f(&bar)
     }
 }
 
-impl lts_ingest::IngestProgress for IngestBar {
-    fn start(&self, total_bytes: u64, total_scans: Option<u64>) {
-        self.bar.set_length(total_bytes);
-        self.total_scans.store(
-            total_scans.unwrap_or(0),
-            std::sync::atomic::Ordering::Relaxed,
-        );
+impl Progress for Bar {
+    fn phase(&self, name: &str, total: Option<u64>, unit: Unit) {
+        let mut bar = self.bar.lock().unwrap_or_else(|e| e.into_inner());
+        if bar.is_finished() {
+            *bar = new_bar(self.quiet);
+        }
+        bar.set_style(style(total, unit));
+        bar.set_prefix(name.to_owned());
+        bar.set_length(total.unwrap_or(0));
+        bar.set_position(0);
+        bar.set_message("");
     }
 
-    fn scan(&self, bytes: u64, _points: u64) {
-        let n = self
-            .scans
-            .fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-            + 1;
-        let total = self.total_scans.load(std::sync::atomic::Ordering::Relaxed);
-        self.bar.inc(bytes);
-        if total > 0 {
-            self.bar.set_message(format!("scan {n}/{total}"));
+    fn position(&self, done: u64) {
+        self.with(|b| b.set_position(done));
+    }
+
+    fn inc(&self, n: u64) {
+        self.with(|b| b.inc(n));
+    }
+
+    fn status(&self, text: &str) {
+        self.with(|b| b.set_message(text.to_owned()));
+    }
+
+    fn line(&self, text: &str) {
+        if self.quiet {
+            tracing::info!("{text}");
         } else {
-            self.bar.set_message(format!("scan {n}"));
+            self.with(|b| {
+                if b.is_hidden() {
+                    eprintln!("{text}");
+                } else {
+                    b.println(text);
+                }
+            });
         }
     }
 
-    fn phase(&self, name: &str) {
-        self.bar.set_position(self.bar.length().unwrap_or(0));
-        self.bar.set_message(name.to_owned());
+    fn finish(&self) {
+        self.with(|b| b.finish_and_clear());
+    }
+}
+
+impl Drop for Bar {
+    fn drop(&mut self) {
+        self.finish();
     }
 }

@@ -1,4 +1,5 @@
-//! Bounding boxes, Morton order, and the local frame that keeps f32 coordinates precise.
+//! Bounding boxes, squared distances, Morton order, and the local frame that keeps f32
+//! coordinates precise.
 
 /// An axis-aligned bounding box in f64.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -45,6 +46,66 @@ impl Aabb {
         points.into_iter().for_each(|p| b.grow(p));
         b
     }
+}
+
+/// An axis-aligned bounding box in f32 (local-frame points), grown axis by axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Aabb32 {
+    /// Smallest x, y, z.
+    pub min: [f32; 3],
+    /// Largest x, y, z.
+    pub max: [f32; 3],
+}
+
+impl Aabb32 {
+    /// The empty box (min = +inf, max = -inf); growing it by a point gives that point's box.
+    pub fn empty() -> Self {
+        Self {
+            min: [f32::INFINITY; 3],
+            max: [f32::NEG_INFINITY; 3],
+        }
+    }
+
+    /// Grows the box to hold `p`, axis by axis (`f32::min` / `f32::max`: NaN is ignored).
+    #[inline]
+    pub fn grow(&mut self, p: [f32; 3]) {
+        for ((lo, hi), v) in self.min.iter_mut().zip(self.max.iter_mut()).zip(p) {
+            *lo = lo.min(v);
+            *hi = hi.max(v);
+        }
+    }
+
+    /// The box holding both, axis by axis (with no special case for an empty axis).
+    #[inline]
+    pub fn union(self, other: Aabb32) -> Self {
+        Self {
+            min: [0, 1, 2].map(|a| self.min[a].min(other.min[a])),
+            max: [0, 1, 2].map(|a| self.max[a].max(other.max[a])),
+        }
+    }
+
+    /// The box of a set of points.
+    pub fn of(points: impl IntoIterator<Item = [f32; 3]>) -> Self {
+        let mut b = Self::empty();
+        points.into_iter().for_each(|p| b.grow(p));
+        b
+    }
+
+    /// The longest side (`max - min` over the axes, starting from 0: 0 for an empty box).
+    pub fn longest_side(&self) -> f32 {
+        (0..3)
+            .map(|a| self.max[a] - self.min[a])
+            .fold(0.0f32, f32::max)
+    }
+}
+
+/// Squared distance in f32, evaluated as `(dx*dx + dy*dy) + dz*dz` (no fused multiply-add).
+#[inline]
+pub fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
+    let dx = a[0] - b[0];
+    let dy = a[1] - b[1];
+    let dz = a[2] - b[2];
+    dx * dx + dy * dy + dz * dz
 }
 
 /// A local frame: world coordinates minus an origin, so that f32 keeps millimetres.
@@ -167,5 +228,28 @@ mod tests {
         assert_eq!(b.min, [-1.0, 2.0, 0.0]);
         assert_eq!(b.max, [1.0, 5.0, 3.0]);
         assert!(Aabb::empty().is_empty());
+    }
+
+    #[test]
+    fn aabb32_grows_axis_by_axis() {
+        let b = Aabb32::of([[1.0, 2.0, 3.0], [-1.0, 5.0, f32::NAN]]);
+        assert_eq!(b.min, [-1.0, 2.0, 3.0]);
+        assert_eq!(b.max, [1.0, 5.0, 3.0]);
+        assert_eq!(b.longest_side(), 3.0);
+        assert_eq!(Aabb32::empty().longest_side(), 0.0);
+        let u = Aabb32::of([[0.0, 0.0, 9.0]]).union(b);
+        assert_eq!((u.min, u.max), ([-1.0, 0.0, 3.0], [1.0, 5.0, 9.0]));
+        assert_eq!(Aabb32::empty().union(b), b);
+    }
+
+    #[test]
+    fn dist2_adds_in_order() {
+        assert_eq!(dist2([1.0, 2.0, 3.0], [0.0, 0.0, 1.0]), 9.0);
+        let (a, b) = ([0.1f32, 0.2, 0.3], [0.7f32, -0.4, 1.9]);
+        let (dx, dy, dz) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+        assert_eq!(
+            dist2(a, b).to_bits(),
+            ((dx * dx + dy * dy) + dz * dz).to_bits()
+        );
     }
 }

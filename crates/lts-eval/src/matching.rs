@@ -1,6 +1,6 @@
 //! Pairing the points of two files (truth and prediction) by nearest neighbour.
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use lts_core::KdTree;
 use rayon::prelude::*;
 
 use crate::EvalError;
@@ -21,18 +21,14 @@ pub fn match_nearest(
         .iter()
         .map(|p| [p[0] - o[0], p[1] - o[1], p[2] - o[2]])
         .collect();
-    let tree =
-        ImmutableKdTree::<f64, 3>::new_from_slice(&centred).map_err(|_| EvalError::NoTruth)?;
+    let tree = KdTree::<f64>::new(&centred).map_err(|_| EvalError::NoTruth)?;
     let max2 = max_m * max_m;
     Ok(query
         .par_iter()
         .map(|q| {
             let c = [q[0] - o[0], q[1] - o[1], q[2] - o[2]];
-            let r = tree
-                .query(&c)
-                .nearest_one::<SquaredEuclidean<f64>>()
-                .execute();
-            (r.distance <= max2).then_some(r.item as usize)
+            let (item, d2) = tree.nearest(&c);
+            (d2 <= max2).then_some(item)
         })
         .collect())
 }

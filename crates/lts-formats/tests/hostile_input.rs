@@ -28,6 +28,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
+use lts_core::rng::Xorshift64Star;
 use lts_core::{PointSet, Pose, ScalarKind, Scan};
 use lts_formats::exercise;
 use lts_formats::kitti::{write_kitti_bin, write_kitti_poses};
@@ -243,33 +244,8 @@ fn with_watchdog(
 }
 
 // ---------------------------------------------------------------------------------------------
-// The mutator
-
-/// xorshift64*: small, seeded, reproducible.
-struct Rng(u64);
-
-impl Rng {
-    fn new(seed: u64) -> Self {
-        // Never zero, and well mixed even for consecutive seeds.
-        let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        Self((z ^ (z >> 31)) | 1)
-    }
-
-    fn next(&mut self) -> u64 {
-        let mut x = self.0;
-        x ^= x >> 12;
-        x ^= x << 25;
-        x ^= x >> 27;
-        self.0 = x;
-        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
+// The mutator: lts-core's xorshift64* ([`Xorshift64Star::from_splitmix`]: small, seeded,
+// reproducible), integers below `n` as `bits % n`.
 
 /// Integers that break size arithmetic: zero, sign bits, type maxima, 10^12, 2^64 - small.
 const NASTY_INTS: [u64; 16] = [
@@ -379,58 +355,58 @@ fn number_tokens(b: &[u8]) -> Vec<(usize, usize)> {
 }
 
 /// Applies 1 to 4 random mutations to `seed`; returns the bytes and what was done.
-fn mutate(rng: &mut Rng, seed: &Seed) -> (Vec<u8>, Vec<String>) {
+fn mutate(rng: &mut Xorshift64Star, seed: &Seed) -> (Vec<u8>, Vec<String>) {
     let mut b = seed.bytes.clone();
     let mut done = Vec::new();
-    let n = 1 + rng.below(4);
+    let n = 1 + rng.below_mod(4);
     for _ in 0..n {
         let kinds = 10;
         let len = b.len();
-        match rng.below(kinds) {
+        match rng.below_mod(kinds) {
             0 if len > 0 => {
-                let (i, bit) = (rng.below(len), rng.below(8));
+                let (i, bit) = (rng.below_mod(len), rng.below_mod(8));
                 b[i] ^= 1 << bit;
                 done.push(format!("flip bit {bit} of byte {i}"));
             }
             1 if len > 0 => {
-                let i = rng.below(len);
-                let v = match rng.below(3) {
+                let i = rng.below_mod(len);
+                let v = match rng.below_mod(3) {
                     0 => 0,
                     1 => 0xFF,
-                    _ => rng.next() as u8,
+                    _ => rng.next_u64() as u8,
                 };
                 b[i] = v;
                 done.push(format!("byte {i} = {v:#04x}"));
             }
             2 => {
-                let cut = rng.below(len + 1);
+                let cut = rng.below_mod(len + 1);
                 b.truncate(cut);
                 done.push(format!("truncate to {cut} bytes"));
             }
             3 => {
-                let at = rng.below(len + 1);
-                let k = 1 + rng.below(16);
-                let ins: Vec<u8> = if seed.text && rng.below(2) == 0 {
+                let at = rng.below_mod(len + 1);
+                let k = 1 + rng.below_mod(16);
+                let ins: Vec<u8> = if seed.text && rng.below_mod(2) == 0 {
                     (0..k)
-                        .map(|_| b" \n\r-0123456789.e#\t"[rng.below(18)])
+                        .map(|_| b" \n\r-0123456789.e#\t"[rng.below_mod(18)])
                         .collect()
                 } else {
-                    (0..k).map(|_| rng.next() as u8).collect()
+                    (0..k).map(|_| rng.next_u64() as u8).collect()
                 };
                 b.splice(at..at, ins);
                 done.push(format!("insert {k} bytes at {at}"));
             }
             4 if len > 0 => {
-                let at = rng.below(len);
-                let k = (1 + rng.below(32)).min(len - at);
+                let at = rng.below_mod(len);
+                let k = (1 + rng.below_mod(32)).min(len - at);
                 b.drain(at..at + k);
                 done.push(format!("delete {k} bytes at {at}"));
             }
             5 if len > 0 => {
-                let width = [1, 2, 4, 8][rng.below(4)];
-                let at = rng.below(len);
-                let v = NASTY_INTS[rng.below(NASTY_INTS.len())];
-                let be = rng.below(4) == 0;
+                let width = [1, 2, 4, 8][rng.below_mod(4)];
+                let at = rng.below_mod(len);
+                let v = NASTY_INTS[rng.below_mod(NASTY_INTS.len())];
+                let be = rng.below_mod(4) == 0;
                 put_int(&mut b, at, width, v, be);
                 done.push(format!(
                     "{width}-byte {} {v:#x} at {at}",
@@ -438,37 +414,37 @@ fn mutate(rng: &mut Rng, seed: &Seed) -> (Vec<u8>, Vec<String>) {
                 ));
             }
             6 if len > 1 => {
-                let from = rng.below(len);
-                let k = (1 + rng.below(64)).min(len - from);
-                let at = rng.below(len + 1);
+                let from = rng.below_mod(len);
+                let k = (1 + rng.below_mod(64)).min(len - from);
+                let at = rng.below_mod(len + 1);
                 let piece = b[from..from + k].to_vec();
                 b.splice(at..at, piece);
                 done.push(format!("copy {k} bytes from {from} to {at}"));
             }
             7 if len >= 4 => {
                 // Aligned words: CDR fields, float coordinates.
-                let at = rng.below(len / 4) * 4;
-                if rng.below(2) == 0 {
-                    let v = NASTY_INTS[rng.below(NASTY_INTS.len())] as u32;
+                let at = rng.below_mod(len / 4) * 4;
+                if rng.below_mod(2) == 0 {
+                    let v = NASTY_INTS[rng.below_mod(NASTY_INTS.len())] as u32;
                     put_int(&mut b, at, 4, u64::from(v), false);
                     done.push(format!("aligned u32 {v:#x} at {at}"));
                 } else {
-                    let v = NASTY_F32[rng.below(NASTY_F32.len())];
+                    let v = NASTY_F32[rng.below_mod(NASTY_F32.len())];
                     put_int(&mut b, at, 4, u64::from(v), false);
                     done.push(format!("aligned f32 bits {v:#x} at {at}"));
                 }
             }
             8 if !seed.fields.is_empty() => {
-                let (at, width) = seed.fields[rng.below(seed.fields.len())];
-                let v = NASTY_INTS[rng.below(NASTY_INTS.len())];
+                let (at, width) = seed.fields[rng.below_mod(seed.fields.len())];
+                let v = NASTY_INTS[rng.below_mod(NASTY_INTS.len())];
                 put_int(&mut b, at, width, v, false);
                 done.push(format!("length field at {at} ({width} bytes) = {v:#x}"));
             }
             9 if seed.text => {
                 let toks = number_tokens(&b);
                 if !toks.is_empty() {
-                    let (s, e) = toks[rng.below(toks.len())];
-                    let t = NASTY_TEXT[rng.below(NASTY_TEXT.len())];
+                    let (s, e) = toks[rng.below_mod(toks.len())];
+                    let t = NASTY_TEXT[rng.below_mod(NASTY_TEXT.len())];
                     let old = String::from_utf8_lossy(&b[s..e]).into_owned();
                     b.splice(s..e, t.bytes());
                     done.push(format!("number {old:?} at {s} -> {t:?}"));
@@ -524,8 +500,8 @@ fn fuzz_target(target: &'static str, seeds: Vec<Seed>) {
         let mut outcomes: BTreeMap<&str, usize> = BTreeMap::new();
         for case in 0..iters {
             let case_seed = (target_no << 40) ^ case as u64;
-            let mut rng = Rng::new(case_seed);
-            let seed = &seeds[rng.below(seeds.len())];
+            let mut rng = Xorshift64Star::from_splitmix(case_seed);
+            let seed = &seeds[rng.below_mod(seeds.len())];
             let (bytes, muts) = mutate(&mut rng, seed);
             let describe = || {
                 format!(
@@ -701,8 +677,8 @@ fn lzf_seeds() -> Vec<Seed> {
     let floats: Vec<u8> = (0..200)
         .flat_map(|i| ((i / 3) as f32 * 0.5).to_le_bytes())
         .collect();
-    let mut rng = Rng::new(7);
-    let noise: Vec<u8> = (0..300).map(|_| rng.next() as u8).collect();
+    let mut rng = Xorshift64Star::from_splitmix(7);
+    let noise: Vec<u8> = (0..300).map(|_| rng.next_u64() as u8).collect();
     vec![
         lzf_seed("text", &text),
         lzf_seed("floats", &floats),

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 
 use lts_core::SessionMap;
 use lts_core::spatial::morton2;
+use lts_core::voxel::{VoxelAccumulator, VoxelGrid, VoxelRounding};
 
 /// Side of a spill tile, metres.
 pub const TILE_M: f64 = 16.0;
@@ -54,7 +55,8 @@ impl Rec {
 
 /// Spatial accumulator with spill files (see the module docs).
 pub struct Binner {
-    voxel_m: Option<f64>,
+    /// The voxel filter's grid (voxel indices `floor(x / edge)`), if any.
+    voxel: Option<VoxelGrid>,
     budget: usize,
     buffered: usize,
     tiles: HashMap<(i32, i32), Vec<Rec>>,
@@ -76,7 +78,7 @@ impl Binner {
     /// A binner spilling into `spill_dir` once more than `budget` points are buffered.
     pub fn new(spill_dir: &Path, budget: usize, voxel_m: Option<f64>) -> Self {
         Self {
-            voxel_m,
+            voxel: voxel_m.map(|v| VoxelGrid::new(v, VoxelRounding::Divided)),
             budget: budget.max(1),
             buffered: 0,
             tiles: HashMap::new(),
@@ -91,11 +93,8 @@ impl Binner {
     /// The tile a point belongs to: with voxels, that of its voxel's centre, so that a voxel
     /// never straddles two tiles.
     fn tile_for(&self, p: [f32; 3]) -> (i32, i32) {
-        match self.voxel_m {
-            Some(v) => {
-                let centre = |c: f32| ((c as f64 / v).floor() + 0.5) * v;
-                tile_of(centre(p[0]), centre(p[1]))
-            }
+        match self.voxel {
+            Some(g) => tile_of(g.centre(p[0]), g.centre(p[1])),
             None => tile_of(p[0] as f64, p[1] as f64),
         }
     }
@@ -184,8 +183,8 @@ impl Binner {
             if let Some(mut b) = self.tiles.remove(&key) {
                 recs.append(&mut b);
             }
-            if let Some(v) = self.voxel_m {
-                recs = voxelize(recs, v);
+            if let Some(g) = self.voxel {
+                recs = voxelize(recs, g);
             }
             sort_tile(&mut recs, key);
             for r in recs {
@@ -224,53 +223,31 @@ fn read_spill(path: &Path) -> std::io::Result<Vec<Rec>> {
     Ok(out)
 }
 
-/// One point per occupied voxel: the centroid, the mean intensity, the first scan.
-fn voxelize(recs: Vec<Rec>, v: f64) -> Vec<Rec> {
-    #[derive(Default)]
-    struct Acc {
-        sum: [f64; 3],
-        i: f64,
-        n: u32,
-        scan: u32,
-        order: usize,
-    }
-    let mut cells: HashMap<(i64, i64, i64), Acc> = HashMap::new();
-    for (k, r) in recs.iter().enumerate() {
-        let c = |x: f32| (x as f64 / v).floor() as i64;
-        let a = cells
-            .entry((c(r.xyz[0]), c(r.xyz[1]), c(r.xyz[2])))
-            .or_insert(Acc {
-                scan: r.scan,
-                order: k,
-                ..Default::default()
-            });
-        for d in 0..3 {
-            a.sum[d] += r.xyz[d] as f64;
+/// One point per occupied voxel: the centroid, the mean intensity, the first scan; voxels in the
+/// order of their first point.
+fn voxelize(recs: Vec<Rec>, grid: VoxelGrid) -> Vec<Rec> {
+    let mut cells = VoxelAccumulator::with_capacity(grid, 0);
+    // Per voxel, beside the coordinates: the sum of the intensities and the smallest scan.
+    let mut extra: Vec<(f64, u32)> = Vec::new();
+    for r in &recs {
+        let cell = cells.add(r.xyz);
+        if cell == extra.len() {
+            extra.push((0.0, r.scan));
         }
-        a.i += r.intensity as f64;
-        a.n += 1;
-        a.scan = a.scan.min(r.scan);
+        let (i, scan) = &mut extra[cell];
+        *i += r.intensity as f64;
+        *scan = (*scan).min(r.scan);
     }
-    let mut out: Vec<(usize, Rec)> = cells
-        .into_values()
-        .map(|a| {
-            let n = a.n as f64;
-            (
-                a.order,
-                Rec {
-                    xyz: [
-                        (a.sum[0] / n) as f32,
-                        (a.sum[1] / n) as f32,
-                        (a.sum[2] / n) as f32,
-                    ],
-                    intensity: (a.i / n) as f32,
-                    scan: a.scan,
-                },
-            )
+    cells
+        .into_cells()
+        .iter()
+        .zip(extra)
+        .map(|(c, (i, scan))| Rec {
+            xyz: c.centroid(),
+            intensity: (i / f64::from(c.count)) as f32,
+            scan,
         })
-        .collect();
-    out.sort_unstable_by_key(|(o, _)| *o);
-    out.into_iter().map(|(_, r)| r).collect()
+        .collect()
 }
 
 /// Sorts a tile's points in Morton order of [`CELL_M`] cells; stable, so ties keep arrival order.

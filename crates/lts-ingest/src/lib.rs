@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use chrono::{DateTime, Utc};
-use lts_core::{Aabb, LocalFrame, Pose, SessionId, SiteId};
+use lts_core::{Aabb, LocalFrame, Pose, Progress, SessionId, SiteId, Unit};
 use lts_lake::{CommitReport, Lake, PoseRow, SessionRecord, SkippedScan, SourceFile};
 use rayon::prelude::*;
 
@@ -112,25 +112,6 @@ impl IngestOptions {
     }
 }
 
-/// Progress reports of a long ingest.
-pub trait IngestProgress {
-    /// Work is known: bytes of all inputs, clouds when known.
-    fn start(&self, total_bytes: u64, total_scans: Option<u64>);
-    /// One more scan read, accounting for `bytes` of input.
-    fn scan(&self, bytes: u64, points: u64);
-    /// A phase change (hashing, writing, committing).
-    fn phase(&self, name: &str);
-}
-
-/// A progress sink that reports nothing.
-pub struct NoProgress;
-
-impl IngestProgress for NoProgress {
-    fn start(&self, _: u64, _: Option<u64>) {}
-    fn scan(&self, _: u64, _: u64) {}
-    fn phase(&self, _: &str) {}
-}
-
 /// What an ingest did.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct IngestSummary {
@@ -164,7 +145,22 @@ struct Accumulator<'p> {
     bbox: Aabb,
     first_stamp: Option<i64>,
     sensor_frame: Option<String>,
-    progress: &'p dyn IngestProgress,
+    progress: &'p dyn Progress,
+    /// Scans read so far, and how many the sources hold (0: unknown).
+    scans: (u64, u64),
+}
+
+impl Accumulator<'_> {
+    /// One more scan read (placed or skipped): the count beside the bar.
+    fn count_scan(&mut self) {
+        self.scans.0 += 1;
+        let (n, total) = self.scans;
+        if total > 0 {
+            self.progress.status(&format!("scan {n}/{total}"));
+        } else {
+            self.progress.status(&format!("scan {n}"));
+        }
+    }
 }
 
 impl ScanSink for Accumulator<'_> {
@@ -195,7 +191,8 @@ impl ScanSink for Accumulator<'_> {
         if self.sensor_frame.is_none() {
             self.sensor_frame = Some(s.scan.frame_id.clone());
         }
-        self.progress.scan(s.bytes, local.len() as u64);
+        self.progress.inc(s.bytes);
+        self.count_scan();
         Ok(())
     }
 
@@ -212,7 +209,7 @@ impl ScanSink for Accumulator<'_> {
             stamp_ns: u.stamp_ns,
             reason: format!("{}: {}", u.file.display(), u.reason),
         });
-        self.progress.scan(0, 0);
+        self.count_scan();
         Ok(())
     }
 }
@@ -272,7 +269,7 @@ pub fn ingest(
     lake: &Lake,
     files: &[PathBuf],
     opts: &IngestOptions,
-    progress: &dyn IngestProgress,
+    progress: &dyn Progress,
 ) -> Result<IngestSummary> {
     let start = Instant::now();
     let kinds = check_inputs(files, opts)?;
@@ -324,6 +321,7 @@ pub fn ingest(
         first_stamp: None,
         sensor_frame: None,
         progress,
+        scans: (0, 0),
     };
 
     let mut frame_id = String::from("map");
@@ -340,7 +338,8 @@ pub fn ingest(
             }
             sources.push(src);
         }
-        progress.start(total_bytes, Some(total_clouds));
+        acc.scans.1 = total_clouds;
+        progress.phase("reading", Some(total_bytes), Unit::Bytes);
         for src in &sources {
             let f = src.run(&mut acc)?;
             if !f.is_empty() {
@@ -365,7 +364,8 @@ pub fn ingest(
             }
             None => None,
         };
-        progress.start(total_bytes, Some(files.len() as u64));
+        acc.scans.1 = files.len() as u64;
+        progress.phase("reading", Some(total_bytes), Unit::Bytes);
         for (k, (f, kind)) in files.iter().zip(&kinds).enumerate() {
             let bytes = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
             let (mut scan, viewpoint) = match kind {
@@ -408,7 +408,7 @@ pub fn ingest(
         ));
     }
 
-    progress.phase("hashing sources");
+    progress.status("hashing sources");
     let sources: Vec<SourceFile> = files
         .par_iter()
         .zip(kinds.par_iter())
@@ -425,7 +425,7 @@ pub fn ingest(
         })
         .collect::<Result<_>>()?;
 
-    progress.phase("writing points");
+    progress.status("writing points");
     let frame = acc.frame.unwrap_or_else(LocalFrame::identity);
     let spilled_bytes = acc.binner.spilled_bytes;
     let mut writer = lake.points_writer(&opts.site, &opts.session)?;
@@ -456,7 +456,7 @@ pub fn ingest(
         stages: Default::default(),
         points_version: -1,
     };
-    progress.phase("committing");
+    progress.status("committing");
     let commit = lake.commit_session(record, pending.clone(), &acc.poses, opts.replace)?;
     drop(spill_lock);
     drop(spill);

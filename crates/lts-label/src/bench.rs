@@ -6,63 +6,55 @@ use crate::labels::{
     LabelError, LabelParams, PreparedSession, SessionInput, SessionLabels, add_session,
     label_all_prepared,
 };
+use lts_core::Aabb32;
+use lts_core::rng::SplitMix64;
 use rayon::prelude::*;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// A small fixed-seed generator (SplitMix64); no external crate.
+/// A small fixed-seed generator: lts-core's [`SplitMix64`] (seeded by [`SplitMix64::new`]) with
+/// the f32 draws of the benchmark and the tests under their short names.
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(SplitMix64);
 
 impl Rng {
     /// A generator from a seed.
     pub fn new(seed: u64) -> Self {
-        Self(seed ^ 0x5DEE_CE66_D1CE_4E5B)
+        Self(SplitMix64::new(seed))
     }
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1).
     pub fn f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+        self.0.f32()
     }
 
     /// Uniform in [lo, hi).
     pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.f32()
+        self.0.range_f32(lo, hi)
     }
 
     /// A point uniform in [-s, s)^3.
     pub fn point(&mut self, s: f32) -> [f32; 3] {
-        [self.range(-s, s), self.range(-s, s), self.range(-s, s)]
+        self.0.point_f32(s)
     }
 
     /// Roughly normal (sum of four uniforms), standard deviation `sigma`.
     pub fn noise(&mut self, sigma: f32) -> f32 {
-        let s: f32 = (0..4).map(|_| self.f32()).sum::<f32>() - 2.0;
-        s * sigma * 1.732
+        self.0.noise_f32(sigma)
     }
 }
 
 /// The permutation that puts `points` in 3-D Morton order (stable for equal codes).
 pub fn morton_order(points: &[[f32; 3]]) -> Vec<u32> {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for p in points.iter().filter(|p| p.iter().all(|v| v.is_finite())) {
-        for a in 0..3 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
-    let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
+    let finite = points.iter().filter(|p| p.iter().all(|v| v.is_finite()));
+    let bounds = Aabb32::of(finite.copied());
+    let (lo, ext) = (bounds.min, bounds.longest_side());
     let cell = (ext as f64 / ((1u64 << 21) - 1) as f64).max(1e-9);
     let mut keys: Vec<(u64, u32)> = points
         .par_iter()

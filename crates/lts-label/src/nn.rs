@@ -17,16 +17,9 @@
 //! previous answer's point: queries arriving in spatial (Morton) order have neighbouring answers,
 //! so the starting bound is already close to the result and the search touches one or two cells.
 
+use lts_core::Aabb32;
+pub use lts_core::spatial::dist2;
 use rayon::prelude::*;
-
-/// Squared distance in f32, evaluated as `(dx*dx + dy*dy) + dz*dz` (no fused multiply-add).
-#[inline]
-pub fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
-    let dx = a[0] - b[0];
-    let dy = a[1] - b[1];
-    let dz = a[2] - b[2];
-    dx * dx + dy * dy + dz * dz
-}
 
 /// The reference: `min(sqrt(min over targets of dist2(q, t)), cap)`; `cap` when there is no
 /// target. Non-finite targets are ignored, as [`GridIndex::build`] ignores them.
@@ -623,15 +616,9 @@ impl<'a> Blocks<'a> {
             out.fill(ix.cap);
             return;
         }
-        let mut lo = [f32::INFINITY; 3];
-        let mut hi = [f32::NEG_INFINITY; 3];
-        for q in qs {
-            for a in 0..3 {
-                lo[a] = lo[a].min(q[a]);
-                hi[a] = hi[a].max(q[a]);
-            }
-        }
-        let span = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
+        let bounds = Aabb32::of(qs.iter().copied());
+        let (lo, hi) = (bounds.min, bounds.max);
+        let span = bounds.longest_side();
         // NaN or a block spread over a large region: halve it (Morton order keeps halves
         // compact) down to single queries, which use the cursor search.
         if span.is_nan() || span > 4.0 * self.reach {
@@ -770,30 +757,19 @@ impl<'a> Blocks<'a> {
     }
 }
 
+/// The bounding box of `pts` (computed in parallel); zeros when there is no point.
 fn bbox(pts: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     if pts.is_empty() {
         return ([0.0; 3], [0.0; 3]);
     }
-    pts.par_iter()
-        .fold(
-            || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-            |(mut lo, mut hi), p| {
-                for a in 0..3 {
-                    lo[a] = lo[a].min(p[a]);
-                    hi[a] = hi[a].max(p[a]);
-                }
-                (lo, hi)
-            },
-        )
-        .reduce(
-            || ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-            |(l1, h1), (l2, h2)| {
-                (
-                    [0, 1, 2].map(|a| l1[a].min(l2[a])),
-                    [0, 1, 2].map(|a| h1[a].max(h2[a])),
-                )
-            },
-        )
+    let b = pts
+        .par_iter()
+        .fold(Aabb32::empty, |mut b, p| {
+            b.grow(*p);
+            b
+        })
+        .reduce(Aabb32::empty, Aabb32::union);
+    (b.min, b.max)
 }
 
 /// Sample points per occupied cell of edge `t`, on a grid starting at `origin` (at or below

@@ -19,15 +19,14 @@ use std::collections::BTreeMap;
 use lts_core::{JobId, SessionId, SiteId};
 use lts_lake::Lake;
 use lts_lake::jobs::{
-    COMMITTED_FILE, JobFileError, JobFiles, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a,
-    share, task_file, task_header,
+    BadTask, JobError, JobFiles, JobKind, JobPlan, TaskProblem, share, task_header,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::coverage::Coverage;
 use crate::labels::{LabelParams, SessionLabels, merge_distances, observed_coverage};
 use crate::nn::GridIndex;
-use crate::stage::{LabelReport, LabelStageError, RunInputs, publish, run_inputs};
+use crate::stage::{LabelMode, LabelReport, LabelStageError, RunInputs, publish, run_inputs};
 
 const MAGIC: &[u8; 8] = b"LTSTASK1";
 /// Bytes of one labelled point in a task's output.
@@ -46,11 +45,10 @@ pub struct LabelTask {
     pub points: usize,
 }
 
-/// A planned labelling job.
+/// A planned labelling job, stored as `plan.json` with `"kind": "label"` before its fields
+/// ([`JobKind::Label`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LabelPlan {
-    /// Always `label`.
-    pub kind: String,
     /// The job.
     pub job: JobId,
     /// The site.
@@ -74,6 +72,10 @@ pub struct LabelPlan {
     pub plan_hash: u64,
 }
 
+impl JobPlan for LabelPlan {
+    const KIND: JobKind = JobKind::Label;
+}
+
 /// What a worker did.
 #[derive(Debug, Clone, Serialize)]
 pub struct TaskReport {
@@ -93,31 +95,60 @@ pub enum ShardError {
     /// The labelling refused.
     #[error(transparent)]
     Stage(#[from] LabelStageError),
-    /// A file of the job.
-    #[error("{path}: {message}")]
-    File {
-        /// The file.
-        path: String,
-        /// What is wrong.
-        message: String,
-    },
-    /// The job cannot go on.
-    #[error("job {job}: {message}")]
-    Job {
+    /// The job's files, or a step every job has (no plan, already committed, tasks missing...).
+    #[error(transparent)]
+    Job(#[from] JobError),
+    /// The tile size is not a positive number of metres.
+    #[error("job {job}: tile size {tile_size_m}: want a positive number of metres")]
+    BadTileSize {
         /// The job.
         job: JobId,
-        /// Why.
-        message: String,
+        /// The tile size given.
+        tile_size_m: f32,
+    },
+    /// The site's sessions or their inputs changed since the plan.
+    #[error(
+        "job {job}: site {site} changed since the job was planned (sessions then: {}; now: {}); plan a new job",
+        list(.planned),
+        list(.now)
+    )]
+    SiteChanged {
+        /// The job.
+        job: JobId,
+        /// The site.
+        site: SiteId,
+        /// The sessions when planned.
+        planned: Vec<SessionId>,
+        /// The sessions now.
+        now: Vec<SessionId>,
+    },
+    /// A task's tile holds another number of points than the plan says.
+    #[error("job {job}: task {task}: {found} points in its tile, the plan says {planned}")]
+    TilePoints {
+        /// The job.
+        job: JobId,
+        /// The task's position in the plan.
+        task: usize,
+        /// Points found in its tile.
+        found: usize,
+        /// Points the plan says it has.
+        planned: usize,
+    },
+    /// Every task's output is there, but some points of a session are in none.
+    #[error("job {job}: session {session}: points no task labelled")]
+    Unlabelled {
+        /// The job.
+        job: JobId,
+        /// The session.
+        session: SessionId,
     },
 }
 
-impl From<JobFileError> for ShardError {
-    fn from(e: JobFileError) -> Self {
-        ShardError::File {
-            path: e.path,
-            message: e.message,
-        }
-    }
+fn list(ids: &[SessionId]) -> String {
+    ids.iter()
+        .map(SessionId::as_str)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
@@ -139,22 +170,14 @@ pub fn plan_labels(
     job: &JobId,
 ) -> Result<LabelPlan, ShardError> {
     if !(tile_size_m.is_finite() && tile_size_m > 0.0) {
-        return Err(ShardError::Job {
+        return Err(ShardError::BadTileSize {
             job: job.clone(),
-            message: format!("tile size {tile_size_m}: want a positive number of metres"),
+            tile_size_m,
         });
     }
     params.validate().map_err(LabelStageError::from)?;
     let files = lake.job_files(job);
-    if files.exists(PLAN_FILE)? {
-        return Err(ShardError::Job {
-            job: job.clone(),
-            message: format!(
-                "already planned in {}; choose another name",
-                files.location("")
-            ),
-        });
-    }
+    files.check_unplanned()?;
     let _lock = lake.lock_site(site).map_err(LabelStageError::from)?;
     let run = run_inputs(lake, site, params, false)?;
     let inputs = run.as_inputs();
@@ -179,7 +202,6 @@ pub fn plan_labels(
         }
     }
     let mut plan = LabelPlan {
-        kind: "label".into(),
         job: job.clone(),
         site: site.clone(),
         sessions: run.ids.clone(),
@@ -191,47 +213,25 @@ pub fn plan_labels(
         created_at: chrono::Utc::now().to_rfc3339(),
         plan_hash: 0,
     };
-    let bytes = serde_json::to_vec(&plan).map_err(|e| ShardError::File {
-        path: files.location(PLAN_FILE),
-        message: e.to_string(),
-    })?;
-    plan.plan_hash = fnv1a(&bytes);
-    files.write_json(PLAN_FILE, &plan)?;
+    plan.plan_hash = files.plan_hash(&plan)?;
+    files.write_plan(&plan)?;
     Ok(plan)
 }
 
-/// Reads job `job`'s plan.
+/// Reads job `job`'s plan; refuses a job that does not exist and one of another kind.
 pub fn read_plan(lake: &Lake, job: &JobId) -> Result<LabelPlan, ShardError> {
-    let files = lake.job_files(job);
-    if !files.exists(PLAN_FILE)? {
-        return Err(ShardError::Job {
-            job: job.clone(),
-            message: format!("no such job ({} is missing)", files.location(PLAN_FILE)),
-        });
-    }
-    Ok(files.read_json(PLAN_FILE)?)
+    Ok(lake.job_files(job).read_plan()?)
 }
 
 /// The site's inputs, checked against the plan: the same sessions with the same fingerprints.
 fn checked_inputs(lake: &Lake, plan: &LabelPlan) -> Result<RunInputs, ShardError> {
     let run = run_inputs(lake, &plan.site, &plan.params, false)?;
     if run.ids != plan.sessions || run.fingerprints() != plan.fingerprints {
-        return Err(ShardError::Job {
+        return Err(ShardError::SiteChanged {
             job: plan.job.clone(),
-            message: format!(
-                "site {} changed since the job was planned (sessions then: {}; now: {}); plan a new job",
-                plan.site,
-                plan.sessions
-                    .iter()
-                    .map(|s| s.to_string())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                run.ids
-                    .iter()
-                    .map(|s| s.to_string())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
+            site: plan.site.clone(),
+            planned: plan.sessions.clone(),
+            now: run.ids.clone(),
         });
     }
     Ok(run)
@@ -257,16 +257,9 @@ fn encode(plan: &LabelPlan, task: &LabelTask, out: &TaskOutput) -> Vec<u8> {
 }
 
 /// Reads a task's output; an error says what is wrong with it (missing, short, another plan's).
-fn decode(files: &JobFiles, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOutput, String> {
-    let b = files.read(&task_file(task.index)).map_err(|e| e.message)?;
-    let n = check_task_header(&b, MAGIC, plan.plan_hash, task.index)?;
-    if n != task.points || b.len() != TASK_HEADER + n * RECORD {
-        return Err(format!(
-            "holds {} bytes for {n} points; the plan says {} points",
-            b.len(),
-            task.points
-        ));
-    }
+fn decode(files: &JobFiles, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOutput, TaskProblem> {
+    let got = files.read_task(task.index, MAGIC, plan.plan_hash, RECORD, Some(task.points))?;
+    let n = got.records();
     let mut out = TaskOutput {
         idx: Vec::with_capacity(n),
         state: SessionLabels {
@@ -275,7 +268,7 @@ fn decode(files: &JobFiles, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOu
             n_sessions: Vec::with_capacity(n),
         },
     };
-    for r in b[TASK_HEADER..].chunks_exact(RECORD) {
+    for r in got.body().chunks_exact(RECORD) {
         let f4 = |o: usize| [r[o], r[o + 1], r[o + 2], r[o + 3]];
         out.idx.push(u32::from_le_bytes(f4(0)));
         out.state.max_d.push(f32::from_le_bytes(f4(4)));
@@ -367,34 +360,25 @@ fn run_task(
 }
 
 /// Runs the share `index` of `count` workers of job `job`: every task whose position modulo
-/// `count` is `index`, skipping those whose output is already there and valid. `on_task` is
-/// called after each task with (tasks done, tasks of the share).
+/// `count` is `index`, skipping those whose output is already there and valid. `progress` counts
+/// the share's tasks.
 pub fn run_tasks(
     lake: &Lake,
     job: &JobId,
     index: usize,
     count: usize,
-    on_task: &mut dyn FnMut(usize, usize),
+    progress: &dyn lts_core::Progress,
 ) -> Result<TaskReport, ShardError> {
     let start = std::time::Instant::now();
-    if count == 0 || index >= count {
-        return Err(ShardError::Job {
-            job: job.clone(),
-            message: format!("worker {index} of {count}: want 0 <= index < count"),
-        });
-    }
-    let plan = read_plan(lake, job)?;
     let files = lake.job_files(job);
-    if files.exists(COMMITTED_FILE)? {
-        return Err(ShardError::Job {
-            job: job.clone(),
-            message: "already committed".into(),
-        });
-    }
+    files.check_worker(index, count)?;
+    let plan: LabelPlan = files.read_plan()?;
+    files.check_uncommitted()?;
     let share: Vec<&LabelTask> = share(plan.tasks.len(), index, count)
         .into_iter()
         .map(|t| &plan.tasks[t])
         .collect();
+    progress.phase("tasks", Some(share.len() as u64), lts_core::Unit::Items);
     let mut report = TaskReport {
         ran: Vec::new(),
         skipped: Vec::new(),
@@ -416,7 +400,7 @@ pub fn run_tasks(
         let run = checked_inputs(lake, &plan)?;
         let coverage: Vec<Coverage> = (0..plan.sessions.len())
             .map(|k| files.read_json(&coverage_file(k)))
-            .collect::<Result<_, JobFileError>>()?;
+            .collect::<Result<_, JobError>>()?;
         let tiles = tiles_of(&run, plan.tile_size_m);
         // A tile's tasks one after the other, so that each session's index of the tile is
         // built once for all of them.
@@ -426,20 +410,17 @@ pub fn run_tasks(
         for t in todo {
             let out = run_task(&plan, t, &run, &tiles, &coverage, &mut cache);
             if out.idx.len() != t.points {
-                return Err(ShardError::Job {
+                return Err(ShardError::TilePoints {
                     job: job.clone(),
-                    message: format!(
-                        "task {}: {} points in its tile, the plan says {}",
-                        t.index,
-                        out.idx.len(),
-                        t.points
-                    ),
+                    task: t.index,
+                    found: out.idx.len(),
+                    planned: t.points,
                 });
             }
-            files.write(&task_file(t.index), &encode(&plan, t, &out))?;
+            files.write_task(t.index, &encode(&plan, t, &out))?;
             report.points += t.points as u64;
             report.ran.push(t.index);
-            on_task(report.ran.len() + report.skipped.len(), share.len());
+            progress.position((report.ran.len() + report.skipped.len()) as u64);
         }
     }
     report.seconds = start.elapsed().as_secs_f64();
@@ -451,14 +432,9 @@ pub fn run_tasks(
 /// missing or damaged, and when the site changed since the plan.
 pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError> {
     let start = std::time::Instant::now();
-    let plan = read_plan(lake, job)?;
     let files = lake.job_files(job);
-    if files.exists(COMMITTED_FILE)? {
-        return Err(ShardError::Job {
-            job: job.clone(),
-            message: format!("already committed ({})", files.location(COMMITTED_FILE)),
-        });
-    }
+    let plan: LabelPlan = files.read_plan()?;
+    files.check_uncommitted()?;
     let _lock = lake.lock_site(&plan.site).map_err(LabelStageError::from)?;
     let run = checked_inputs(lake, &plan)?;
     let mut states: Vec<SessionLabels> = run
@@ -471,15 +447,16 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
         .iter()
         .map(|i| vec![false; i.points.len()])
         .collect();
-    let mut bad: Vec<String> = Vec::new();
+    let mut bad: Vec<BadTask> = Vec::new();
     for t in &plan.tasks {
-        match decode(&files, &plan, t) {
+        let problem = match decode(&files, &plan, t) {
             Ok(out) => {
                 let (s, f) = (&mut states[t.session], &mut filled[t.session]);
+                let mut misplaced = None;
                 for (n, &i) in out.idx.iter().enumerate() {
                     let i = i as usize;
                     if i >= f.len() || f[i] {
-                        bad.push(format!("{} (point {i} out of place)", t.index));
+                        misplaced = Some(TaskProblem::Misplaced { point: i });
                         break;
                     }
                     f[i] = true;
@@ -487,27 +464,30 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
                     s.argmax[i] = out.state.argmax[n];
                     s.n_sessions[i] = out.state.n_sessions[n];
                 }
+                misplaced
             }
-            Err(why) => bad.push(format!("{} ({why})", t.index)),
+            Err(why) => Some(why),
+        };
+        if let Some(problem) = problem {
+            bad.push(BadTask {
+                index: t.index,
+                session: plan.sessions[t.session].clone(),
+                problem,
+            });
         }
     }
     if !bad.is_empty() {
-        let shown: Vec<&str> = bad.iter().take(10).map(String::as_str).collect();
-        return Err(ShardError::Job {
+        return Err(JobError::TasksMissing {
             job: job.clone(),
-            message: format!(
-                "{} of {} tasks are missing or damaged: {}{}; run their workers again",
-                bad.len(),
-                plan.tasks.len(),
-                shown.join(", "),
-                if bad.len() > shown.len() { ", ..." } else { "" }
-            ),
-        });
+            tasks: plan.tasks.len(),
+            bad,
+        }
+        .into());
     }
     if let Some(k) = filled.iter().position(|f| f.iter().any(|x| !x)) {
-        return Err(ShardError::Job {
+        return Err(ShardError::Unlabelled {
             job: job.clone(),
-            message: format!("session {}: points no task labelled", plan.sessions[k]),
+            session: plan.sessions[k].clone(),
         });
     }
     let (version, points) = publish(
@@ -516,19 +496,277 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
         &run,
         &states,
         &plan.params,
-        "sharded",
+        LabelMode::Sharded,
         &[],
     )?;
-    files.write_json(
-        COMMITTED_FILE,
-        &serde_json::json!({ "labels_version": version, "at": chrono::Utc::now().to_rfc3339() }),
-    )?;
+    files.mark_committed("labels_version", Some(version))?;
     Ok(LabelReport {
         sessions: plan.sessions.clone(),
-        mode: "sharded".into(),
+        mode: LabelMode::Sharded,
         added: Vec::new(),
         points,
         labels_version: version,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stage::label_site;
+    use crate::testutil::surface_cloud;
+    use chrono::TimeZone;
+    use lts_core::{Aabb, Pose, PreparedMap, SessionMap};
+    use lts_lake::jobs::{COMMITTED_FILE, PLAN_FILE};
+    use lts_lake::stages::{LabelStage, PrepStage, RegisterStage};
+    use lts_lake::{PoseRow, SessionRecord};
+
+    /// Adds session `k` of site `lot`: a few facades, a roof and a pole, and a car that moves
+    /// from session to session; prepared (ground below 5 cm) and registered (identity).
+    fn add_session(lake: &Lake, site: &SiteId, k: usize) -> SessionId {
+        let session = SessionId::new(format!("s{k:02}")).expect("session id");
+        let mut xyz = surface_cloud(3000, 100 + k as u64, 0.01);
+        let car_x = 2.0 + 1.5 * k as f32;
+        xyz.extend((0..300).map(|i| {
+            let (u, v) = ((i % 20) as f32 / 20.0, (i / 20) as f32 / 15.0);
+            [car_x + 1.8 * u, 3.0 + 0.05 * v, 0.2 + 1.3 * v]
+        }));
+        xyz.extend((0..400).map(|i| [(i % 20) as f32 * 0.5, (i / 20) as f32 * 0.5, 0.0]));
+        let n = xyz.len();
+        let map = SessionMap {
+            xyz: xyz.clone(),
+            intensity: None,
+            scan: vec![0; n],
+        };
+        let mut w = lake.points_writer(site, &session).expect("writer");
+        w.write_chunk(&map).expect("points");
+        let mut bbox = Aabb::empty();
+        for p in &xyz {
+            bbox.grow([p[0] as f64, p[1] as f64, p[2] as f64]);
+        }
+        let record = SessionRecord {
+            site: site.clone(),
+            session: session.clone(),
+            recorded_at: chrono::Utc
+                .timestamp_opt(1_700_000_000 + 86_400 * k as i64, 0)
+                .single()
+                .expect("time"),
+            ingested_at: chrono::Utc::now(),
+            origin: [0.0; 3],
+            frame_id: "map".into(),
+            sensor_frame_id: "lidar".into(),
+            num_points: n as u64,
+            num_scans: 1,
+            num_input_points: n as u64,
+            voxel_m: None,
+            has_intensity: false,
+            bbox,
+            sources: Vec::new(),
+            skipped: Vec::new(),
+            stages: Default::default(),
+            points_version: 0,
+        };
+        let pose = PoseRow {
+            scan: 0,
+            stamp_ns: 0,
+            local_from_sensor: Pose::translation(5.0, 3.0, 1.8),
+            points: n as u64,
+        };
+        lake.commit_session(record, w.finish(), &[pose], false)
+            .expect("session");
+        let prepared = PreparedMap {
+            ground: xyz.iter().map(|p| p[2] < 0.05).collect(),
+            outlier: vec![false; n],
+            normal: vec![[0.0, 0.0, 1.0]; n],
+            xyz,
+        };
+        let version = lake
+            .write_prepared(site, &session, &prepared)
+            .expect("prepared");
+        lake.update_sessions(site, std::slice::from_ref(&session), |r| {
+            r.set_stage(
+                "prep",
+                &PrepStage {
+                    done_at: String::new(),
+                    points_version: r.points_version,
+                    prepared_version: version,
+                    ground_points: 0,
+                    outliers: 0,
+                    params: serde_json::Value::Null,
+                },
+            );
+            r.set_stage(
+                "register",
+                &RegisterStage {
+                    done_at: String::new(),
+                    reference: "s00".into(),
+                    reference_from_session: RegisterStage::matrix_of(&Pose::identity()),
+                    inlier_ratio: 1.0,
+                    rmse_m: 0.0,
+                    converged: true,
+                    prepared_version: version,
+                    method: "reference".into(),
+                },
+            );
+        })
+        .expect("stages");
+        session
+    }
+
+    /// Every session's labels at `version`, as bits.
+    fn bits(lake: &Lake, site: &SiteId, ids: &[SessionId], version: i64) -> Vec<Vec<u32>> {
+        ids.iter()
+            .map(|id| {
+                let m = lake
+                    .read_labels(site, id, ids, Some(version))
+                    .expect("labels");
+                let mut b: Vec<u32> = m.xyz.iter().flatten().map(|v| v.to_bits()).collect();
+                b.extend(m.label.iter().chain(&m.max_d).map(|v| v.to_bits()));
+                b.extend(m.argmax.iter().map(|v| *v as u32));
+                b.extend(m.n_sessions.iter().map(|v| *v as u32));
+                b
+            })
+            .collect()
+    }
+
+    fn job(name: &str) -> JobId {
+        JobId::new(name).expect("job id")
+    }
+
+    #[test]
+    fn sharded_labels_equal_a_full_run_bit_for_bit() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
+        let site = SiteId::new("lot").expect("site");
+        let ids: Vec<SessionId> = (0..3).map(|k| add_session(&lake, &site, k)).collect();
+        let params = LabelParams::default();
+        let j = job("relabel");
+
+        assert!(matches!(
+            plan_labels(&lake, &site, &params, 0.0, &j),
+            Err(ShardError::BadTileSize { .. })
+        ));
+        let plan = plan_labels(&lake, &site, &params, 4.0, &j).expect("plan");
+        assert_eq!(plan.sessions, ids);
+        assert!(plan.tasks.len() > 6, "{} tasks", plan.tasks.len());
+        let files = lake.job_files(&j);
+        let on_disk: serde_json::Value = files.read_json(PLAN_FILE).expect("plan.json");
+        assert_eq!(on_disk["kind"], "label", "the plan's kind, as before");
+        assert_eq!(files.plan_kind().expect("kind"), JobKind::Label);
+        assert_eq!(read_plan(&lake, &j).expect("read back"), plan);
+        assert!(matches!(
+            plan_labels(&lake, &site, &params, 4.0, &j),
+            Err(ShardError::Job(JobError::AlreadyPlanned { .. }))
+        ));
+        assert!(matches!(
+            read_plan(&lake, &job("nope")),
+            Err(ShardError::Job(JobError::NoSuchJob { .. }))
+        ));
+        assert!(matches!(
+            run_tasks(&lake, &j, 2, 2, &lts_core::NoProgress),
+            Err(ShardError::Job(JobError::BadWorker { .. }))
+        ));
+
+        // Nothing run: the commit names every task.
+        match commit_labels(&lake, &j) {
+            Err(ShardError::Job(JobError::TasksMissing { tasks, bad, .. })) => {
+                assert_eq!((tasks, bad.len()), (plan.tasks.len(), plan.tasks.len()));
+                assert!(matches!(bad[0].problem, TaskProblem::Missing));
+            }
+            other => panic!("{other:?}"),
+        }
+        let first = run_tasks(&lake, &j, 0, 2, &lts_core::NoProgress).expect("worker 0");
+        assert_eq!(first.skipped.len(), 0);
+        let again = run_tasks(&lake, &j, 0, 2, &lts_core::NoProgress).expect("worker 0 again");
+        assert_eq!((again.ran.len(), again.skipped.len()), (0, first.ran.len()));
+        match commit_labels(&lake, &j) {
+            Err(ShardError::Job(e @ JobError::TasksMissing { .. })) => {
+                let text = e.to_string();
+                assert!(text.contains("tasks are missing or damaged"), "{text}");
+            }
+            other => panic!("{other:?}"),
+        }
+        run_tasks(&lake, &j, 1, 2, &lts_core::NoProgress).expect("worker 1");
+        let rep = commit_labels(&lake, &j).expect("commit");
+        assert_eq!(rep.mode, LabelMode::Sharded);
+        assert_eq!(rep.mode.to_string(), "sharded");
+        assert_eq!(rep.sessions, ids);
+        let sharded = rep.labels_version;
+        assert!(matches!(
+            commit_labels(&lake, &j),
+            Err(ShardError::Job(JobError::AlreadyCommitted { .. }))
+        ));
+        assert!(matches!(
+            run_tasks(&lake, &j, 0, 1, &lts_core::NoProgress),
+            Err(ShardError::Job(JobError::AlreadyCommitted { .. }))
+        ));
+        let marker: serde_json::Value = files.read_json(COMMITTED_FILE).expect("committed.json");
+        assert_eq!(marker["labels_version"], sharded);
+        let rec = lake.session(&site, &ids[0]).expect("catalog").expect("s00");
+        let stage: LabelStage = rec.stage("label").expect("label stage");
+        assert_eq!(stage.labels_version, sharded);
+
+        let m = lake
+            .read_labels(&site, &ids[0], &ids, Some(sharded))
+            .expect("labels");
+        assert!(
+            m.label.iter().any(|l| *l > 0.5) && m.label.iter().any(|l| *l < 0.1),
+            "the moved car is dynamic, the facades stable"
+        );
+        let full = label_site(&lake, &site, &params, true).expect("full run");
+        assert_eq!(full.mode, LabelMode::Full);
+        assert_eq!(format!("{} labelling", full.mode), "full labelling");
+        assert_eq!(
+            serde_json::to_value(&full).expect("json")["mode"],
+            "full",
+            "the report serializes the mode as before"
+        );
+        assert!(
+            bits(&lake, &site, &ids, sharded) == bits(&lake, &site, &ids, full.labels_version),
+            "sharded labels differ from the full run"
+        );
+        let modes: Vec<String> = lake
+            .label_commits()
+            .expect("commits")
+            .iter()
+            .filter_map(|(_, m)| {
+                m.get("lts.mode")
+                    .and_then(|v| v.as_str())
+                    .map(str::to_owned)
+            })
+            .collect();
+        assert_eq!(modes, ["sharded", "full"]);
+
+        // A plan of a site that changed since is refused.
+        let j2 = job("stale");
+        plan_labels(&lake, &site, &params, 4.0, &j2).expect("plan 2");
+        add_session(&lake, &site, 3);
+        match run_tasks(&lake, &j2, 0, 1, &lts_core::NoProgress) {
+            Err(e @ ShardError::SiteChanged { .. }) => {
+                let text = e.to_string();
+                assert!(
+                    text.contains("changed since the job was planned (sessions then: s00, s01, s02; now: s00, s01, s02, s03)"),
+                    "{text}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn modes_print_and_serialize_as_words() {
+        for (m, s) in [
+            (LabelMode::Full, "full"),
+            (LabelMode::Incremental, "incremental"),
+            (LabelMode::Sharded, "sharded"),
+        ] {
+            assert_eq!(m.to_string(), s);
+            assert_eq!(m.as_str(), s);
+            assert_eq!(serde_json::to_value(m).expect("json"), s);
+            assert_eq!(
+                serde_json::from_value::<LabelMode>(s.into()).expect("mode"),
+                m
+            );
+        }
+    }
 }

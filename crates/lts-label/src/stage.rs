@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use lts_core::{LabelMap, SessionId, SiteId};
 use lts_lake::stages::{LabelStage, PrepStage, RegisterStage};
 use lts_lake::{Lake, SessionRecord};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::labels::{
@@ -33,13 +33,43 @@ pub enum LabelStageError {
     },
 }
 
+/// How a labelling run computed its labels; printed (and stored as `lts.mode` in the labels
+/// table's commit) as `full`, `incremental` or `sharded`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LabelMode {
+    /// Every session against every other.
+    Full,
+    /// The sessions added since the last run against the others, the rest updated.
+    Incremental,
+    /// A sharded job's tasks, committed at once (see [`crate::shard`]).
+    Sharded,
+}
+
+impl LabelMode {
+    /// The mode's name: `full`, `incremental`, `sharded`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            LabelMode::Full => "full",
+            LabelMode::Incremental => "incremental",
+            LabelMode::Sharded => "sharded",
+        }
+    }
+}
+
+impl std::fmt::Display for LabelMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
 /// What a labelling run did.
 #[derive(Debug, Clone, Serialize)]
 pub struct LabelReport {
     /// Sessions used, in index order.
     pub sessions: Vec<SessionId>,
-    /// `full` or `incremental`.
-    pub mode: String,
+    /// How the labels were computed.
+    pub mode: LabelMode,
     /// Sessions added incrementally (empty for a full run).
     pub added: Vec<SessionId>,
     /// Points labelled per session.
@@ -254,7 +284,7 @@ pub(crate) fn publish(
     run: &RunInputs,
     states: &[SessionLabels],
     params: &LabelParams,
-    mode: &str,
+    mode: LabelMode,
     added: &[SessionId],
 ) -> Result<(i64, Vec<u64>), LabelStageError> {
     let ids = &run.ids;
@@ -278,7 +308,7 @@ pub(crate) fn publish(
     meta.insert("lts.fingerprints".into(), Value::from(run.fingerprints()));
     meta.insert("lts.lambda".into(), Value::from(params.lambda as f64));
     meta.insert("lts.params".into(), run.params_json.clone());
-    meta.insert("lts.mode".into(), Value::from(mode));
+    meta.insert("lts.mode".into(), Value::from(mode.as_str()));
     meta.insert(
         "lts.added".into(),
         Value::from(added.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
@@ -371,26 +401,26 @@ pub fn label_site(
                 }
             }
             if ok {
-                (states, "incremental", ids[n_old..].to_vec())
+                (states, LabelMode::Incremental, ids[n_old..].to_vec())
             } else {
                 tracing::warn!("stored labels do not match their inputs; recomputing everything");
                 (
                     label_all_prepared(&as_inputs, &prepared),
-                    "full",
+                    LabelMode::Full,
                     Vec::new(),
                 )
             }
         }
         None => (
             label_all_prepared(&as_inputs, &prepared),
-            "full",
+            LabelMode::Full,
             Vec::new(),
         ),
     };
     let (version, points) = publish(lake, site, &run, &states, params, mode, &added)?;
     Ok(LabelReport {
         sessions: ids.clone(),
-        mode: mode.into(),
+        mode,
         added,
         points,
         labels_version: version,

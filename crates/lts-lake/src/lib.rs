@@ -40,6 +40,7 @@ mod verify;
 pub use error::{LakeError, Result};
 pub use files::TableFiles;
 pub use history::{HistoryQuery, HistoryRow};
+pub use jobs::{JobError, JobFiles, JobKind, JobPlan};
 pub use lake::{CommitReport, Lake, TableVersions};
 pub use points::{PendingPoints, PointsWriter};
 pub use poses::PoseRow;

@@ -125,7 +125,7 @@ pub fn run_model_bench(
         cfg.train.batch_size.max(4),
         1,
         &dev,
-        &mut |_, _| {},
+        &lts_core::NoProgress,
     )?;
     let infer = t.elapsed().as_secs_f64();
     Ok(ModelBench {

@@ -2,14 +2,10 @@
 //! and 3-nearest-neighbour interpolation weights, computed in Rust (in parallel over submaps) and
 //! handed to the network as index tensors, outside the autograd graph.
 
+use lts_core::spatial::dist2;
 use rayon::prelude::*;
 
 use crate::config::SaConfig;
-
-fn d2(a: [f32; 3], b: [f32; 3]) -> f32 {
-    let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
-    x * x + y * y + z * z
-}
 
 /// Farthest point sampling: `m` indices into `pts`, starting from index 0, each next one the
 /// point farthest from those chosen so far (ties: the lowest index). With `m > pts.len()` the
@@ -28,7 +24,7 @@ pub fn farthest_point_sampling(pts: &[[f32; 3]], m: usize) -> Vec<u32> {
         let mut far = 0usize;
         let mut far_d = -1.0f32;
         for (i, p) in pts.iter().enumerate() {
-            let d = d2(*p, c);
+            let d = dist2(*p, c);
             if d < best[i] {
                 best[i] = d;
             }
@@ -55,7 +51,7 @@ pub fn ball_query(pts: &[[f32; 3]], centroids: &[[f32; 3]], radius: f32, k: usiz
     for c in centroids {
         let start = out.len();
         for (i, p) in pts.iter().enumerate() {
-            if d2(*p, *c) <= r2 {
+            if dist2(*p, *c) <= r2 {
                 out.push(i as u32);
                 if out.len() - start == k {
                     break;
@@ -66,7 +62,7 @@ pub fn ball_query(pts: &[[f32; 3]], centroids: &[[f32; 3]], radius: f32, k: usiz
             let nearest = pts
                 .iter()
                 .enumerate()
-                .min_by(|a, b| d2(*a.1, *c).total_cmp(&d2(*b.1, *c)))
+                .min_by(|a, b| dist2(*a.1, *c).total_cmp(&dist2(*b.1, *c)))
                 .map(|(i, _)| i as u32)
                 .unwrap_or(0);
             out.push(nearest);
@@ -87,7 +83,7 @@ pub fn three_nn(fine: &[[f32; 3]], coarse: &[[f32; 3]]) -> (Vec<u32>, Vec<f32>) 
     for p in fine {
         let mut best = [(f32::INFINITY, 0u32); 3];
         for (j, q) in coarse.iter().enumerate() {
-            let d = d2(*p, *q);
+            let d = dist2(*p, *q);
             if d < best[2].0 {
                 best[2] = (d, j as u32);
                 if best[2].0 < best[1].0 {
@@ -231,7 +227,7 @@ mod tests {
             for i in 0..pts.len() {
                 let dmin = chosen
                     .iter()
-                    .map(|&c| d2(pts[i], pts[c]))
+                    .map(|&c| dist2(pts[i], pts[c]))
                     .fold(f32::INFINITY, f32::min);
                 if dmin > best.0 {
                     best = (dmin, i);
@@ -263,7 +259,7 @@ mod tests {
         let got = ball_query(&pts, &cents, r, k);
         for (ci, c) in cents.iter().enumerate() {
             let inside: Vec<u32> = (0..pts.len() as u32)
-                .filter(|&i| d2(pts[i as usize], *c) <= r * r)
+                .filter(|&i| dist2(pts[i as usize], *c) <= r * r)
                 .collect();
             let mut want: Vec<u32> = inside.iter().copied().take(k).collect();
             while want.len() < k {
@@ -280,12 +276,12 @@ mod tests {
         let (idx, w) = three_nn(&fine, &coarse);
         for (i, p) in fine.iter().enumerate() {
             let mut order: Vec<usize> = (0..coarse.len()).collect();
-            order.sort_by(|&a, &b| d2(*p, coarse[a]).total_cmp(&d2(*p, coarse[b])));
+            order.sort_by(|&a, &b| dist2(*p, coarse[a]).total_cmp(&dist2(*p, coarse[b])));
             let got: Vec<usize> = idx[i * 3..i * 3 + 3].iter().map(|&j| j as usize).collect();
             assert_eq!(got, order[..3].to_vec());
             let s: f32 = w[i * 3..i * 3 + 3].iter().sum();
             assert!((s - 1.0).abs() < 1e-5);
-            let d: Vec<f32> = got.iter().map(|&j| d2(*p, coarse[j]).sqrt()).collect();
+            let d: Vec<f32> = got.iter().map(|&j| dist2(*p, coarse[j]).sqrt()).collect();
             let r: Vec<f32> = d.iter().map(|d| 1.0 / (d + 1e-8)).collect();
             let rs: f32 = r.iter().sum();
             for s in 0..3 {

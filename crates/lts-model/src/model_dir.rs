@@ -58,6 +58,21 @@ pub struct EpochRecord {
     pub seconds: f64,
 }
 
+impl EpochRecord {
+    /// The epoch as one line for the user: loss, learning rate, throughput, time and the
+    /// validation figures when there are some.
+    pub fn summary_line(&self) -> String {
+        let val = match (self.val_auc, self.val_rmse) {
+            (Some(a), Some(e)) => format!(", validation AUC {a:.4} RMSE {e:.4}"),
+            _ => String::new(),
+        };
+        format!(
+            "epoch {}: loss {:.4}, lr {:.2e}, {:.2} submaps/s, {:.1} s{val}",
+            self.epoch, self.loss, self.lr, self.submaps_per_s, self.seconds
+        )
+    }
+}
+
 /// Where an interrupted training stands.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainState {
@@ -184,7 +199,7 @@ impl TrainedModel {
         map: &MapInput,
         batch_size: usize,
         rotations: Option<usize>,
-        progress: &mut dyn FnMut(usize, usize),
+        progress: &dyn lts_core::Progress,
     ) -> Result<(Vec<f32>, Vec<u32>)> {
         crate::predict::predict_map(
             &self.net,

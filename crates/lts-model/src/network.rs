@@ -31,6 +31,19 @@ impl std::fmt::Display for ModelKind {
     }
 }
 
+impl std::str::FromStr for ModelKind {
+    type Err = String;
+
+    /// `regression` or `classifier`, as `Display` writes them.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "regression" => Ok(ModelKind::Regression),
+            "classifier" => Ok(ModelKind::Classifier),
+            _ => Err(format!("{s:?}: want regression or classifier")),
+        }
+    }
+}
+
 /// Input channels per point: xyz relative to the submap centre (z above the ground) and the
 /// normal.
 pub const INPUT_CHANNELS: usize = 6;

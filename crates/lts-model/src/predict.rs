@@ -66,8 +66,8 @@ fn passes(rotations: usize) -> impl Iterator<Item = Augment> {
 /// Scores every point of `map`: tiles as in training, each tile's points split over as many
 /// submaps as needed, `batch_size` submaps per forward pass, all of it `rotations` times with
 /// the submaps turned about z by a further 360 degrees / `rotations` each time, and every
-/// point's scores averaged (over overlapping tiles and passes). `progress(done, total)` is
-/// called after every batch.
+/// point's scores averaged (over overlapping tiles and passes). `progress` counts the submaps
+/// scored, after every batch.
 pub fn predict_map(
     net: &PointNet2,
     cfg: &ModelConfig,
@@ -75,7 +75,7 @@ pub fn predict_map(
     batch_size: usize,
     rotations: usize,
     device: &Device,
-    progress: &mut dyn FnMut(usize, usize),
+    progress: &dyn lts_core::Progress,
 ) -> Result<(Vec<f32>, Vec<u32>)> {
     let mut rng = Rng::new(cfg.train.seed ^ 0x5EED);
     let map_tiles = tiles(map, &cfg.submap);
@@ -89,6 +89,7 @@ pub fn predict_map(
         }
     }
     let total = jobs.len();
+    progress.phase("scoring submaps", Some(total as u64), lts_core::Unit::Items);
     let mut votes = Votes::new(map.xyz.len());
     let mut done = 0;
     let mut queue = jobs.into_iter().peekable();
@@ -107,7 +108,7 @@ pub fn predict_map(
             votes.add(&s.points, &scores[i * per..(i + 1) * per]);
         }
         done += n;
-        progress(done, total);
+        progress.position(done as u64);
     }
     Ok(votes.finish())
 }

@@ -8,6 +8,7 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
+use lts_core::{Progress, Unit};
 
 use crate::config::ModelConfig;
 use crate::data::{Augment, Batch, MapInput, Tile, make_submap, sample_members, training_tiles};
@@ -35,22 +36,6 @@ pub struct TrainOptions {
     /// Validate every this many epochs (and after the last).
     pub validate_every: usize,
 }
-
-/// What the training loop reports as it goes.
-pub trait TrainObserver {
-    /// An epoch starts with `batches` batches.
-    fn epoch_start(&mut self, _epoch: usize, _epochs: usize, _batches: usize) {}
-    /// A batch finished with this loss.
-    fn batch(&mut self, _done: usize, _loss: f64, _submaps_per_s: f64) {}
-    /// An epoch finished.
-    fn epoch_end(&mut self, _record: &EpochRecord) {}
-    /// A line worth telling the user.
-    fn message(&mut self, _text: &str) {}
-}
-
-/// An observer that says nothing.
-pub struct Silent;
-impl TrainObserver for Silent {}
 
 /// Binary truth from labels: at or above `threshold` is dynamic.
 pub fn binarise(labels: &[f32], threshold: f32) -> Vec<bool> {
@@ -92,7 +77,7 @@ fn score_maps(
             opts.eval_batch,
             rotations,
             &opts.device,
-            &mut |_, _| {},
+            &lts_core::NoProgress,
         )?;
         scores.extend(s);
         labels.extend_from_slice(targets(m)?);
@@ -139,7 +124,7 @@ pub fn train(
     val: &[MapInput],
     out: &Path,
     opts: &TrainOptions,
-    obs: &mut dyn TrainObserver,
+    progress: &dyn Progress,
 ) -> Result<ModelInfo> {
     cfg.validate().map_err(|m| ModelError::Config {
         path: out.join(CONFIG).display().to_string(),
@@ -178,7 +163,7 @@ pub fn train(
         }
         ModelKind::Classifier => {
             let cw = class_weights(&binarise(&all_labels, thr));
-            obs.message(&format!(
+            progress.line(&format!(
                 "class weights: stable {:.3}, dynamic {:.3}",
                 cw[0], cw[1]
             ));
@@ -200,7 +185,7 @@ pub fn train(
             cfg.submap.min_points
         )));
     }
-    obs.message(&format!(
+    progress.line(&format!(
         "{} training submaps from {} map(s), {} points each",
         pairs.len(),
         train.len(),
@@ -239,7 +224,7 @@ pub fn train(
             let map = candle_core::safetensors::load(out.join(optimizer), &opts.device)?;
             opt.restore(&map, s.steps);
             state = s;
-            obs.message(&format!("resuming after epoch {}", state.epochs_done));
+            progress.line(&format!("resuming after epoch {}", state.epochs_done));
         }
         // A fresh start: what a previous training left must not describe the new weights
         // (a model.json beside half-trained weights) if this one is interrupted.
@@ -266,7 +251,11 @@ pub fn train(
         let chunks: Vec<Vec<(usize, usize)>> =
             order.chunks(t.batch_size).map(|c| c.to_vec()).collect();
         let n_batches = chunks.len();
-        obs.epoch_start(epoch, t.epochs, n_batches);
+        progress.phase(
+            &format!("epoch {epoch}/{}", t.epochs),
+            Some(n_batches as u64),
+            Unit::Items,
+        );
         let (mut loss_sum, mut seen) = (0f64, 0usize);
         let result: Result<()> = std::thread::scope(|scope| {
             let (tx, rx) = mpsc::sync_channel::<Prepared>(t.prefetch.max(1));
@@ -339,7 +328,8 @@ pub fn train(
                 seen += p.batch.submaps.len();
                 let rate = p.batch.submaps.len() as f64 / b_start.elapsed().as_secs_f64().max(1e-9);
                 b_start = Instant::now();
-                obs.batch(done + 1, l, rate);
+                progress.position(done as u64 + 1);
+                progress.status(&format!("loss {l:.4}, {rate:.2} submaps/s"));
             }
             Ok(())
         });
@@ -399,7 +389,7 @@ pub fn train(
         })?;
         model_dir::write_json(out, STATE, &state)?;
         remove_checkpoints(out, Some(epoch))?;
-        obs.epoch_end(&record);
+        progress.line(&record.summary_line());
     }
     if !out.join(WEIGHTS).is_file() {
         ps.save(&out.join(WEIGHTS))?;

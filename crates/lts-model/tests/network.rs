@@ -2,6 +2,7 @@
 //! labelled submap, training resumes where it stopped, and inference scores every point.
 
 use candle_core::{Device, Tensor};
+use lts_core::NoProgress;
 use lts_model::config::ModelConfig;
 use lts_model::data::{Augment, Batch, MapInput, make_submap, sample_members, tiles};
 use lts_model::loss::weighted_rmse;
@@ -9,7 +10,7 @@ use lts_model::model_dir::TrainedModel;
 use lts_model::network::{BatchTensors, ModelKind, PointNet2};
 use lts_model::optim::{Optimizer, OptimizerParams};
 use lts_model::params::{ParamStore, Rng};
-use lts_model::train::{Silent, TrainOptions, train};
+use lts_model::train::{TrainOptions, train};
 
 fn scene(seed: u64, w: f32, l: f32) -> MapInput {
     lts_model::synthetic::lot(seed, w, l)
@@ -126,19 +127,19 @@ fn training_resumes_where_it_stopped_and_inference_scores_every_point() -> lts_m
         validate_every: 1,
     };
     let straight = dir.path().join("straight");
-    let info = train(&cfg, &trainm, &val, &straight, &opts, &mut Silent)?;
+    let info = train(&cfg, &trainm, &val, &straight, &opts, &NoProgress)?;
     assert_eq!(info.epochs, 2);
     assert!((0.0..=1.0).contains(&info.threshold));
     // One epoch, then "interrupted", then resumed for the second.
     let resumed = dir.path().join("resumed");
     let mut one = cfg.clone();
     one.train.epochs = 1;
-    train(&one, &trainm, &val, &resumed, &opts, &mut Silent)?;
+    train(&one, &trainm, &val, &resumed, &opts, &NoProgress)?;
     let again = TrainOptions {
         resume: true,
         ..opts.clone()
     };
-    let info2 = train(&cfg, &trainm, &val, &resumed, &again, &mut Silent)?;
+    let info2 = train(&cfg, &trainm, &val, &resumed, &again, &NoProgress)?;
     assert_eq!(info2.epochs, 2);
     let a = candle_core::safetensors::load(
         straight.join(&lts_model::model_dir::checkpoint_files(2)[0]),
@@ -158,7 +159,7 @@ fn training_resumes_where_it_stopped_and_inference_scores_every_point() -> lts_m
         assert!(d < 1e-4, "{name} differs by {d} after resuming");
     }
     let model = TrainedModel::load(&straight, &Device::Cpu)?;
-    let (scores, votes) = model.predict(&val[0], 3, None, &mut |_, _| {})?;
+    let (scores, votes) = model.predict(&val[0], 3, None, &lts_core::NoProgress)?;
     assert_eq!(scores.len(), val[0].xyz.len());
     assert!(votes.iter().all(|&v| v >= 1), "a point was never scored");
     assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)));
@@ -172,7 +173,7 @@ fn training_resumes_where_it_stopped_and_inference_scores_every_point() -> lts_m
         }
     }
     assert!(votes.iter().zip(&held).all(|(&v, &h)| v >= h && h >= 1));
-    let (turned, votes3) = model.predict(&val[0], 3, Some(3), &mut |_, _| {})?;
+    let (turned, votes3) = model.predict(&val[0], 3, Some(3), &lts_core::NoProgress)?;
     assert!(votes3.iter().zip(&held).all(|(&v, &h)| v >= 3 * h));
     let (once, thrice) = (votes.iter().sum::<u32>(), votes3.iter().sum::<u32>());
     assert!(

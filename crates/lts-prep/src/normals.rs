@@ -152,7 +152,7 @@ pub fn estimate_normals(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::Rng;
+    use lts_core::rng::SplitMix64 as Rng;
 
     fn angle_deg(a: [f32; 3], b: [f64; 3]) -> f64 {
         let d = f64::from(a[0]) * b[0] + f64::from(a[1]) * b[1] + f64::from(a[2]) * b[2];

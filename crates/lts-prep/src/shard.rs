@@ -7,14 +7,15 @@
 use lts_core::{JobId, PreparedMap, SessionId, SiteId};
 use lts_lake::Lake;
 use lts_lake::jobs::{
-    COMMITTED_FILE, JobFileError, JobFiles, PLAN_FILE, TASK_HEADER, check_task_header, fnv1a,
-    share, task_file, task_header,
+    BadTask, JobError, JobFiles, JobKind, JobPlan, TaskProblem, share, task_header,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::stage::{PrepConfig, StageError, compute_prep, needs_prep, publish_prep};
 
 const MAGIC: &[u8; 8] = b"LTSPREP1";
+/// Bytes of one prepared point in a task's output: xyz and normal (f32 each), ground, outlier.
+const RECORD: usize = 12 + 12 + 1 + 1;
 
 /// One task: prepare one session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,11 +28,10 @@ pub struct PrepTask {
     pub points_version: i64,
 }
 
-/// A planned prep job.
+/// A planned prep job, stored as `plan.json` with `"kind": "prep"` before its fields
+/// ([`JobKind::Prep`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PrepPlan {
-    /// Always `prep`.
-    pub kind: String,
     /// The job.
     pub job: JobId,
     /// The site.
@@ -44,6 +44,10 @@ pub struct PrepPlan {
     pub created_at: String,
     /// A hash of the plan's content, written into every task's output.
     pub plan_hash: u64,
+}
+
+impl JobPlan for PrepPlan {
+    const KIND: JobKind = JobKind::Prep;
 }
 
 /// What a prep worker or commit did.
@@ -65,24 +69,25 @@ pub enum PrepJobError {
     /// The prep refused.
     #[error(transparent)]
     Stage(#[from] StageError),
-    /// A file of the job.
+    /// The job's files, or a step every job has (no plan, already committed, tasks missing...).
     #[error(transparent)]
-    File(#[from] JobFileError),
-    /// The job cannot go on.
-    #[error("job {job}: {message}")]
-    Job {
+    Job(#[from] JobError),
+    /// The site has no session to plan.
+    #[error("job {job}: site {site} has no session")]
+    NoSessions {
         /// The job.
         job: JobId,
-        /// Why.
-        message: String,
+        /// The site.
+        site: SiteId,
     },
-}
-
-fn job_err(job: &JobId, message: impl Into<String>) -> PrepJobError {
-    PrepJobError::Job {
-        job: job.clone(),
-        message: message.into(),
-    }
+    /// A session's points changed since the plan.
+    #[error("job {job}: session {session} changed since the job was planned; plan a new job")]
+    SessionChanged {
+        /// The job.
+        job: JobId,
+        /// The session.
+        session: SessionId,
+    },
 }
 
 /// Plans preparing every session of `site` that needs it (as `lts prep` would) as job `job`.
@@ -93,18 +98,13 @@ pub fn plan_prep(
     job: &JobId,
 ) -> Result<PrepPlan, PrepJobError> {
     let files = lake.job_files(job);
-    if files.exists(PLAN_FILE)? {
-        return Err(job_err(
-            job,
-            format!(
-                "already planned in {}; choose another name",
-                files.location("")
-            ),
-        ));
-    }
+    files.check_unplanned()?;
     let records = lake.sessions(Some(site)).map_err(StageError::from)?;
     if records.is_empty() {
-        return Err(job_err(job, format!("site {site} has no session")));
+        return Err(PrepJobError::NoSessions {
+            job: job.clone(),
+            site: site.clone(),
+        });
     }
     let tasks: Vec<PrepTask> = records
         .iter()
@@ -117,7 +117,6 @@ pub fn plan_prep(
         })
         .collect();
     let mut plan = PrepPlan {
-        kind: "prep".into(),
         job: job.clone(),
         site: site.clone(),
         params: cfg.clone(),
@@ -125,29 +124,20 @@ pub fn plan_prep(
         created_at: chrono::Utc::now().to_rfc3339(),
         plan_hash: 0,
     };
-    let bytes = serde_json::to_vec(&plan).map_err(|e| JobFileError {
-        path: files.location(PLAN_FILE),
-        message: e.to_string(),
-    })?;
-    plan.plan_hash = fnv1a(&bytes);
-    files.write_json(PLAN_FILE, &plan)?;
+    plan.plan_hash = files.plan_hash(&plan)?;
+    files.write_plan(&plan)?;
     Ok(plan)
 }
 
-/// Reads job `job`'s prep plan.
+/// Reads job `job`'s prep plan; refuses a job that does not exist and one of another kind.
 pub fn read_prep_plan(lake: &Lake, job: &JobId) -> Result<PrepPlan, PrepJobError> {
-    let files = lake.job_files(job);
-    let kind = files.plan_kind()?;
-    if kind != "prep" {
-        return Err(job_err(job, format!("a {kind} job, not a prep job")));
-    }
-    Ok(files.read_json(PLAN_FILE)?)
+    Ok(lake.job_files(job).read_plan()?)
 }
 
 fn encode(plan: &PrepPlan, task: &PrepTask, m: &PreparedMap) -> Vec<u8> {
     let n = m.len();
     let mut b = task_header(MAGIC, plan.plan_hash, task.index, n);
-    b.reserve(n * 26);
+    b.reserve(n * RECORD);
     for p in m.xyz.iter().chain(&m.normal) {
         for v in p {
             b.extend_from_slice(&v.to_le_bytes());
@@ -158,18 +148,16 @@ fn encode(plan: &PrepPlan, task: &PrepTask, m: &PreparedMap) -> Vec<u8> {
     b
 }
 
-fn decode(files: &JobFiles, plan: &PrepPlan, task: &PrepTask) -> Result<PreparedMap, String> {
-    let b = files.read(&task_file(task.index)).map_err(|e| e.message)?;
-    let n = check_task_header(&b, MAGIC, plan.plan_hash, task.index)?;
-    if n.checked_mul(26).and_then(|v| v.checked_add(TASK_HEADER)) != Some(b.len()) {
-        return Err(format!("{} bytes for {n} points", b.len()));
-    }
+/// Reads a task's output; an error says what is wrong with it (missing, short, another plan's).
+fn decode(files: &JobFiles, plan: &PrepPlan, task: &PrepTask) -> Result<PreparedMap, TaskProblem> {
+    let got = files.read_task(task.index, MAGIC, plan.plan_hash, RECORD, None)?;
+    let (n, b) = (got.records(), got.body());
     let f = |at: usize| f32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]]);
     let vec3 = |base: usize, i: usize| {
         let at = base + 12 * i;
         [f(at), f(at + 4), f(at + 8)]
     };
-    let (xyz0, nrm0, g0) = (TASK_HEADER, TASK_HEADER + 12 * n, TASK_HEADER + 24 * n);
+    let (xyz0, nrm0, g0) = (0, 12 * n, 24 * n);
     Ok(PreparedMap {
         xyz: (0..n).map(|i| vec3(xyz0, i)).collect(),
         normal: (0..n).map(|i| vec3(nrm0, i)).collect(),
@@ -179,26 +167,19 @@ fn decode(files: &JobFiles, plan: &PrepPlan, task: &PrepTask) -> Result<Prepared
 }
 
 /// Runs the share `index` of `count` workers of prep job `job`, skipping tasks whose output is
-/// there and valid; `on_task` gets (tasks done, tasks of the share).
+/// there and valid; `progress` counts the share's tasks.
 pub fn run_prep_tasks(
     lake: &Lake,
     job: &JobId,
     index: usize,
     count: usize,
-    on_task: &mut dyn FnMut(usize, usize),
+    progress: &dyn lts_core::Progress,
 ) -> Result<PrepJobReport, PrepJobError> {
     let start = std::time::Instant::now();
-    if count == 0 || index >= count {
-        return Err(job_err(
-            job,
-            format!("worker {index} of {count}: want 0 <= index < count"),
-        ));
-    }
-    let plan = read_prep_plan(lake, job)?;
     let files = lake.job_files(job);
-    if files.exists(COMMITTED_FILE)? {
-        return Err(job_err(job, "already committed"));
-    }
+    files.check_worker(index, count)?;
+    let plan: PrepPlan = files.read_plan()?;
+    files.check_uncommitted()?;
     let mine = share(plan.tasks.len(), index, count);
     let mut report = PrepJobReport {
         sessions: Vec::new(),
@@ -206,6 +187,7 @@ pub fn run_prep_tasks(
         prepared_version: None,
         seconds: 0.0,
     };
+    progress.phase("tasks", Some(mine.len() as u64), lts_core::Unit::Items);
     for (done, &t) in mine.iter().enumerate() {
         let task = &plan.tasks[t];
         if decode(&files, &plan, task).is_ok() {
@@ -213,18 +195,15 @@ pub fn run_prep_tasks(
         } else {
             let (m, pv) = compute_prep(lake, &plan.site, &task.session, &plan.params)?;
             if pv != task.points_version {
-                return Err(job_err(
-                    job,
-                    format!(
-                        "session {} changed since the job was planned; plan a new job",
-                        task.session
-                    ),
-                ));
+                return Err(PrepJobError::SessionChanged {
+                    job: job.clone(),
+                    session: task.session.clone(),
+                });
             }
-            files.write(&task_file(t), &encode(&plan, task, &m))?;
+            files.write_task(t, &encode(&plan, task, &m))?;
             report.sessions.push(task.session.clone());
         }
-        on_task(done + 1, mine.len());
+        progress.position(done as u64 + 1);
     }
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
@@ -234,32 +213,28 @@ pub fn run_prep_tasks(
 /// then the sessions table; refuses, naming them, while tasks are missing or damaged.
 pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobError> {
     let start = std::time::Instant::now();
-    let plan = read_prep_plan(lake, job)?;
     let files = lake.job_files(job);
-    if files.exists(COMMITTED_FILE)? {
-        return Err(job_err(
-            job,
-            format!("already committed ({})", files.location(COMMITTED_FILE)),
-        ));
-    }
+    let plan: PrepPlan = files.read_plan()?;
+    files.check_uncommitted()?;
     let mut maps = Vec::new();
     let mut bad = Vec::new();
     for task in &plan.tasks {
         match decode(&files, &plan, task) {
             Ok(m) => maps.push((task.session.clone(), m, task.points_version)),
-            Err(why) => bad.push(format!("{} ({}: {why})", task.index, task.session)),
+            Err(problem) => bad.push(BadTask {
+                index: task.index,
+                session: task.session.clone(),
+                problem,
+            }),
         }
     }
     if !bad.is_empty() {
-        return Err(job_err(
-            job,
-            format!(
-                "{} of {} tasks are missing or damaged: {}; run their workers again",
-                bad.len(),
-                plan.tasks.len(),
-                bad.join(", ")
-            ),
-        ));
+        return Err(JobError::TasksMissing {
+            job: job.clone(),
+            tasks: plan.tasks.len(),
+            bad,
+        }
+        .into());
     }
     let _lock = lake.lock_site(&plan.site).map_err(StageError::from)?;
     let refs: Vec<(SessionId, &PreparedMap, i64)> =
@@ -269,14 +244,192 @@ pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobErr
     } else {
         Some(publish_prep(lake, &plan.site, &refs, &plan.params)?)
     };
-    files.write_json(
-        COMMITTED_FILE,
-        &serde_json::json!({ "prepared_version": version, "at": chrono::Utc::now().to_rfc3339() }),
-    )?;
+    files.mark_committed("prepared_version", version)?;
     Ok(PrepJobReport {
         sessions: plan.tasks.iter().map(|t| t.session.clone()).collect(),
         skipped: 0,
         prepared_version: version,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{SceneParams, scene};
+    use chrono::TimeZone;
+    use lts_core::{Aabb, Pose, SessionMap};
+    use lts_lake::jobs::{COMMITTED_FILE, PLAN_FILE};
+    use lts_lake::{PoseRow, SessionRecord};
+
+    /// Writes session `k` of `site`: a sampled 20 m scene seen from one sensor position.
+    fn add_session(lake: &Lake, site: &SiteId, k: usize, replace: bool) -> SessionId {
+        let session = SessionId::new(format!("s{k:02}")).expect("session id");
+        let p = SceneParams {
+            size_m: 20.0,
+            points: 6000,
+            ..SceneParams::default()
+        };
+        let xyz = scene(&p, 1 + k as u64 + if replace { 10 } else { 0 }).points;
+        let n = xyz.len();
+        let mut w = lake.points_writer(site, &session).expect("writer");
+        w.write_chunk(&SessionMap {
+            xyz: xyz.clone(),
+            intensity: None,
+            scan: vec![0; n],
+        })
+        .expect("points");
+        let mut bbox = Aabb::empty();
+        for p in &xyz {
+            bbox.grow([p[0] as f64, p[1] as f64, p[2] as f64]);
+        }
+        let record = SessionRecord {
+            site: site.clone(),
+            session: session.clone(),
+            recorded_at: chrono::Utc
+                .timestamp_opt(1_700_000_000 + 86_400 * k as i64, 0)
+                .single()
+                .expect("time"),
+            ingested_at: chrono::Utc::now(),
+            origin: [0.0; 3],
+            frame_id: "map".into(),
+            sensor_frame_id: "lidar".into(),
+            num_points: n as u64,
+            num_scans: 1,
+            num_input_points: n as u64,
+            voxel_m: None,
+            has_intensity: false,
+            bbox,
+            sources: Vec::new(),
+            skipped: Vec::new(),
+            stages: Default::default(),
+            points_version: 0,
+        };
+        let pose = PoseRow {
+            scan: 0,
+            stamp_ns: 0,
+            local_from_sensor: Pose::translation(0.0, 0.0, 1.8),
+            points: n as u64,
+        };
+        lake.commit_session(record, w.finish(), &[pose], replace)
+            .expect("session");
+        session
+    }
+
+    fn job(name: &str) -> JobId {
+        JobId::new(name).expect("job id")
+    }
+
+    #[test]
+    fn sharded_prep_equals_prep_bit_for_bit() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
+        let site = SiteId::new("lot").expect("site");
+        let ids: Vec<SessionId> = (0..3)
+            .map(|k| add_session(&lake, &site, k, false))
+            .collect();
+        let cfg = PrepConfig::default();
+        let j = job("prep1");
+
+        assert!(matches!(
+            plan_prep(&lake, &SiteId::new("empty").expect("site"), &cfg, &job("e")),
+            Err(PrepJobError::NoSessions { .. })
+        ));
+        let plan = plan_prep(&lake, &site, &cfg, &j).expect("plan");
+        let planned: Vec<SessionId> = plan.tasks.iter().map(|t| t.session.clone()).collect();
+        assert_eq!(planned, ids);
+        let files = lake.job_files(&j);
+        let on_disk: serde_json::Value = files.read_json(PLAN_FILE).expect("plan.json");
+        assert_eq!(on_disk["kind"], "prep", "the plan's kind, as before");
+        assert_eq!(files.plan_kind().expect("kind"), JobKind::Prep);
+        assert_eq!(read_prep_plan(&lake, &j).expect("read back"), plan);
+        assert!(matches!(
+            plan_prep(&lake, &site, &cfg, &j),
+            Err(PrepJobError::Job(JobError::AlreadyPlanned { .. }))
+        ));
+        assert!(matches!(
+            run_prep_tasks(&lake, &j, 0, 0, &lts_core::NoProgress),
+            Err(PrepJobError::Job(JobError::BadWorker { .. }))
+        ));
+
+        let rep = run_prep_tasks(&lake, &j, 1, 2, &lts_core::NoProgress).expect("worker 1");
+        assert_eq!(rep.sessions, [ids[1].clone()]);
+        match commit_prep(&lake, &j) {
+            Err(PrepJobError::Job(e @ JobError::TasksMissing { .. })) => {
+                let text = e.to_string();
+                assert!(
+                    text.contains(
+                        "2 of 3 tasks are missing or damaged: 0 (s00: missing), 2 (s02: missing)"
+                    ),
+                    "{text}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        run_prep_tasks(&lake, &j, 0, 2, &lts_core::NoProgress).expect("worker 0");
+        let again = run_prep_tasks(&lake, &j, 0, 2, &lts_core::NoProgress).expect("worker 0 again");
+        assert_eq!((again.sessions.len(), again.skipped), (0, 2));
+        let done = commit_prep(&lake, &j).expect("commit");
+        assert_eq!(done.sessions, ids);
+        let version = done.prepared_version.expect("a prepared version");
+        let marker: serde_json::Value = files.read_json(COMMITTED_FILE).expect("marker");
+        assert_eq!(marker["prepared_version"], version);
+        assert!(matches!(
+            commit_prep(&lake, &j),
+            Err(PrepJobError::Job(JobError::AlreadyCommitted { .. }))
+        ));
+        for id in &ids {
+            let got = lake.read_prepared(&site, id).expect("prepared");
+            let (want, _) = compute_prep(&lake, &site, id, &cfg).expect("prep");
+            let bits =
+                |v: &[[f32; 3]]| -> Vec<u32> { v.iter().flatten().map(|x| x.to_bits()).collect() };
+            assert!(bits(&got.xyz) == bits(&want.xyz), "{id}: points differ");
+            assert!(
+                bits(&got.normal) == bits(&want.normal),
+                "{id}: normals differ"
+            );
+            assert!(
+                got.ground == want.ground && got.outlier == want.outlier,
+                "{id}: flags differ"
+            );
+            let r = lake.session(&site, id).expect("catalog").expect("record");
+            assert!(!needs_prep(&r, &cfg), "{id}");
+        }
+        // Every session is prepared: a new plan has no task, and commits nothing.
+        let empty = plan_prep(&lake, &site, &cfg, &job("prep2")).expect("plan 2");
+        assert!(empty.tasks.is_empty());
+        let none = commit_prep(&lake, &job("prep2")).expect("commit 2");
+        assert_eq!(none.prepared_version, None);
+
+        // A session replaced after the plan is refused.
+        add_session(&lake, &site, 0, true);
+        let j4 = job("prep4");
+        plan_prep(&lake, &site, &cfg, &j4).expect("plan 4");
+        add_session(&lake, &site, 0, true);
+        match run_prep_tasks(&lake, &j4, 0, 1, &lts_core::NoProgress) {
+            Err(e @ PrepJobError::SessionChanged { .. }) => {
+                assert!(
+                    e.to_string().contains("changed since the job was planned"),
+                    "{e}"
+                )
+            }
+            other => panic!("{other:?}"),
+        }
+
+        // A job of another kind is refused, naming both kinds.
+        let j5 = job("label1");
+        lake.job_files(&j5)
+            .write(PLAN_FILE, b"{\"kind\": \"label\", \"job\": \"label1\"}")
+            .expect("plan");
+        match read_prep_plan(&lake, &j5) {
+            Err(PrepJobError::Job(e @ JobError::WrongKind { .. })) => {
+                assert_eq!(e.to_string(), "job label1: a label job, not a prep job")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(matches!(
+            run_prep_tasks(&lake, &job("nope"), 0, 1, &lts_core::NoProgress),
+            Err(PrepJobError::Job(JobError::NoSuchJob { .. }))
+        ));
+    }
 }

@@ -83,7 +83,7 @@ pub fn sor_outliers(points: &[[f32; 3]], p: &SorParams) -> Result<Vec<bool>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::Rng;
+    use lts_core::rng::SplitMix64 as Rng;
 
     #[test]
     fn isolated_points_are_flagged() {

@@ -5,44 +5,8 @@
 //! Every point knows whether it was sampled from the terrain.
 
 use lts_core::Pose;
+use lts_core::rng::SplitMix64;
 use nalgebra::Point3;
-
-/// A SplitMix64 generator: fixed seed, same sequence on every platform.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Self {
-        Self(seed ^ 0x5DEE_CE66_D1CE_4E5B)
-    }
-
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform in [a, b).
-    pub fn range(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * self.uniform()
-    }
-
-    /// Standard normal (Box-Muller).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
 
 /// A sampled scene.
 #[derive(Debug, Clone, Default)]
@@ -98,7 +62,7 @@ enum Shape {
 }
 
 fn layout(p: &SceneParams) -> Vec<Shape> {
-    let mut rng = Rng::new(p.layout_seed);
+    let mut rng = SplitMix64::new(p.layout_seed);
     let half = p.size_m / 2.0;
     let mut shapes = Vec::new();
     let n_box = ((p.size_m / 60.0).powi(2) * 9.0).ceil() as usize;
@@ -141,7 +105,7 @@ fn layout(p: &SceneParams) -> Vec<Shape> {
 /// Samples a scene with `seed` (different seeds, same layout: two "sessions" of one site).
 pub fn scene(p: &SceneParams, seed: u64) -> Scene {
     let shapes = layout(p);
-    let mut rng = Rng::new(seed.wrapping_mul(31).wrapping_add(1));
+    let mut rng = SplitMix64::new(seed.wrapping_mul(31).wrapping_add(1));
     let half = p.size_m / 2.0;
     // areas: terrain, then every shape's visible surfaces
     let mut areas = vec![p.size_m * p.size_m];
@@ -154,7 +118,7 @@ pub fn scene(p: &SceneParams, seed: u64) -> Scene {
     let total: f64 = areas.iter().sum();
     let mut out = Scene::default();
     let sloped = p.sloped;
-    let push = |out: &mut Scene, rng: &mut Rng, x: f64, y: f64, z: f64, g: bool| {
+    let push = |out: &mut Scene, rng: &mut SplitMix64, x: f64, y: f64, z: f64, g: bool| {
         let n = p.noise_m;
         out.points.push([
             (x + n * rng.normal()) as f32,

@@ -22,15 +22,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         config.seed = seed.parse()?;
     }
     let t0 = Instant::now();
-    let cast_s = std::cell::Cell::new(0.0f64);
-    let mark = std::cell::Cell::new(Instant::now());
-    let manifest = simulate(&config, &out, format, &|p| match p {
-        lts_sim::SimProgress::SessionStarted { .. } => mark.set(Instant::now()),
-        lts_sim::SimProgress::ScanCast { scan, scans, .. } if scan + 1 == scans => {
-            cast_s.set(cast_s.get() + mark.get().elapsed().as_secs_f64())
-        }
-        _ => {}
-    })?;
+    let casting = CastTime::default();
+    let manifest = simulate(&config, &out, format, &casting)?;
     let secs = t0.elapsed().as_secs_f64();
     for s in &manifest.sessions {
         println!(
@@ -41,7 +34,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "{} sessions in {secs:.2} s ({:.2} s casting, the rest writing and rendering)",
         manifest.sessions.len(),
-        cast_s.get()
+        casting.seconds()
     );
     Ok(())
+}
+
+/// Time spent casting scans: from a session's start to its last scan, summed over sessions.
+#[derive(Default)]
+struct CastTime(std::sync::Mutex<(Option<(Instant, u64)>, f64)>);
+
+impl CastTime {
+    fn seconds(&self) -> f64 {
+        self.0.lock().map_or(0.0, |s| s.1)
+    }
+}
+
+impl lts_core::Progress for CastTime {
+    fn phase(&self, _: &str, total: Option<u64>, _: lts_core::Unit) {
+        if let Ok(mut s) = self.0.lock() {
+            s.0 = Some((Instant::now(), total.unwrap_or(0)));
+        }
+    }
+
+    fn position(&self, done: u64) {
+        if let Ok(mut s) = self.0.lock()
+            && let Some((start, total)) = s.0
+            && done == total
+        {
+            s.1 += start.elapsed().as_secs_f64();
+        }
+    }
 }

@@ -11,7 +11,7 @@
 //! - [`scene`] and [`geometry`]: the primitives of a session in a uniform grid; exact first-hit ray
 //!   casting against planes, boxes, cylinders and ellipsoids.
 //! - [`trajectory`] and [`lidar`]: the drive through the aisles and the HDL-32E-like scans, rays
-//!   cast in parallel, deterministic whatever the thread count ([`rng`]).
+//!   cast in parallel, deterministic whatever the thread count ([`lts_core::rng`]).
 //! - [`output`]: the recording (MCAP, PLY or PCD), `<session>.truth.ply` and `manifest.json`;
 //!   [`render`]: top-down pictures.
 //!
@@ -30,7 +30,6 @@ pub mod lidar;
 mod mcap_rec;
 pub mod output;
 pub mod render;
-pub mod rng;
 pub mod scene;
 pub mod sessions;
 pub mod site;
@@ -80,78 +79,30 @@ impl SimError {
     }
 }
 
-/// What [`simulate`] reports as it goes.
-#[derive(Debug, Clone, PartialEq)]
-pub enum SimProgress {
-    /// The site layout is ready.
-    SiteGenerated {
-        /// Number of sessions to come.
-        sessions: usize,
-    },
-    /// A session starts.
-    SessionStarted {
-        /// Session index.
-        session: usize,
-        /// Session id.
-        id: String,
-        /// Number of scans it will have.
-        scans: usize,
-    },
-    /// One scan was cast.
-    ScanCast {
-        /// Session index.
-        session: usize,
-        /// Scan index.
-        scan: usize,
-        /// Number of scans of the session.
-        scans: usize,
-        /// Points of this scan.
-        points: usize,
-    },
-    /// A session's files are written.
-    SessionWritten {
-        /// Session index.
-        session: usize,
-        /// Points recorded.
-        points: usize,
-    },
-    /// The pictures are written.
-    ImagesWritten {
-        /// Their paths.
-        paths: Vec<PathBuf>,
-    },
-}
-
 /// Simulates every session of `config` into `out_dir`: `<id>.<mcap|ply|pcd>`, `<id>.truth.ply`,
 /// `manifest.json` and, when `config.write_images`, `site.png` and `sessions_0_1.png`.
+/// `progress` gets a phase per session, counting its scans as they are cast.
 pub fn simulate(
     config: &SimConfig,
     out_dir: &Path,
     format: OutputFormat,
-    progress: &dyn Fn(SimProgress),
+    progress: &dyn lts_core::Progress,
 ) -> Result<Manifest, SimError> {
     config.validate()?;
     std::fs::create_dir_all(out_dir).map_err(|e| SimError::io(out_dir, e))?;
     let site = generate_site(config)?;
     let plans = plan_sessions(config)?;
-    progress(SimProgress::SiteGenerated {
-        sessions: plans.len(),
-    });
     let mut entries = Vec::with_capacity(plans.len());
     let mut kept: Vec<SessionScene> = Vec::new();
     for plan in &plans {
         let session = build_session(&site, plan, config);
-        progress(SimProgress::SessionStarted {
-            session: plan.index,
-            id: plan.id.clone(),
-            scans: session.trajectory.len(),
-        });
+        progress.phase(
+            &format!("simulating session {}", plan.id),
+            Some(session.trajectory.len() as u64),
+            lts_core::Unit::Items,
+        );
         let entry = output::record_session(&session, config, out_dir, format, progress)?;
         tracing::debug!(session = %plan.id, points = entry.points, "session recorded");
-        progress(SimProgress::SessionWritten {
-            session: plan.index,
-            points: entry.points,
-        });
         entries.push(entry);
         if kept.len() < 2 {
             kept.push(session);
@@ -173,7 +124,6 @@ pub fn simulate(
             .iter()
             .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
             .collect();
-        progress(SimProgress::ImagesWritten { paths });
     }
     let manifest = Manifest {
         generator: "lts-sim".to_owned(),

@@ -2,16 +2,16 @@
 //!
 //! A scan fires every beam at every azimuth step (azimuth-major order, as the sensor fires all
 //! lasers at one azimuth then turns). Each ray draws its dropout, porosity key and range noise
-//! from an [`Rng`] seeded by `hash(seed, session, scan, beam, azimuth)`, so a scan is the same
+//! from a [`SplitMix64`] seeded by `hash(seed, session, scan, beam, azimuth)`, so a scan is the same
 //! whatever the number of threads that cast it.
 
 use lts_core::Pose;
+use lts_core::rng::SplitMix64;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::class::Class;
 use crate::geometry::{Ray, Vec3};
-use crate::rng::Rng;
 use crate::scene::Scene;
 
 /// The sensor's parameters.
@@ -144,8 +144,13 @@ pub fn cast_scan(
             let a = (az as f64 * 360.0 / steps as f64).to_radians();
             let (ca, sa) = (a.cos(), a.sin());
             (0..elevations.len()).filter_map(move |beam| {
-                let mut rng =
-                    Rng::from_parts(&[key.seed, key.session, key.scan, beam as u64, az as u64]);
+                let mut rng = SplitMix64::from_parts(&[
+                    key.seed,
+                    key.session,
+                    key.scan,
+                    beam as u64,
+                    az as u64,
+                ]);
                 if rng.chance(lidar.dropout_probability) {
                     return None;
                 }
@@ -158,7 +163,7 @@ pub fn cast_scan(
                 };
                 let hit = scene.cast(&ray, 0.0, lidar.max_range_m, ray_key)?;
                 let noise = if lidar.range_noise_sigma_m > 0.0 {
-                    rng.gauss(0.0, lidar.range_noise_sigma_m)
+                    rng.gauss_flipped(0.0, lidar.range_noise_sigma_m)
                 } else {
                     0.0
                 };

@@ -9,12 +9,12 @@ use lts_formats::ply::{PlyWriteOptions, write_ply};
 use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
+use crate::SimError;
 use crate::class::Class;
 use crate::config::SimConfig;
 use crate::lidar::{LidarConfig, ScanKey, cast_scan};
 use crate::sessions::SessionScene;
 use crate::site::ObjectKind;
-use crate::{SimError, SimProgress};
 
 /// Topic of the point clouds in MCAP recordings.
 pub const CLOUD_TOPIC: &str = "/lidar/points";
@@ -279,21 +279,14 @@ pub fn record_session(
     config: &SimConfig,
     out_dir: &Path,
     format: OutputFormat,
-    progress: &dyn Fn(SimProgress),
+    progress: &dyn lts_core::Progress,
 ) -> Result<SessionEntry, SimError> {
     let plan = &session.plan;
     let recording = format!("{}.{}", plan.id, format.extension());
     let truth_name = format!("{}.truth.ply", plan.id);
     let rec_path = out_dir.join(&recording);
     let scans = session.trajectory.len();
-    let report = |scan: usize, points: usize| {
-        progress(SimProgress::ScanCast {
-            session: plan.index,
-            scan,
-            scans,
-            points,
-        })
-    };
+    let report = |scan: usize, _points: usize| progress.position(scan as u64 + 1);
     let truth = match format {
         OutputFormat::Mcap => crate::mcap_rec::record_mcap(session, config, &rec_path, &report)?,
         OutputFormat::Ply | OutputFormat::Pcd => {

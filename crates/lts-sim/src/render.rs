@@ -8,12 +8,12 @@
 
 use std::path::{Path, PathBuf};
 
+use lts_core::rng::hash_seed;
 use lts_formats::raster::RgbImage;
 
 use crate::SimError;
 use crate::class::Class;
 use crate::geometry::{Ray, Vec3};
-use crate::rng::hash_seed;
 use crate::sessions::SessionScene;
 
 const OUTSIDE: [u8; 3] = [255, 255, 255];

@@ -5,9 +5,10 @@
 //! the heights where it can meet anything, and stops as soon as the nearest hit found lies before
 //! the exit of the current cell: occlusion is exact, the first surface along the ray wins.
 
+use lts_core::rng::hash_unit;
+
 use crate::class::Class;
 use crate::geometry::{Hit, Ray, Shape};
-use crate::rng::hash_unit;
 
 /// A shape tagged with its class and the instance (object) it belongs to.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -285,7 +286,7 @@ mod tests {
     #[test]
     fn nearest_of_many_and_brute_force_agree() {
         let mut prims = vec![ground()];
-        let mut rng = crate::rng::Rng::new(3);
+        let mut rng = lts_core::rng::SplitMix64::new_mixed(3);
         for i in 0..200 {
             let (x, y) = (rng.range(-40.0, 40.0), rng.range(-40.0, 40.0));
             let shape = if i % 2 == 0 {

@@ -3,13 +3,13 @@
 
 use chrono::{DateTime, Datelike, Months, Utc};
 use lts_core::Pose;
+use lts_core::rng::{SplitMix64, hash_seed};
 use nalgebra::{Isometry3, Vector3};
 
 use crate::SimError;
 use crate::class::Class;
 use crate::config::SimConfig;
 use crate::geometry::{Shape, VerticalCylinder};
-use crate::rng::{Rng, hash_seed};
 use crate::scene::{Primitive, Scene};
 use crate::site::{
     BICYCLE_INSTANCE_BASE, ObjectKind, PEDESTRIAN_INSTANCE_BASE, ParkedCar, SceneObject, Site, park,
@@ -67,7 +67,7 @@ pub fn plan_sessions(config: &SimConfig) -> Result<Vec<SessionPlan>, SimError> {
             let recorded_at = start
                 .checked_add_months(Months::new(index as u32))
                 .ok_or_else(|| SimError::Config("session date out of range".into()))?;
-            let mut rng = Rng::new(hash_seed(&[seed, 0x0ff5]));
+            let mut rng = SplitMix64::new_mixed(hash_seed(&[seed, 0x0ff5]));
             let offset = index > 0 || config.offset_session0;
             let (yaw_deg, t) = if offset {
                 let yaw = rng.range(-1.0, 1.0) * config.max_offset_yaw_deg;
@@ -119,7 +119,7 @@ impl SessionScene {
     }
 }
 
-fn pedestrian(rng: &mut Rng, p: [f64; 2], inst: u32) -> SceneObject {
+fn pedestrian(rng: &mut SplitMix64, p: [f64; 2], inst: u32) -> SceneObject {
     let s = rng.range(0.9, 1.1);
     let parts = vec![
         Primitive::solid(
@@ -181,7 +181,7 @@ fn bicycle(p: [f64; 2], yaw: f64, inst: u32) -> SceneObject {
 
 /// Builds the world of session `plan` on `site`.
 pub fn build_session(site: &Site, plan: &SessionPlan, config: &SimConfig) -> SessionScene {
-    let mut rng = Rng::new(hash_seed(&[plan.seed, 0xca75]));
+    let mut rng = SplitMix64::new_mixed(hash_seed(&[plan.seed, 0xca75]));
     let mut objects = Vec::with_capacity(site.objects.len() + config.cars + 32);
 
     // Stable structures; crowns follow the season.
@@ -288,7 +288,7 @@ pub fn build_session(site: &Site, plan: &SessionPlan, config: &SimConfig) -> Ses
             0.0
         } else {
             std::f64::consts::PI
-        } + rng.gauss(0.0, 0.05);
+        } + rng.gauss_flipped(0.0, 0.05);
         objects.push(bicycle(p, yaw, BICYCLE_INSTANCE_BASE + i as u32));
     }
 

@@ -6,13 +6,13 @@
 //! bays, the east cross aisle and a margin by the fence. Along y, aisles alternate with double
 //! rows of bays (two rows back to back around a median with kerbs, trees and light poles).
 
+use lts_core::rng::{SplitMix64, hash_seed};
 use serde::Serialize;
 
 use crate::SimError;
 use crate::class::Class;
 use crate::config::SimConfig;
 use crate::geometry::{Ellipsoid, OrientedBox, Shape, Vec3, VerticalCylinder};
-use crate::rng::{Rng, hash_seed};
 use crate::scene::Primitive;
 
 /// Width of a parking bay (along x), metres.
@@ -279,7 +279,7 @@ fn boxed(x: f64, y: f64, z0: f64, size: [f64; 3], yaw: f64, class: Class, inst: 
 
 /// Picks `n` positions along a set of line segments, at least `spacing` apart when possible.
 fn spaced_points(
-    rng: &mut Rng,
+    rng: &mut SplitMix64,
     lines: &[([f64; 2], [f64; 2])],
     n: usize,
     spacing: f64,
@@ -356,7 +356,7 @@ fn light_pole(p: [f64; 2], yaw: f64, height: f64, inst: u32) -> SceneObject {
 }
 
 /// A tree at full leaf: trunk cylinder and crown ellipsoid.
-fn tree(rng: &mut Rng, p: [f64; 2], inst: u32) -> SceneObject {
+fn tree(rng: &mut SplitMix64, p: [f64; 2], inst: u32) -> SceneObject {
     let trunk_h = rng.range(2.2, 3.0);
     let trunk_r = rng.range(0.14, 0.25);
     let rh = rng.range(2.0, 3.2);
@@ -395,7 +395,7 @@ fn tree(rng: &mut Rng, p: [f64; 2], inst: u32) -> SceneObject {
 pub fn generate_site(config: &SimConfig) -> Result<Site, SimError> {
     config.validate()?;
     let seed = hash_seed(&[config.seed, 0x5175]);
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new_mixed(seed);
     let (w, l) = (config.width_m, config.length_m);
     let bd = config.building_depth_m;
 
@@ -571,7 +571,7 @@ pub fn generate_site(config: &SimConfig) -> Result<Site, SimError> {
             0.0
         } else {
             std::f64::consts::PI
-        } + rng.gauss(0.0, 0.05);
+        } + rng.gauss_flipped(0.0, 0.05);
         let h = rng.range(6.0, 8.0);
         objects.push(light_pole(p, yaw, h, new_instance()));
     }
@@ -720,14 +720,14 @@ pub fn generate_site(config: &SimConfig) -> Result<Site, SimError> {
 }
 
 /// Parks vehicle `vehicle` in bay `bay`: nose in or out, a little off-centre and askew.
-pub(crate) fn park(rng: &mut Rng, vehicle: usize, bay: usize, bays: &[Bay]) -> ParkedCar {
+pub(crate) fn park(rng: &mut SplitMix64, vehicle: usize, bay: usize, bays: &[Bay]) -> ParkedCar {
     let b = bays[bay];
     let nose_out = rng.chance(0.3);
     let yaw = if nose_out {
         b.toward_aisle
     } else {
         b.toward_aisle + std::f64::consts::PI
-    } + rng.gauss(0.0, 0.03);
+    } + rng.gauss_flipped(0.0, 0.03);
     let dx = rng.range(-0.15, 0.15);
     let dy = rng.range(-0.2, 0.2);
     ParkedCar {

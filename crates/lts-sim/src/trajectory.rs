@@ -1,10 +1,10 @@
 //! The drive: a serpentine through the aisles, one scan every `scan_spacing_m`.
 
 use lts_core::Pose;
+use lts_core::rng::SplitMix64;
 use nalgebra::{Isometry3, Vector3};
 
 use crate::config::SimConfig;
-use crate::rng::Rng;
 use crate::site::Site;
 
 /// The sensor poses of a session, in the site frame (`site_from_sensor`), one per scan.
@@ -40,7 +40,7 @@ pub fn driven_aisles(n_aisles: usize, stride: usize) -> Vec<usize> {
 
 /// Plans the drive of one session: the serpentine through the driven aisles, shifted sideways by
 /// up to 0.4 m and started up to one spacing later (drawn from `rng`), with a little heading noise.
-pub fn plan_trajectory(site: &Site, config: &SimConfig, rng: &mut Rng) -> Trajectory {
+pub fn plan_trajectory(site: &Site, config: &SimConfig, rng: &mut SplitMix64) -> Trajectory {
     let lay = &site.layout;
     let [xw, xe] = lay.cross_aisles_x;
     let lateral = rng.range(-0.4, 0.4);
@@ -69,7 +69,7 @@ pub fn plan_trajectory(site: &Site, config: &SimConfig, rng: &mut Rng) -> Trajec
         while s_next <= s_at + len {
             let u = (s_next - s_at) / len;
             let p = Vector3::new(a[0] + (b[0] - a[0]) * u, a[1] + (b[1] - a[1]) * u, h);
-            let yaw = heading + rng.gauss(0.0, 0.01);
+            let yaw = heading + rng.gauss_flipped(0.0, 0.01);
             poses.push(Isometry3::new(p, Vector3::z() * yaw));
             s_next += config.scan_spacing_m;
         }

@@ -28,7 +28,7 @@ fn run_in_pool(threads: usize, config: &SimConfig, dir: &Path, format: OutputFor
         .num_threads(threads)
         .build()
         .expect("thread pool");
-    pool.install(|| simulate(config, dir, format, &|_| {}).expect("simulation"))
+    pool.install(|| simulate(config, dir, format, &lts_core::NoProgress).expect("simulation"))
 }
 
 #[test]
@@ -171,7 +171,13 @@ fn pcd_recording_is_written_and_deterministic() {
 fn truth_agrees_with_recording_manifest_and_geometry() {
     let config = SimConfig::tiny();
     let dir = tempfile::tempdir().unwrap();
-    let manifest = simulate(&config, dir.path(), OutputFormat::Ply, &|_| {}).unwrap();
+    let manifest = simulate(
+        &config,
+        dir.path(),
+        OutputFormat::Ply,
+        &lts_core::NoProgress,
+    )
+    .unwrap();
     let reread = Manifest::read(&dir.path().join("manifest.json")).unwrap();
     // JSON keeps the floats to within an ulp or so.
     assert_eq!(reread.sessions.len(), manifest.sessions.len());

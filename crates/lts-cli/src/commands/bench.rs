@@ -7,9 +7,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
+use lts_core::NoProgress;
 use lts_core::{Pose, SessionId, SiteId};
 use lts_formats::mcap_ros2::{McapRos2Writer, Ros2Kind};
-use lts_ingest::{IngestOptions, NoProgress};
+use lts_ingest::IngestOptions;
 
 use crate::cli::{BenchArgs, BenchWhat};
 use crate::commands::Context;
@@ -278,8 +279,14 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         ..Default::default()
     };
     let sim_dir = dir.join("sim");
-    let manifest =
-        crate::commands::simulate::simulate(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Ply)?;
+    let manifest = lts_pipeline::plans::simulate::simulate(
+        &lts_pipeline::plans::simulate::SimulatePlan {
+            config: cfg.clone(),
+            out: sim_dir.clone(),
+            format: lts_sim::OutputFormat::Ply,
+        },
+        &crate::progress::Bar::new(ctx.quiet),
+    )?;
     let load = |k: usize| -> anyhow::Result<Vec<[f32; 3]>> {
         let set = lts_formats::ply::read_ply(&sim_dir.join(&manifest.sessions[k].recording))?;
         Ok(set

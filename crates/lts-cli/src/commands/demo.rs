@@ -1,7 +1,7 @@
 //! `lts demo`: the whole method on simulated areas, end to end: simulate, ingest, prepare,
 //! register, label, train LTS-NET and the classifier baseline on session 0 of area 1, predict
 //! other maps, evaluate labels and predictions against the simulator's truth, and write the
-//! report (tables, figures, JSON) and Rerun recordings. The steps are [`crate::protocol`]'s,
+//! report (tables, figures, JSON) and Rerun recordings. The steps are [`lts_pipeline::protocol`]'s,
 //! which `lts run` runs from a pipeline file (`pipelines/paper.toml`).
 
 use std::time::Instant;
@@ -11,11 +11,11 @@ use lts_lake::Lake;
 use lts_model::ModelConfig;
 use lts_sim::SimConfig;
 
+use lts_pipeline::protocol::{AreaSpec, ExperimentSpec, Protocol, run_protocol};
+
 use crate::cli::DemoArgs;
 use crate::commands::Context;
-use crate::protocol::{
-    AreaSpec, ExperimentSpec, Protocol, build_area, report, run_experiment, write_views,
-};
+use crate::progress::Bar;
 
 /// The demo's protocol: area 1 (the large lot; the small one with `--quick`) and area 2 (another
 /// seed, small); the `demo` network (the `tiny` widths on 1024 points per submap), because
@@ -69,20 +69,11 @@ pub fn run(ctx: &Context, a: DemoArgs) -> anyhow::Result<()> {
     let lake_dir = a.out.join("lake");
     let lake = Lake::open(&lake_dir.display().to_string())?;
     let proto = demo_protocol(&a);
-    let areas = proto
-        .areas
-        .iter()
-        .map(|s| build_area(ctx, &lake, s, &proto.area_dir(&s.name)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    for exp in &proto.experiments {
-        run_experiment(ctx, &lake, &proto, exp, &areas)?;
-    }
-    let rrds = write_views(&lake, &proto, &areas)?;
-    let summary = report(&lake, &proto, &areas, &rrds, start.elapsed().as_secs_f64())?;
-    for line in summary.headlines(&proto) {
+    let run = run_protocol(&lake, &proto, &Bar::new(ctx.quiet))?;
+    for line in run.summary.headlines(&proto) {
         println!("{line}");
     }
-    for r in &rrds {
+    for r in &run.rrds {
         println!("rerun: {}  (rerun {})", r.display(), r.display());
     }
     println!(

@@ -3,13 +3,15 @@
 use anyhow::Context as _;
 use lts_core::{SessionId, SiteId};
 use lts_ingest::{IngestOptions, IngestSummary};
+use lts_pipeline::plans::ingest::{IngestPlan, ingest};
 
 use crate::cli::IngestArgs;
 use crate::commands::Context;
-use crate::progress::IngestBar;
+use crate::progress::Bar;
 
 pub fn run(ctx: &Context, a: IngestArgs) -> anyhow::Result<()> {
-    let summary = ingest(ctx, &a)?;
+    let plan = plan(&a)?;
+    let summary = ingest(&ctx.open_lake()?, &plan, &Bar::new(ctx.quiet))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
@@ -18,8 +20,8 @@ pub fn run(ctx: &Context, a: IngestArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Parses the arguments into options and ingests.
-pub fn ingest(ctx: &Context, a: &IngestArgs) -> anyhow::Result<IngestSummary> {
+/// The arguments as a plan.
+fn plan(a: &IngestArgs) -> anyhow::Result<IngestPlan> {
     let site = SiteId::new(&a.site).context("--site")?;
     let session = SessionId::new(&a.session).context("--session")?;
     let mut opts = IngestOptions::new(site, session);
@@ -37,11 +39,10 @@ pub fn ingest(ctx: &Context, a: &IngestArgs) -> anyhow::Result<IngestSummary> {
     opts.poses_file = a.poses.clone();
     opts.voxel_m = a.voxel;
     opts.replace = a.replace;
-    let lake = ctx.open_lake()?;
-    let bar = IngestBar::new(ctx.quiet);
-    let result = lts_ingest::ingest(&lake, &a.files, &opts, &bar);
-    bar.finish();
-    Ok(result?)
+    Ok(IngestPlan {
+        options: opts,
+        files: a.files.clone(),
+    })
 }
 
 fn print_summary(s: &IngestSummary) {

@@ -1,21 +1,20 @@
 //! `lts plan`, `lts task` and `lts commit`: labelling and prep as sharded jobs (see
-//! [`lts_label::shard`], [`lts_prep::shard`]); `task` and `commit` read the job's kind from
-//! its plan.
+//! [`lts_label::shard`], [`lts_prep::shard`]); `task` and `commit` read the job's
+//! [`JobKind`] from its plan.
 
 use anyhow::Context as _;
 use lts_core::{JobId, SiteId};
 use lts_label::labels::LabelParams;
 use lts_label::shard::{commit_labels, plan_labels, run_tasks};
+use lts_lake::JobKind;
 
 use crate::cli::{CommitArgs, PlanArgs, PlanWhat, TaskArgs};
 use crate::commands::Context;
-use crate::progress::new_bar;
+use crate::progress::Bar;
 
-/// The kind of a planned job (`label`, `prep`).
-fn kind_of(lake: &lts_lake::Lake, job: &JobId) -> anyhow::Result<String> {
-    lake.job_files(job)
-        .plan_kind()
-        .map_err(|e| anyhow::anyhow!("job {job}: {e}"))
+/// The kind of a planned job; the error names the job (`job J: no such job ...`) or its plan.
+fn kind_of(lake: &lts_lake::Lake, job: &JobId) -> anyhow::Result<JobKind> {
+    Ok(lake.job_files(job).plan_kind()?)
 }
 
 pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
@@ -74,28 +73,37 @@ pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
 pub fn task(ctx: &Context, a: TaskArgs) -> anyhow::Result<()> {
     let job = JobId::new(&a.job).context("JOB")?;
     let lake = ctx.open_lake()?;
-    if kind_of(&lake, &job)? == "prep" {
-        let rep = lts_prep::shard::run_prep_tasks(&lake, &job, a.index, a.count, &mut |_, _| {})?;
-        println!(
-            "job {job}, worker {} of {}: {} sessions prepared, {} already done, in {:.2} s",
-            a.index,
-            a.count,
-            rep.sessions.len(),
-            rep.skipped,
-            rep.seconds
-        );
-        return Ok(());
+    match kind_of(&lake, &job)? {
+        JobKind::Prep => task_prep(ctx, &lake, &job, &a),
+        JobKind::Label => task_label(ctx, &lake, &job, &a),
     }
-    let bar = new_bar(ctx.quiet);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} tasks [{elapsed_precise}]")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+}
+
+fn task_prep(
+    ctx: &Context,
+    lake: &lts_lake::Lake,
+    job: &JobId,
+    a: &TaskArgs,
+) -> anyhow::Result<()> {
+    let rep = lts_prep::shard::run_prep_tasks(lake, job, a.index, a.count, &Bar::new(ctx.quiet))?;
+    println!(
+        "job {job}, worker {} of {}: {} sessions prepared, {} already done, in {:.2} s",
+        a.index,
+        a.count,
+        rep.sessions.len(),
+        rep.skipped,
+        rep.seconds
     );
-    let rep = run_tasks(&lake, &job, a.index, a.count, &mut |done, of| {
-        bar.set_length(of as u64);
-        bar.set_position(done as u64);
-    })?;
-    bar.finish_and_clear();
+    Ok(())
+}
+
+fn task_label(
+    ctx: &Context,
+    lake: &lts_lake::Lake,
+    job: &JobId,
+    a: &TaskArgs,
+) -> anyhow::Result<()> {
+    let rep = run_tasks(lake, job, a.index, a.count, &Bar::new(ctx.quiet))?;
     println!(
         "job {job}, worker {} of {}: {} tasks run ({} points), {} already done, in {:.2} s",
         a.index,
@@ -111,30 +119,38 @@ pub fn task(ctx: &Context, a: TaskArgs) -> anyhow::Result<()> {
 pub fn commit(ctx: &Context, a: CommitArgs) -> anyhow::Result<()> {
     let job = JobId::new(&a.job).context("JOB")?;
     let lake = ctx.open_lake()?;
-    if kind_of(&lake, &job)? == "prep" {
-        let rep = lts_prep::shard::commit_prep(&lake, &job)?;
-        println!(
-            "job {job} committed: {} sessions prepared ({}), prepared table version {}",
-            rep.sessions.len(),
-            rep.sessions
-                .iter()
-                .map(|s| s.as_str())
-                .collect::<Vec<_>>()
-                .join(", "),
-            rep.prepared_version
-                .map_or("unchanged".to_string(), |v| v.to_string())
-        );
-        return Ok(());
+    match kind_of(&lake, &job)? {
+        JobKind::Prep => commit_prep(&lake, &job),
+        JobKind::Label => commit_label(&lake, &job),
     }
-    let rep = commit_labels(&lake, &job)?;
+}
+
+fn commit_prep(lake: &lts_lake::Lake, job: &JobId) -> anyhow::Result<()> {
+    let rep = lts_prep::shard::commit_prep(lake, job)?;
+    println!(
+        "job {job} committed: {} sessions prepared ({}), prepared table version {}",
+        rep.sessions.len(),
+        rep.sessions
+            .iter()
+            .map(|s| s.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
+        rep.prepared_version
+            .map_or("unchanged".to_string(), |v| v.to_string())
+    );
+    Ok(())
+}
+
+fn commit_label(lake: &lts_lake::Lake, job: &JobId) -> anyhow::Result<()> {
+    let rep = commit_labels(lake, job)?;
     for (s, n) in rep.sessions.iter().zip(&rep.points) {
         println!("{s}: {n} points labelled");
     }
     println!(
         "job {job} committed: {}",
-        crate::commands::label::summary(
+        lts_pipeline::plans::label::summary(
             &rep,
-            lts_label::shard::read_plan(&lake, &job)?.params.lambda,
+            lts_label::shard::read_plan(lake, job)?.params.lambda,
             Some(rep.seconds)
         )
     );

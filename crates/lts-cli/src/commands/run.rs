@@ -1,16 +1,23 @@
 //! `lts run PIPELINE.toml`.
 
+use lts_pipeline::{RunOptions, run_file};
+
 use crate::cli::RunArgs;
 use crate::commands::Context;
-use crate::pipeline::RunOptions;
+use crate::progress::Bar;
 
 pub fn run(ctx: &Context, a: RunArgs) -> anyhow::Result<()> {
-    crate::pipeline::run(
-        ctx,
+    let opts = RunOptions {
+        force: a.force,
+        dry_run: a.dry_run,
+    };
+    let bar = Bar::new(ctx.quiet);
+    run_file(
+        &ctx.lake,
         &a.pipeline,
-        RunOptions {
-            force: a.force,
-            dry_run: a.dry_run,
-        },
-    )
+        opts,
+        &mut std::io::stdout().lock(),
+        &bar,
+    )?;
+    Ok(())
 }

@@ -1,13 +1,12 @@
 //! `lts simulate`.
 
-use std::path::Path;
-
 use anyhow::Context as _;
-use lts_sim::{Manifest, OutputFormat, SimConfig};
+use lts_pipeline::plans::simulate::{SimulatePlan, simulate};
+use lts_sim::{OutputFormat, SimConfig};
 
 use crate::cli::{SimFormat, SimulateArgs};
 use crate::commands::Context;
-use crate::progress::new_bar;
+use crate::progress::Bar;
 
 pub fn run(ctx: &Context, a: SimulateArgs) -> anyhow::Result<()> {
     let mut config = match &a.config {
@@ -27,7 +26,12 @@ pub fn run(ctx: &Context, a: SimulateArgs) -> anyhow::Result<()> {
         SimFormat::Ply => OutputFormat::Ply,
         SimFormat::Pcd => OutputFormat::Pcd,
     };
-    let manifest = simulate(ctx, &config, &a.out, format)?;
+    let plan = SimulatePlan {
+        config,
+        out: a.out.clone(),
+        format,
+    };
+    let manifest = simulate(&plan, &Bar::new(ctx.quiet)).context("--out")?;
     for s in &manifest.sessions {
         println!(
             "{}  {}  {:>8} points  {:>3} scans  dynamic {:.1} %  {}",
@@ -48,37 +52,4 @@ pub fn run(ctx: &Context, a: SimulateArgs) -> anyhow::Result<()> {
         a.out.display()
     );
     Ok(())
-}
-
-/// Runs the simulator with a progress bar over scans.
-pub fn simulate(
-    ctx: &Context,
-    config: &SimConfig,
-    out: &Path,
-    format: OutputFormat,
-) -> anyhow::Result<Manifest> {
-    std::fs::create_dir_all(out).with_context(|| format!("--out {}", out.display()))?;
-    let bar = new_bar(ctx.quiet);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-    );
-    let progress = |p: lts_sim::SimProgress| {
-        if let lts_sim::SimProgress::ScanCast {
-            session,
-            scan,
-            scans,
-            ..
-        } = p
-        {
-            bar.set_message(format!(
-                "simulating session {session}: scan {}/{scans}",
-                scan + 1
-            ));
-        }
-    };
-    let manifest = lts_sim::simulate(config, out, format, &progress)
-        .with_context(|| format!("simulating into {}", out.display()))?;
-    bar.finish_and_clear();
-    Ok(manifest)
 }

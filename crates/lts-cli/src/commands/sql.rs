@@ -1,7 +1,4 @@
-//! `lts sql`, and `lts history --engine sql`: DataFusion over the lake (feature `sql`).
-
-use lts_core::SiteId;
-use lts_lake::{HistoryQuery, HistoryRow, Lake};
+//! `lts sql`: DataFusion over the lake (feature `sql`).
 
 use crate::cli::SqlArgs;
 use crate::commands::Context;
@@ -52,31 +49,4 @@ pub fn run(ctx: &Context, a: SqlArgs) -> anyhow::Result<()> {
 #[cfg(not(feature = "sql"))]
 pub fn run(_ctx: &Context, _a: SqlArgs) -> anyhow::Result<()> {
     anyhow::bail!("this build of lts has no SQL (build it with `--features sql`)")
-}
-
-/// The history of `site`'s area computed as SQL, in process or on the Ballista scheduler at
-/// `ballista` (`df://HOST:PORT`).
-#[cfg(feature = "sql")]
-pub fn history(
-    lake: &Lake,
-    site: &SiteId,
-    q: &HistoryQuery,
-    ballista: Option<&str>,
-) -> anyhow::Result<Vec<HistoryRow>> {
-    use anyhow::Context as _;
-    let engine = match ballista {
-        None => lts_sql::Engine::InProcess,
-        Some(url) => url.parse().context("--engine")?,
-    };
-    Ok(lts_sql::history(lake, site, q, &engine)?)
-}
-
-#[cfg(not(feature = "sql"))]
-pub fn history(
-    _: &Lake,
-    _: &SiteId,
-    _: &HistoryQuery,
-    _: Option<&str>,
-) -> anyhow::Result<Vec<HistoryRow>> {
-    anyhow::bail!("--engine sql: this build of lts has no SQL (build it with `--features sql`)")
 }

@@ -3,63 +3,35 @@
 use std::time::Instant;
 
 use anyhow::Context as _;
-use lts_core::{SessionId, SiteId};
-use lts_viz::topdown::topdown_png;
-use lts_viz::{LoadOptions, LogOptions, Target};
+use lts_core::SiteId;
+use lts_pipeline::plans::view::{ViewPlan, view};
+use lts_viz::Target;
 
 use crate::cli::ViewArgs;
-use crate::commands::Context;
+use crate::commands::{Context, session_flag};
 
 pub fn run(ctx: &Context, a: ViewArgs) -> anyhow::Result<()> {
     let started = Instant::now();
-    let site = SiteId::new(&a.site).context("--site")?;
-    let session = a
-        .session
-        .as_deref()
-        .map(SessionId::new)
-        .transpose()
-        .context("--session")?;
-    if !(a.tile_size.is_finite() && a.tile_size > 0.0) {
-        anyhow::bail!(
-            "--tile-size {}: must be a positive number of metres",
-            a.tile_size
-        );
-    }
-    if !a.full && a.max_points == 0 {
-        anyhow::bail!("--max-points 0: want at least one point per entity (or --full)");
-    }
     let target = match (&a.save, a.spawn, &a.connect) {
         (Some(p), _, _) => Some(Target::Save(p.clone())),
         (None, true, _) => Some(Target::Spawn),
         (None, false, Some(url)) => Some(Target::Connect(url.clone())),
         (None, false, None) => None,
     };
-    let max_points = (!a.full).then_some(a.max_points);
-    let lake = ctx.open_lake()?;
-    let data = lts_viz::load_site(
-        &lake,
-        &site,
-        &LoadOptions {
-            session,
-            tile_m: a.tile_size,
-            threshold: 0.5,
-            max_points,
-        },
-    )?;
-    for w in &data.warnings {
+    let plan = ViewPlan {
+        site: SiteId::new(&a.site).context("--site")?,
+        session: session_flag(a.session.as_deref(), "--session")?,
+        target,
+        max_points: (!a.full).then_some(a.max_points),
+        tile_size: a.tile_size,
+        png: a.png.clone(),
+    };
+    let rep = view(&ctx.open_lake()?, &plan)?;
+    for w in &rep.warnings {
         tracing::warn!("{w}");
     }
-    let log = LogOptions {
-        max_points,
-        ..LogOptions::default()
-    };
-    if let Some(target) = &target {
-        let what = match target {
-            Target::Save(p) => format!("--save {}", p.display()),
-            Target::Spawn => "--spawn".to_owned(),
-            Target::Connect(u) => format!("--connect {u}"),
-        };
-        let report = lts_viz::send(&data, &log, target).with_context(|| what.clone())?;
+    let site = &plan.site;
+    if let (Some(report), Some(target)) = (&rep.sent, &plan.target) {
         let decimated = report.entities.iter().filter(|e| e.sent < e.total).count();
         let dest = match target {
             Target::Save(p) => {
@@ -88,11 +60,9 @@ pub fn run(ctx: &Context, a: ViewArgs) -> anyhow::Result<()> {
             started.elapsed().as_secs_f64(),
         );
     }
-    if let Some(png) = &a.png {
-        topdown_png(&data, png).context("--png")?;
+    if let (Some(png), Some(n)) = (&a.png, rep.png_sessions) {
         println!(
-            "site {site}: top-down picture of {} sessions written to {}",
-            data.sessions.len(),
+            "site {site}: top-down picture of {n} sessions written to {}",
             png.display()
         );
     }

@@ -1,0 +1,202 @@
+//! Predict: a trained model scores a session of the lake or a point-cloud file.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use lts_core::{ModelId, PointSet, PredictionMap, Progress, SessionId, SiteId};
+use lts_lake::Lake;
+use lts_model::data::MapInput;
+use lts_model::model_dir::TrainedModel;
+use lts_prep::stage::{PrepConfig, prepare_points};
+
+use crate::plans::export::write_scored;
+
+/// What to score.
+#[derive(Debug, Clone)]
+pub enum PredictInput {
+    /// A session of the lake: its prepared points, in the reference frame.
+    Session {
+        /// The site.
+        site: SiteId,
+        /// The session.
+        session: SessionId,
+    },
+    /// A point-cloud file (.ply, .pcd, .bin), prepared first; its off-ground points are scored.
+    File(PathBuf),
+}
+
+/// A model, what it scores, and where the scores go.
+#[derive(Debug, Clone)]
+pub struct PredictPlan {
+    /// A model folder written by `lts train`.
+    pub model: PathBuf,
+    /// What to score.
+    pub input: PredictInput,
+    /// Write the scored points to this .ply, .pcd or .parquet; None: a session's predictions go
+    /// to the lake's predictions table (a file input needs a file).
+    pub out: Option<PathBuf>,
+    /// The model's id in the lake (default: the folder's name).
+    pub model_id: Option<String>,
+    /// Submaps per forward pass.
+    pub batch: usize,
+    /// Passes at different headings (default: the model's).
+    pub rotations: Option<usize>,
+}
+
+/// Where the scores went.
+#[derive(Debug, Clone)]
+pub enum PredictOutput {
+    /// A file.
+    File(PathBuf),
+    /// The predictions table, at this version, under this model id.
+    Table {
+        /// The model id.
+        model_id: ModelId,
+        /// The predictions table's version after the commit.
+        version: i64,
+    },
+}
+
+/// What a prediction did.
+#[derive(Debug, Clone)]
+pub struct PredictReport {
+    /// Points scored.
+    pub points: usize,
+    /// Points per second, loading and writing included.
+    pub points_per_s: f64,
+    /// Where the scores went.
+    pub output: PredictOutput,
+}
+
+/// The model's id in the lake: `given`, else the folder's name.
+pub fn model_id(dir: &Path, given: Option<&str>) -> anyhow::Result<ModelId> {
+    let name = match given {
+        Some(n) => n.to_owned(),
+        None => dir
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .unwrap_or_else(|| "model".into()),
+    };
+    ModelId::new(&name).with_context(|| {
+        format!("model id {name:?} (from the folder name; choose one with --model-id)")
+    })
+}
+
+/// The commit metadata of predictions made by `model` in `rotations` passes (default: the
+/// model's): its threshold, kind and pass count.
+pub fn prediction_meta(
+    model: &TrainedModel,
+    rotations: Option<usize>,
+) -> HashMap<String, serde_json::Value> {
+    HashMap::from([
+        (
+            "lts.threshold".to_owned(),
+            serde_json::json!(model.info.threshold),
+        ),
+        (
+            "lts.rotations".to_owned(),
+            serde_json::json!(model.passes(rotations)),
+        ),
+        (
+            "lts.kind".to_owned(),
+            serde_json::json!(model.info.kind.to_string()),
+        ),
+    ])
+}
+
+/// Reads a point-cloud file and prepares it like a session (sensor unknown: normals upwards).
+pub fn load_file(path: &Path) -> anyhow::Result<(MapInput, lts_core::LocalFrame)> {
+    let set = crate::plans::eval::read_points(path, true)?;
+    let finite: Vec<[f64; 3]> = set
+        .xyz
+        .iter()
+        .copied()
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .collect();
+    if finite.len() < 16 {
+        anyhow::bail!(
+            "{}: {} finite points, too few to score",
+            path.display(),
+            finite.len()
+        );
+    }
+    let frame = lts_core::LocalFrame::around(finite[0]);
+    let xyz: Vec<[f32; 3]> = finite.iter().map(|p| frame.to_local(*p)).collect();
+    let prepared = prepare_points(xyz, None, &PrepConfig::default())
+        .with_context(|| format!("preparing {}", path.display()))?;
+    let kept = prepared.kept();
+    let map = MapInput {
+        name: path.display().to_string(),
+        xyz: kept.iter().map(|&i| prepared.xyz[i]).collect(),
+        normal: kept.iter().map(|&i| prepared.normal[i]).collect(),
+        ground: (0..prepared.len())
+            .filter(|&i| prepared.ground[i] && !prepared.outlier[i])
+            .map(|i| prepared.xyz[i])
+            .collect(),
+        target: None,
+    };
+    Ok((map, frame))
+}
+
+/// Scores the plan's input with its model; `progress` counts submaps.
+pub fn predict(
+    lake: &Lake,
+    plan: &PredictPlan,
+    progress: &dyn Progress,
+) -> anyhow::Result<PredictReport> {
+    let model = TrainedModel::load(&plan.model, &lts_model::device())?;
+    let start = std::time::Instant::now();
+    let (map, frame, session) = match &plan.input {
+        PredictInput::Session { site, session } => {
+            let map = lts_model::dataset::load_session(lake, site, session, false)?;
+            let rec = lake
+                .session(site, session)?
+                .with_context(|| format!("{site}/{session}: not a session of the lake"))?;
+            (map, rec.local_frame(), Some((site, session)))
+        }
+        PredictInput::File(path) => {
+            let (map, frame) = load_file(path)?;
+            (map, frame, None)
+        }
+    };
+    let scored = model.predict(&map, plan.batch, plan.rotations, progress);
+    progress.finish();
+    let (score, votes) = scored?;
+    let points = score.len();
+    let output = match (&plan.out, session) {
+        (Some(out), _) => {
+            let set = PointSet {
+                xyz: map.xyz.iter().map(|p| frame.to_world(*p)).collect(),
+                scalars: Vec::new(),
+            };
+            write_scored(out, set, score.iter().map(|&s| s as f64).collect())?;
+            PredictOutput::File(out.clone())
+        }
+        (None, Some((site, session))) => {
+            let id = model_id(&plan.model, plan.model_id.as_deref())?;
+            let mut meta = prediction_meta(&model, plan.rotations);
+            meta.insert(
+                "lts.model_dir".into(),
+                serde_json::json!(plan.model.display().to_string()),
+            );
+            let pm = PredictionMap {
+                xyz: map.xyz,
+                score,
+                votes,
+            };
+            let version = lake.write_predictions(site, session, &id, &pm, &meta)?;
+            PredictOutput::Table {
+                model_id: id,
+                version,
+            }
+        }
+        (None, None) => anyhow::bail!("a file input needs an output file for the scored points"),
+    };
+    Ok(PredictReport {
+        points,
+        points_per_s: points as f64 / start.elapsed().as_secs_f64().max(1e-9),
+        output,
+    })
+}

@@ -1,0 +1,159 @@
+//! `lts train`, `lts predict` and `lts export --what prediction` on a tiny simulated site: a
+//! model folder with weights, config, threshold and log; predictions in the lake for every
+//! labelled point; a file scored with `--input`; clear errors for missing inputs.
+
+use crate::util::{Env, s, simulated_site};
+
+#[test]
+fn train_predict_export_on_a_tiny_site() {
+    let env = Env::new();
+    let out = simulated_site(&env, serde_json::json!({}), 3, 5);
+    env.ok(&["prep", "--site", "lot"]);
+    env.ok(&["register", "--site", "lot"]);
+    env.ok(&["label", "--site", "lot"]);
+    let model = env.path("model");
+    let msg = env.ok(&[
+        "train",
+        "--site",
+        "lot",
+        "--sessions",
+        "s00",
+        "--validate",
+        "lot/s01",
+        "--config",
+        "tiny",
+        "--epochs",
+        "2",
+        "--out",
+        s(&model),
+    ]);
+    assert!(msg.contains("trained regression"), "{msg}");
+    for f in [
+        "weights.safetensors",
+        "config.json",
+        "model.json",
+        "train_log.jsonl",
+        "state.json",
+    ] {
+        assert!(model.join(f).is_file(), "{f} missing");
+    }
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("model.json")).unwrap()).unwrap();
+    let thr = info["threshold"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&thr));
+    assert_eq!(info["trained_on"], serde_json::json!(["lot/s00"]));
+    let log = std::fs::read_to_string(model.join("train_log.jsonl")).unwrap();
+    assert_eq!(log.lines().count(), 2);
+    assert!(log.contains("val_auc"));
+
+    // Resuming a finished training with more epochs continues from epoch 2.
+    let msg = env.ok(&[
+        "train",
+        "--site",
+        "lot",
+        "--sessions",
+        "s00",
+        "--config",
+        "tiny",
+        "--epochs",
+        "3",
+        "--resume",
+        "--out",
+        s(&model),
+    ]);
+    assert!(msg.contains("for 3 epochs"), "{msg}");
+    assert_eq!(
+        std::fs::read_to_string(model.join("train_log.jsonl"))
+            .unwrap()
+            .lines()
+            .count(),
+        3
+    );
+
+    // Into the lake, then out as PLY: one row per labelled point.
+    env.ok(&[
+        "predict",
+        "--model",
+        s(&model),
+        "--site",
+        "lot",
+        "--session",
+        "s02",
+    ]);
+    let lake = env.open_lake();
+    let site = lts_core::SiteId::new("lot").unwrap();
+    let s02 = lts_core::SessionId::new("s02").unwrap();
+    let labels = lake.read_labels(&site, &s02, &[], None).unwrap();
+    let models = lake.prediction_models(&site, &s02).unwrap();
+    assert_eq!(models.len(), 1);
+    let p = lake.read_predictions(&site, &s02, &models[0]).unwrap();
+    assert_eq!(p.len(), labels.len());
+    assert!(p.votes.iter().all(|&v| v >= 1));
+    assert!(p.score.iter().all(|v| (0.0..=1.0).contains(v)));
+    let ply = env.path("pred.ply");
+    env.ok(&[
+        "export",
+        "--site",
+        "lot",
+        "--session",
+        "s02",
+        "--what",
+        "prediction",
+        "--out",
+        s(&ply),
+    ]);
+    let set = lts_formats::ply::read_ply(&ply).unwrap();
+    assert_eq!(set.len(), labels.len());
+    assert!(set.scalar("scalar_stability").is_some());
+
+    // A file of points scored directly.
+    let scored = env.path("truth-scored.ply");
+    let msg = env.ok(&[
+        "predict",
+        "--model",
+        s(&model),
+        "--input",
+        s(&out.join("s01.truth.ply")),
+        "--out",
+        s(&scored),
+    ]);
+    assert!(msg.contains("off-ground points"), "{msg}");
+    assert!(lts_formats::ply::read_ply(&scored).unwrap().len() > 100);
+
+    // Errors name what is wrong.
+    let err = env.fails(&[
+        "predict",
+        "--model",
+        s(&env.path("nope")),
+        "--site",
+        "lot",
+        "--session",
+        "s02",
+    ]);
+    assert!(
+        err.contains("nope") && err.contains("weights.safetensors"),
+        "{err}"
+    );
+    let err = env.fails(&[
+        "train",
+        "--site",
+        "lot",
+        "--sessions",
+        "s09",
+        "--config",
+        "tiny",
+        "--out",
+        s(&env.path("m2")),
+    ]);
+    assert!(err.contains("s09"), "{err}");
+    let err = env.fails(&[
+        "train",
+        "--site",
+        "lot",
+        "--config",
+        s(&env.path("missing.toml")),
+        "--out",
+        s(&env.path("m3")),
+    ]);
+    assert!(err.contains("missing.toml"), "{err}");
+}
