@@ -515,11 +515,9 @@ mod tests {
     use super::*;
     use crate::stage::label_site;
     use crate::testutil::surface_cloud;
-    use chrono::TimeZone;
-    use lts_core::{Aabb, Pose, PreparedMap, SessionMap};
+    use lts_core::{Pose, PreparedMap};
     use lts_lake::jobs::{COMMITTED_FILE, PLAN_FILE};
     use lts_lake::stages::{LabelStage, PrepStage, RegisterStage};
-    use lts_lake::{PoseRow, SessionRecord};
 
     /// Adds session `k` of site `lot`: a few facades, a roof and a pole, and a car that moves
     /// from session to session; prepared (ground below 5 cm) and registered (identity).
@@ -533,47 +531,16 @@ mod tests {
         }));
         xyz.extend((0..400).map(|i| [(i % 20) as f32 * 0.5, (i / 20) as f32 * 0.5, 0.0]));
         let n = xyz.len();
-        let map = SessionMap {
-            xyz: xyz.clone(),
-            intensity: None,
-            scan: vec![0; n],
-        };
-        let mut w = lake.points_writer(site, &session).expect("writer");
-        w.write_chunk(&map).expect("points");
-        let mut bbox = Aabb::empty();
-        for p in &xyz {
-            bbox.grow([p[0] as f64, p[1] as f64, p[2] as f64]);
-        }
-        let record = SessionRecord {
-            site: site.clone(),
-            session: session.clone(),
-            recorded_at: chrono::Utc
-                .timestamp_opt(1_700_000_000 + 86_400 * k as i64, 0)
-                .single()
-                .expect("time"),
-            ingested_at: chrono::Utc::now(),
-            origin: [0.0; 3],
-            frame_id: "map".into(),
-            sensor_frame_id: "lidar".into(),
-            num_points: n as u64,
-            num_scans: 1,
-            num_input_points: n as u64,
-            voxel_m: None,
-            has_intensity: false,
-            bbox,
-            sources: Vec::new(),
-            skipped: Vec::new(),
-            stages: Default::default(),
-            points_version: 0,
-        };
-        let pose = PoseRow {
-            scan: 0,
-            stamp_ns: 0,
-            local_from_sensor: Pose::translation(5.0, 3.0, 1.8),
-            points: n as u64,
-        };
-        lake.commit_session(record, w.finish(), &[pose], false)
-            .expect("session");
+        lts_lake::testing::commit_points_session(
+            lake,
+            site,
+            &session,
+            xyz.clone(),
+            k as i64,
+            [5.0, 3.0, 1.8],
+            false,
+        )
+        .expect("session");
         let prepared = PreparedMap {
             ground: xyz.iter().map(|p| p[2] < 0.05).collect(),
             outlier: vec![false; n],

@@ -34,6 +34,7 @@ mod predictions;
 pub mod schema;
 mod sessions;
 pub mod stages;
+pub mod testing;
 mod vacuum;
 mod verify;
 

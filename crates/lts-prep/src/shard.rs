@@ -257,10 +257,7 @@ pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobErr
 mod tests {
     use super::*;
     use crate::synth::{SceneParams, scene};
-    use chrono::TimeZone;
-    use lts_core::{Aabb, Pose, SessionMap};
     use lts_lake::jobs::{COMMITTED_FILE, PLAN_FILE};
-    use lts_lake::{PoseRow, SessionRecord};
 
     /// Writes session `k` of `site`: a sampled 20 m scene seen from one sensor position.
     fn add_session(lake: &Lake, site: &SiteId, k: usize, replace: bool) -> SessionId {
@@ -271,48 +268,16 @@ mod tests {
             ..SceneParams::default()
         };
         let xyz = scene(&p, 1 + k as u64 + if replace { 10 } else { 0 }).points;
-        let n = xyz.len();
-        let mut w = lake.points_writer(site, &session).expect("writer");
-        w.write_chunk(&SessionMap {
-            xyz: xyz.clone(),
-            intensity: None,
-            scan: vec![0; n],
-        })
-        .expect("points");
-        let mut bbox = Aabb::empty();
-        for p in &xyz {
-            bbox.grow([p[0] as f64, p[1] as f64, p[2] as f64]);
-        }
-        let record = SessionRecord {
-            site: site.clone(),
-            session: session.clone(),
-            recorded_at: chrono::Utc
-                .timestamp_opt(1_700_000_000 + 86_400 * k as i64, 0)
-                .single()
-                .expect("time"),
-            ingested_at: chrono::Utc::now(),
-            origin: [0.0; 3],
-            frame_id: "map".into(),
-            sensor_frame_id: "lidar".into(),
-            num_points: n as u64,
-            num_scans: 1,
-            num_input_points: n as u64,
-            voxel_m: None,
-            has_intensity: false,
-            bbox,
-            sources: Vec::new(),
-            skipped: Vec::new(),
-            stages: Default::default(),
-            points_version: 0,
-        };
-        let pose = PoseRow {
-            scan: 0,
-            stamp_ns: 0,
-            local_from_sensor: Pose::translation(0.0, 0.0, 1.8),
-            points: n as u64,
-        };
-        lake.commit_session(record, w.finish(), &[pose], replace)
-            .expect("session");
+        lts_lake::testing::commit_points_session(
+            lake,
+            site,
+            &session,
+            xyz,
+            k as i64,
+            [0.0, 0.0, 1.8],
+            replace,
+        )
+        .expect("session");
         session
     }
 

@@ -279,14 +279,7 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         ..Default::default()
     };
     let sim_dir = dir.join("sim");
-    let manifest = lts_pipeline::plans::simulate::simulate(
-        &lts_pipeline::plans::simulate::SimulatePlan {
-            config: cfg.clone(),
-            out: sim_dir.clone(),
-            format: lts_sim::OutputFormat::Ply,
-        },
-        &crate::progress::Bar::new(ctx.quiet),
-    )?;
+    let manifest = super::bench::simulate_into(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Ply)?;
     let load = |k: usize| -> anyhow::Result<Vec<[f32; 3]>> {
         let set = lts_formats::ply::read_ply(&sim_dir.join(&manifest.sessions[k].recording))?;
         Ok(set
@@ -534,4 +527,21 @@ fn bench_ingest(points: u64, per_scan: u64, out: Option<&Path>) -> anyhow::Resul
         );
     }
     Ok(())
+}
+
+/// Simulates `config` into `dir` with a progress bar: the sites the benchmarks measure on.
+pub(super) fn simulate_into(
+    ctx: &Context,
+    config: &lts_sim::SimConfig,
+    dir: &std::path::Path,
+    format: lts_sim::OutputFormat,
+) -> anyhow::Result<lts_sim::Manifest> {
+    lts_pipeline::plans::simulate::simulate(
+        &lts_pipeline::plans::simulate::SimulatePlan {
+            config: config.clone(),
+            out: dir.to_path_buf(),
+            format,
+        },
+        &crate::progress::Bar::new(ctx.quiet),
+    )
 }

@@ -106,14 +106,7 @@ pub fn bench_shards(
         ..Default::default()
     };
     let sim_dir = dir.join("sim");
-    let manifest = lts_pipeline::plans::simulate::simulate(
-        &lts_pipeline::plans::simulate::SimulatePlan {
-            config: cfg.clone(),
-            out: sim_dir.clone(),
-            format: lts_sim::OutputFormat::Mcap,
-        },
-        &crate::progress::Bar::new(ctx.quiet),
-    )?;
+    let manifest = super::bench::simulate_into(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Mcap)?;
     let lake = dir.join("lake");
     for (k, s) in manifest.sessions.iter().enumerate() {
         let id = format!("s{k:02}");
