@@ -2,6 +2,7 @@
 //! and time travel, interrupted ingests, and concurrent writers.
 
 use std::process::Command;
+use std::time::Duration;
 
 use crate::util::{self, Env, s, versions};
 use lts_core::{PointSet, ScalarKind, SessionId, SiteId};
@@ -184,7 +185,12 @@ fn replace_is_one_commit_per_table_and_old_files_are_kept_for_time_travel() {
         .unwrap();
     assert_eq!(rec.points_version, v2[0]);
     // Nothing is unreferenced: the replaced files belong to the older version.
-    assert!(lake.vacuum(true).unwrap().unreferenced.is_empty());
+    assert!(
+        lake.vacuum(true, Duration::ZERO)
+            .unwrap()
+            .unreferenced
+            .is_empty()
+    );
 }
 
 #[test]
@@ -205,12 +211,17 @@ fn files_of_an_uncommitted_ingest_are_invisible_and_vacuumed() {
     assert_eq!(versions(&lake), before);
     assert!(lake.session(&site, &session).unwrap().is_none());
     assert!(lake.read_points(&site, &session, None).unwrap().is_empty());
-    let found = lake.vacuum(true).unwrap();
+    // Young files may belong to a write under way: the default retention leaves them.
+    let out = env.ok(&["vacuum", "--dry-run"]);
+    assert!(out.contains("found 0 unreferenced"), "{out}");
+    assert!(out.contains("left 1 unreferenced files younger"), "{out}");
+    let found = lake.vacuum(true, Duration::ZERO).unwrap();
     assert_eq!(found.unreferenced.len(), 1, "{found:?}");
-    assert!(found.unreferenced[0].exists());
-    let out = env.ok(&["vacuum"]);
+    let orphan = std::path::PathBuf::from(&found.unreferenced[0]);
+    assert!(orphan.exists());
+    let out = env.ok(&["vacuum", "--retention-hours", "0"]);
     assert!(out.contains("removed 1 unreferenced"), "{out}");
-    assert!(!found.unreferenced[0].exists());
+    assert!(!orphan.exists());
     assert_eq!(versions(&lake), before);
     // And the session can be ingested for real afterwards.
     env.ok(&["ingest", "--site", "lot", "--session", "s9", s(&a)]);

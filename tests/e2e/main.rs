@@ -17,6 +17,7 @@ mod ballista;
 mod history;
 mod ingest_errors;
 mod ingest_real;
+mod integrity;
 mod jobs;
 mod kill;
 mod labels_real;

@@ -8,6 +8,9 @@
 use std::process::Stdio;
 use std::time::Instant;
 
+use lts_lake::VerifyDepth;
+use lts_lake::schema::{LABELS, POINTS, PREPARED};
+
 use crate::util::{Env, S3Server, ingest_prepare, label_bits, labels_version, simulate_tiny};
 
 #[test]
@@ -56,9 +59,76 @@ fn a_lake_on_s3_gives_what_a_folder_gives() {
     // The lake's objects are where they should be, under the prefix.
     let sessions = remote.ok(&["sessions", "--site", "lot"]);
     assert_eq!(sessions.matches("s0").count(), 4, "{sessions}");
-    // What only works on a folder says so.
-    let err = remote.fails(&["vacuum", "--dry-run"]);
-    assert!(err.contains("vacuum works on lake folders only"), "{err}");
+}
+
+#[test]
+fn verify_repair_and_vacuum_on_a_bucket() {
+    let Some(server) = S3Server::start() else {
+        return;
+    };
+    let local = Env::new();
+    let remote = Env::on_s3(&server, "lts-verify");
+    let sim = simulate_tiny(&local, serde_json::json!({}), 3, 7);
+    ingest_prepare(&remote, &sim, 0..3);
+    remote.ok(&["label", "--site", "lot"]);
+    let lake = remote.open_lake();
+    let files = crate::integrity::data_files(&lake);
+    // Any changed byte of any object is found, and put back from what rebuilds it.
+    let mut damaged = Vec::new();
+    for table in [POINTS, PREPARED, LABELS] {
+        let (t, p) = files.iter().find(|(t, _)| t.name == table.name).unwrap();
+        for offset in [0, 77, 1000] {
+            lts_lake::testing::flip_byte(&lake, t, p, offset, 0x20).unwrap();
+            let rep = lake.verify(None, VerifyDepth::Full, false).unwrap();
+            assert!(
+                rep.damaged.iter().any(|d| &d.path == p),
+                "{}/{p} @ {offset}: {:?}",
+                t.name,
+                rep.problems
+            );
+            lts_lake::testing::flip_byte(&lake, t, p, offset, 0x20).unwrap();
+        }
+        lts_lake::testing::flip_byte(&lake, t, p, 500, 0x01).unwrap();
+        damaged.push(format!("{}/{p}", t.name));
+    }
+    let err = remote.fails(&["label", "--site", "lot", "--full"]);
+    assert!(err.contains("damaged"), "{err}");
+    let out = remote.ok(&["verify", "--repair"]);
+    for d in &damaged {
+        assert!(out.contains(&format!("REPAIRED {d}")), "{d}:\n{out}");
+    }
+    remote.ok(&["verify"]);
+    // An object no version references, older than the retention, goes; the rest stays.
+    let (site, session) = (
+        lts_core::SiteId::new("lot").unwrap(),
+        lts_core::SessionId::new("s09").unwrap(),
+    );
+    let map = lake
+        .read_points(&site, &lts_core::SessionId::new("s00").unwrap(), None)
+        .unwrap();
+    let mut w = lake.points_writer(&site, &session).unwrap();
+    w.write_chunk(&map).unwrap();
+    drop(w.finish());
+    let young = remote.ok(&["vacuum", "--dry-run"]);
+    assert!(young.contains("found 0 unreferenced"), "{young}");
+    let found = lake.vacuum(true, std::time::Duration::ZERO).unwrap();
+    assert_eq!(found.unreferenced.len(), 1, "{found:?}");
+    assert!(
+        found.unreferenced[0].starts_with("s3://lts-verify/"),
+        "{found:?}"
+    );
+    assert!(found.unreferenced[0].contains("session=s09/"), "{found:?}");
+    let out = remote.ok(&["vacuum", "--retention-hours", "0"]);
+    assert!(out.contains("removed 1 unreferenced"), "{out}");
+    assert!(
+        lake.vacuum(true, std::time::Duration::ZERO)
+            .unwrap()
+            .unreferenced
+            .is_empty()
+    );
+    remote.ok(&["verify"]);
+    let again = remote.ok(&["label", "--site", "lot", "--full"]);
+    assert!(again.contains("3 sessions"), "{again}");
 }
 
 #[test]

@@ -559,6 +559,13 @@ pub struct VerifyArgs {
     /// Do not hash the source recordings (faster).
     #[arg(long)]
     pub no_sources: bool,
+    /// Only check that every data file is there with its size (no data read).
+    #[arg(long, conflicts_with = "repair")]
+    pub quick: bool,
+    /// Put back damaged files that the lake can rebuild (prepared points and labels from the
+    /// raw points, raw points and poses from their source recordings) and say what it cannot.
+    #[arg(long)]
+    pub repair: bool,
     /// JSON output.
     #[arg(long)]
     pub json: bool,
@@ -570,6 +577,9 @@ pub struct VacuumArgs {
     /// Only list the files.
     #[arg(long)]
     pub dry_run: bool,
+    /// Leave files younger than this many hours (they may belong to a write still under way).
+    #[arg(long, default_value_t = 1.0)]
+    pub retention_hours: f64,
 }
 
 /// `lts run`.

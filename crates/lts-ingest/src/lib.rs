@@ -264,22 +264,24 @@ fn check_inputs(files: &[PathBuf], opts: &IngestOptions) -> Result<Vec<SourceKin
     Ok(kinds)
 }
 
-/// Ingests `files` as one session of the lake.
-pub fn ingest(
+/// The sources of a session read into the binner, not yet written anywhere.
+struct ReadSession<'p> {
+    acc: Accumulator<'p>,
+    frame_id: String,
+    input_points: u64,
+    total_bytes: u64,
+    /// The spill folder and its lock, held until the points are written.
+    _spill: (tempfile::TempDir, std::fs::File),
+}
+
+/// Reads `files` (checked by [`check_inputs`] as `kinds`) into a binner, in the site's frame.
+fn read_session<'p>(
     lake: &Lake,
     files: &[PathBuf],
+    kinds: &[SourceKind],
     opts: &IngestOptions,
-    progress: &dyn Progress,
-) -> Result<IngestSummary> {
-    let start = Instant::now();
-    let kinds = check_inputs(files, opts)?;
-    if !opts.replace && lake.session(&opts.site, &opts.session)?.is_some() {
-        return Err(lts_lake::LakeError::SessionExists {
-            site: opts.site.clone(),
-            session: opts.session.clone(),
-        }
-        .into());
-    }
+    progress: &'p dyn Progress,
+) -> Result<ReadSession<'p>> {
     let site_frame = lake.site_frame(&opts.site)?;
     let total_bytes: u64 = files
         .iter()
@@ -366,7 +368,7 @@ pub fn ingest(
         };
         acc.scans.1 = files.len() as u64;
         progress.phase("reading", Some(total_bytes), Unit::Bytes);
-        for (k, (f, kind)) in files.iter().zip(&kinds).enumerate() {
+        for (k, (f, kind)) in files.iter().zip(kinds).enumerate() {
             let bytes = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
             let (mut scan, viewpoint) = match kind {
                 SourceKind::KittiBin => (lts_formats::kitti::read_kitti_bin(f)?, Pose::identity()),
@@ -408,6 +410,38 @@ pub fn ingest(
         ));
     }
 
+    Ok(ReadSession {
+        acc,
+        frame_id,
+        input_points,
+        total_bytes,
+        _spill: (spill, spill_lock),
+    })
+}
+
+/// Ingests `files` as one session of the lake.
+pub fn ingest(
+    lake: &Lake,
+    files: &[PathBuf],
+    opts: &IngestOptions,
+    progress: &dyn Progress,
+) -> Result<IngestSummary> {
+    let start = Instant::now();
+    let kinds = check_inputs(files, opts)?;
+    if !opts.replace && lake.session(&opts.site, &opts.session)?.is_some() {
+        return Err(lts_lake::LakeError::SessionExists {
+            site: opts.site.clone(),
+            session: opts.session.clone(),
+        }
+        .into());
+    }
+    let ReadSession {
+        acc,
+        frame_id,
+        input_points,
+        total_bytes,
+        _spill,
+    } = read_session(lake, files, &kinds, opts, progress)?;
     progress.status("hashing sources");
     let sources: Vec<SourceFile> = files
         .par_iter()
@@ -458,8 +492,7 @@ pub fn ingest(
     };
     progress.status("committing");
     let commit = lake.commit_session(record, pending.clone(), &acc.poses, opts.replace)?;
-    drop(spill_lock);
-    drop(spill);
+    drop(_spill);
     Ok(IngestSummary {
         site: opts.site.clone(),
         session: opts.session.clone(),
@@ -472,6 +505,47 @@ pub fn ingest(
         spilled_bytes,
         commit,
     })
+}
+
+/// Damaged raw files of one session, as paths inside the points and poses tables.
+#[derive(Debug, Clone, Default)]
+pub struct RestoreTargets {
+    /// Damaged points files.
+    pub points: Vec<String>,
+    /// Damaged poses files.
+    pub poses: Vec<String>,
+}
+
+/// Reads a session's sources again, as [`ingest`] read them with `opts`, and puts back the
+/// damaged files of `targets` that they reproduce bit for bit (nothing else is written and
+/// nothing is committed: the lake's log already describes those files). Returns the paths
+/// restored; a target missing from them was not reproduced (other sources or options).
+pub fn restore(
+    lake: &Lake,
+    files: &[PathBuf],
+    opts: &IngestOptions,
+    targets: &RestoreTargets,
+    progress: &dyn Progress,
+) -> Result<Vec<String>> {
+    let kinds = check_inputs(files, opts)?;
+    let ReadSession { acc, _spill, .. } = read_session(lake, files, &kinds, opts, progress)?;
+    let mut restored = Vec::new();
+    if !targets.points.is_empty() {
+        progress.status("restoring points");
+        let mut writer = lake.points_restorer(&opts.site, &opts.session, targets.points.clone())?;
+        acc.binner
+            .drain::<IngestError>(|chunk| Ok(writer.write_chunk(&chunk)?))?;
+        restored.extend(writer.finish().restored);
+    }
+    if !targets.poses.is_empty() {
+        restored.extend(lake.restore_poses(
+            &opts.site,
+            &opts.session,
+            &acc.poses,
+            &targets.poses,
+        )?);
+    }
+    Ok(restored)
 }
 
 /// The first scan's stamp when it is a plausible date (after 2000), else the file's mtime.

@@ -427,3 +427,62 @@ pub fn label_site(
         seconds: start.elapsed().as_secs_f64(),
     })
 }
+
+/// A site's labels: the session ids in index order and one map per session.
+pub type StoredLabels = (Vec<SessionId>, Vec<LabelMap>);
+
+/// The labels of `site` as its last labelling run stored them, computed again from scratch (a
+/// full run over the same sessions, in the same index order, with the same parameters): the
+/// session ids and one map per session, as [`Lake::write_labels`] takes them. `None` when the
+/// site was never labelled. The stored labels are not read, so damaged labels files can be
+/// rebuilt ([`Lake::restore_labels`]). Fails when a session of that run is no longer prepared
+/// and registered.
+pub fn recompute_stored_labels(
+    lake: &Lake,
+    site: &SiteId,
+) -> Result<Option<StoredLabels>, LabelStageError> {
+    let Some(prev) = previous_run(lake, site)? else {
+        return Ok(None);
+    };
+    let params: LabelParams =
+        serde_json::from_value(prev.params.clone()).map_err(|e| LabelStageError::NotReady {
+            site: site.clone(),
+            message: format!("the last labelling run's parameters do not read back: {e}"),
+        })?;
+    params.validate()?;
+    let run = run_inputs(lake, site, &params, false)?;
+    let n = prev.sessions.len();
+    let same = run.ids.len() >= n
+        && run.ids[..n]
+            .iter()
+            .zip(&prev.sessions)
+            .all(|(a, b)| a.as_str() == b);
+    if !same {
+        return Err(LabelStageError::NotReady {
+            site: site.clone(),
+            message: format!(
+                "the sessions of the last labelling run ({}) are no longer all prepared and registered",
+                prev.sessions.join(", ")
+            ),
+        });
+    }
+    let as_inputs = run.as_inputs();
+    let prepared: Vec<PreparedSession> = as_inputs[..n]
+        .iter()
+        .zip(&run.inputs[..n])
+        .map(|(s, i)| PreparedSession::with_observed(s, &i.observed, &params))
+        .collect();
+    let states = label_all_prepared(&as_inputs[..n], &prepared);
+    let maps = states
+        .iter()
+        .zip(&run.inputs[..n])
+        .map(|(s, i)| LabelMap {
+            xyz: i.points.clone(),
+            label: s.label(params.lambda),
+            max_d: s.max_d.clone(),
+            argmax: s.argmax.clone(),
+            n_sessions: s.n_sessions.clone(),
+        })
+        .collect();
+    Ok(Some((run.ids[..n].to_vec(), maps)))
+}

@@ -8,7 +8,6 @@ use arrow::array::{
 };
 use deltalake::kernel::{Action, Add};
 use deltalake::protocol::SaveMode;
-use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use futures::TryStreamExt;
 use lts_core::{LabelMap, PreparedMap, SessionId, SiteId};
 use object_store::ObjectStoreExt;
@@ -27,7 +26,11 @@ fn f32s(it: impl Iterator<Item = f32>) -> ArrayRef {
     Arc::new(Float32Array::from_iter_values(it))
 }
 
-fn prepared_batch(site: &SiteId, session: &SessionId, m: &PreparedMap) -> Result<RecordBatch> {
+pub(crate) fn prepared_batch(
+    site: &SiteId,
+    session: &SessionId,
+    m: &PreparedMap,
+) -> Result<RecordBatch> {
     let n = m.len();
     if m.ground.len() != n || m.outlier.len() != n || m.normal.len() != n {
         return Err(LakeError::corrupt(
@@ -53,7 +56,7 @@ fn prepared_batch(site: &SiteId, session: &SessionId, m: &PreparedMap) -> Result
     .map_err(|e| LakeError::arrow(PREPARED.name, e))
 }
 
-fn labels_batch(
+pub(crate) fn labels_batch(
     site: &SiteId,
     session: &SessionId,
     m: &LabelMap,
@@ -111,22 +114,10 @@ impl Lake {
         batches: Vec<RecordBatch>,
     ) -> Result<Vec<Add>> {
         let table = self.load(spec, None).await?;
-        let mut w = RecordBatchWriter::for_table(&table)
-            .map_err(|e| LakeError::delta(spec.name, e))?
-            .with_writer_properties(crate::points::writer_properties());
+        let w = crate::writer::DataWriter::for_table(spec, &table);
         let mut adds = Vec::new();
         for b in batches {
-            if b.num_rows() == 0 {
-                continue;
-            }
-            w.write(b)
-                .await
-                .map_err(|e| LakeError::delta(spec.name, e))?;
-            adds.extend(
-                w.flush()
-                    .await
-                    .map_err(|e| LakeError::delta(spec.name, e))?,
-            );
+            adds.extend(w.write(&b).await?);
         }
         files::in_write_order(&mut adds);
         Ok(adds)
@@ -343,10 +334,24 @@ impl Lake {
 
     /// The commit infos of the labels table, oldest first: (version, lts metadata).
     pub fn label_commits(&self) -> Result<Vec<(i64, serde_json::Map<String, Value>)>> {
-        let name = LABELS.name;
+        Ok(self
+            .commits(&LABELS)?
+            .into_iter()
+            .map(|(v, lts, _)| (v, lts))
+            .collect())
+    }
+
+    /// The `lts.*` commit-info entries of every commit of table `spec` still in its log, with
+    /// the paths each commit added, in version order.
+    #[allow(clippy::type_complexity)] // (version, lts.* entries, added paths)
+    pub fn commits(
+        &self,
+        spec: &TableSpec,
+    ) -> Result<Vec<(i64, serde_json::Map<String, Value>, Vec<String>)>> {
+        let name = spec.name;
         let mut out = Vec::new();
         let logs = self.block_on(async {
-            let table = self.load(&LABELS, None).await?;
+            let table = self.load(spec, None).await?;
             let store = table.object_store();
             let metas: Vec<_> = store
                 .list(Some(&deltalake::Path::from("_delta_log")))
@@ -371,20 +376,33 @@ impl Lake {
         })?;
         for (v, bytes) in logs {
             let text = String::from_utf8_lossy(&bytes);
+            let mut lts = None;
+            let mut added = Vec::new();
             for line in text.lines() {
-                if let Ok(Value::Object(o)) = serde_json::from_str::<Value>(line)
-                    && let Some(Value::Object(ci)) = o.get("commitInfo")
+                let Ok(Value::Object(o)) = serde_json::from_str::<Value>(line) else {
+                    continue;
+                };
+                if let Some(Value::Object(ci)) = o.get("commitInfo") {
+                    lts = Some(
+                        ci.iter()
+                            .filter(|(k, _)| k.starts_with("lts."))
+                            .map(|(k, v)| (k.clone(), v.clone()))
+                            .collect::<serde_json::Map<String, Value>>(),
+                    );
+                }
+                if let Some(p) = o
+                    .get("add")
+                    .and_then(|a| a.get("path"))
+                    .and_then(|p| p.as_str())
                 {
-                    let lts: serde_json::Map<String, Value> = ci
-                        .iter()
-                        .filter(|(k, _)| k.starts_with("lts."))
-                        .map(|(k, v)| (k.clone(), v.clone()))
-                        .collect();
-                    out.push((v, lts));
+                    added.push(p.to_owned());
                 }
             }
+            if let Some(lts) = lts {
+                out.push((v, lts, added));
+            }
         }
-        out.sort_by_key(|(v, _)| *v);
+        out.sort_by_key(|(v, _, _)| *v);
         Ok(out)
     }
 }

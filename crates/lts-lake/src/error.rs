@@ -32,6 +32,18 @@ pub enum LakeError {
         /// What went wrong.
         message: String,
     },
+    /// A data file's bytes are not the ones written: its SHA-256 differs from the one its name
+    /// records. Nothing is computed or committed from it; `lts verify --repair` rebuilds it where
+    /// the lake can.
+    #[error("lake table {table}, file {file}: damaged: {message} (run `lts verify --repair`)")]
+    Damaged {
+        /// Table name.
+        table: String,
+        /// File path inside the table.
+        file: String,
+        /// What differs.
+        message: String,
+    },
     /// A commit lost a race against another writer more times than it retries.
     #[error(
         "lake table {table}: gave up after {attempts} conflicting concurrent commits: {message}"

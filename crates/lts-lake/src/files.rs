@@ -110,7 +110,8 @@ pub(crate) async fn fetch(
     Ok(out)
 }
 
-/// Decodes Parquet files (in parallel), returning their batches file by file.
+/// Decodes Parquet files (in parallel), returning their batches file by file; refuses any file
+/// whose SHA-256 differs from the one its name records ([`LakeError::Damaged`]).
 pub(crate) fn decode(
     name: &str,
     files: Vec<(DataFile, Bytes)>,
@@ -123,6 +124,7 @@ pub(crate) fn decode(
                 file: f.path.clone(),
                 message,
             };
+            crate::checksum::check(name, &f.path, &bytes)?;
             let reader = ParquetRecordBatchReaderBuilder::try_new(bytes)
                 .map_err(|e| err(e.to_string()))?
                 .with_batch_size(64 * 1024)

@@ -19,6 +19,7 @@
 //!
 //! The schemas are in [`schema`] and, for people, in `schemas/*.json`.
 
+pub mod checksum;
 mod derived;
 mod error;
 mod files;
@@ -31,12 +32,14 @@ pub mod lock;
 mod points;
 mod poses;
 mod predictions;
+mod restore;
 pub mod schema;
 mod sessions;
 pub mod stages;
 pub mod testing;
 mod vacuum;
 mod verify;
+mod writer;
 
 pub use error::{LakeError, Result};
 pub use files::TableFiles;
@@ -47,4 +50,4 @@ pub use points::{PendingPoints, PointsWriter};
 pub use poses::PoseRow;
 pub use sessions::{SessionRecord, SkippedScan, SourceFile};
 pub use vacuum::VacuumReport;
-pub use verify::VerifyReport;
+pub use verify::{DamagedFile, VerifyDepth, VerifyReport};

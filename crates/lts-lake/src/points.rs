@@ -5,31 +5,17 @@ use std::sync::Arc;
 use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, RecordBatch, StringArray};
 use deltalake::DeltaTable;
 use deltalake::kernel::Add;
-use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use lts_core::{SessionId, SessionMap, SiteId};
-use parquet::basic::{Compression, ZstdLevel};
-use parquet::file::properties::{EnabledStatistics, WriterProperties};
 
 use crate::error::{LakeError, Result};
 use crate::lake::Lake;
 use crate::schema::POINTS;
-
-/// Rows per Parquet row group: small enough that row-group statistics prune area queries.
-pub const ROW_GROUP_ROWS: usize = 64 * 1024;
-
-pub(crate) fn writer_properties() -> WriterProperties {
-    WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap_or_default()))
-        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
-        .set_statistics_enabled(EnabledStatistics::Chunk)
-        .set_created_by(format!("lts {}", env!("CARGO_PKG_VERSION")))
-        .build()
-}
+use crate::writer::DataWriter;
 
 /// Writes the points of one session as data files that no commit references yet.
 ///
 /// Call [`PointsWriter::write_chunk`] with spatially sorted chunks (each becomes one Parquet
-/// file of row groups of [`ROW_GROUP_ROWS`]), then [`PointsWriter::finish`]; the files become
+/// file of row groups of [`crate::writer::ROW_GROUP_ROWS`]), then [`PointsWriter::finish`]; the files become
 /// part of the lake only through [`Lake::commit_session`].
 ///
 /// The files' logged modification times are made strictly increasing in write order
@@ -39,8 +25,11 @@ pub struct PointsWriter<'a> {
     lake: &'a Lake,
     site: SiteId,
     session: SessionId,
-    writer: RecordBatchWriter,
+    writer: DataWriter,
     pending: PendingPoints,
+    /// Restoring instead of writing: the damaged files (paths in the points table) that chunks
+    /// reproducing them bit for bit are written back to (see [`Lake::points_restorer`]).
+    restore: Option<Vec<String>>,
 }
 
 /// Data files written for a session and not yet committed.
@@ -53,6 +42,8 @@ pub struct PendingPoints {
     pub bytes: u64,
     /// Whether the points carry intensity.
     pub has_intensity: bool,
+    /// Restoring: the damaged files put back (the other chunks are not written).
+    pub restored: Vec<String>,
 }
 
 impl PendingPoints {
@@ -65,15 +56,14 @@ impl PendingPoints {
 impl<'a> PointsWriter<'a> {
     pub(crate) fn new(lake: &'a Lake, site: &SiteId, session: &SessionId) -> Result<Self> {
         let table: DeltaTable = lake.block_on(lake.load(&POINTS, None))?;
-        let writer = RecordBatchWriter::for_table(&table)
-            .map_err(|e| LakeError::delta(POINTS.name, e))?
-            .with_writer_properties(writer_properties());
+        let writer = DataWriter::for_table(&POINTS, &table);
         Ok(Self {
             lake,
             site: site.clone(),
             session: session.clone(),
             writer,
             pending: PendingPoints::default(),
+            restore: None,
         })
     }
 
@@ -84,11 +74,13 @@ impl<'a> PointsWriter<'a> {
         }
         let batch = points_batch(&self.site, &self.session, chunk)?;
         self.pending.has_intensity |= chunk.intensity.is_some();
-        let adds = self.lake.block_on(async {
-            self.writer.write(batch).await?;
-            self.writer.flush().await
-        });
-        let adds = adds.map_err(|e| LakeError::delta(POINTS.name, e))?;
+        if let Some(targets) = &self.restore {
+            let restored = self.lake.block_on(self.writer.restore(&batch, targets))?;
+            self.pending.rows += chunk.len() as u64;
+            self.pending.restored.extend(restored);
+            return Ok(());
+        }
+        let adds = self.lake.block_on(self.writer.write(&batch))?;
         self.pending.rows += chunk.len() as u64;
         self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();
         self.pending.adds.extend(adds);
@@ -152,6 +144,20 @@ impl Lake {
     /// Starts writing the points of a session (see [`PointsWriter`]).
     pub fn points_writer(&self, site: &SiteId, session: &SessionId) -> Result<PointsWriter<'_>> {
         PointsWriter::new(self, site, session)
+    }
+
+    /// A writer that writes nothing new: each chunk is encoded as [`PointsWriter`] would write
+    /// it and, where its bytes hash as one of the damaged files `targets` (paths in the points
+    /// table) records, put back at that path (see `restore.rs`).
+    pub fn points_restorer(
+        &self,
+        site: &SiteId,
+        session: &SessionId,
+        targets: Vec<String>,
+    ) -> Result<PointsWriter<'_>> {
+        let mut w = PointsWriter::new(self, site, session)?;
+        w.restore = Some(targets);
+        Ok(w)
     }
 
     /// Reads back the points of a session, in stored (spatial) order, at the latest points

@@ -6,7 +6,6 @@ use arrow::array::{
     Array, ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
 };
 use deltalake::kernel::Add;
-use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use lts_core::{Pose, SessionId, SiteId};
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 
@@ -27,7 +26,7 @@ pub struct PoseRow {
     pub points: u64,
 }
 
-fn batch(site: &SiteId, session: &SessionId, rows: &[PoseRow]) -> Result<RecordBatch> {
+pub(crate) fn batch(site: &SiteId, session: &SessionId, rows: &[PoseRow]) -> Result<RecordBatch> {
     let n = rows.len();
     let f = |g: &dyn Fn(&PoseRow) -> f64| -> ArrayRef {
         Arc::new(Float64Array::from_iter_values(rows.iter().map(g)))
@@ -78,13 +77,9 @@ impl Lake {
         let b = batch(site, session, rows)?;
         self.block_on(async {
             let table = self.load(&POSES, None).await?;
-            let mut w = RecordBatchWriter::for_table(&table)
-                .map_err(|e| LakeError::delta(POSES.name, e))?
-                .with_writer_properties(crate::points::writer_properties());
-            w.write(b)
+            crate::writer::DataWriter::for_table(&POSES, &table)
+                .write(&b)
                 .await
-                .map_err(|e| LakeError::delta(POSES.name, e))?;
-            w.flush().await.map_err(|e| LakeError::delta(POSES.name, e))
         })
     }
 

@@ -11,7 +11,7 @@ use crate::error::{LakeError, Result};
 use crate::lake::Lake;
 use crate::schema::PREDICTIONS;
 
-fn predictions_batch(
+pub(crate) fn predictions_batch(
     site: &SiteId,
     session: &SessionId,
     model: &ModelId,

@@ -10,7 +10,6 @@ use arrow::array::{
 use chrono::{DateTime, Utc};
 use deltalake::kernel::Action;
 use deltalake::protocol::SaveMode;
-use deltalake::writer::{DeltaWriter, RecordBatchWriter};
 use lts_core::{Aabb, LocalFrame, SessionId, SiteId};
 use serde::{Deserialize, Serialize};
 
@@ -361,16 +360,9 @@ impl Lake {
                     .collect();
                 keep.extend(records.iter().cloned());
                 let table = self.load(&SESSIONS, None).await?;
-                let mut w = RecordBatchWriter::for_table(&table)
-                    .map_err(|e| LakeError::delta(SESSIONS.name, e))?
-                    .with_writer_properties(crate::points::writer_properties());
-                w.write(to_batch(&keep)?)
-                    .await
-                    .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
-                let adds = w
-                    .flush()
-                    .await
-                    .map_err(|e| LakeError::delta(SESSIONS.name, e))?;
+                let adds = crate::writer::DataWriter::for_table(&SESSIONS, &table)
+                    .write(&to_batch(&keep)?)
+                    .await?;
                 let mut actions: Vec<Action> = old
                     .iter()
                     .map(|f| Action::Remove(f.remove.clone()))

@@ -59,3 +59,43 @@ pub fn commit_points_session(
     };
     lake.commit_session(record, w.finish(), &[pose], replace)
 }
+
+/// Damages one byte of a data file in place, on a folder or a bucket alike: XORs the byte at
+/// `offset` of file `path` (relative to table `spec`'s root) with `mask` (non-zero), keeping
+/// the file's size; applying it twice restores the file. Returns the file's size. For the
+/// tests of `lts verify` and of reads refusing damage.
+pub fn flip_byte(
+    lake: &Lake,
+    spec: &crate::schema::TableSpec,
+    path: &str,
+    offset: u64,
+    mask: u8,
+) -> Result<u64> {
+    use object_store::ObjectStoreExt as _;
+    let key = object_store::path::Path::from(format!("{}/{path}", spec.name));
+    let store = lake.root_store()?;
+    let err = |e: object_store::Error| crate::LakeError::DataFile {
+        table: spec.name.to_owned(),
+        file: path.to_owned(),
+        message: e.to_string(),
+    };
+    lake.block_on(async {
+        let mut bytes = store
+            .get(&key)
+            .await
+            .map_err(err)?
+            .bytes()
+            .await
+            .map_err(err)?
+            .to_vec();
+        let len = bytes.len() as u64;
+        if let Some(b) = bytes.get_mut(offset as usize) {
+            *b ^= mask;
+        }
+        store
+            .put(&key, bytes::Bytes::from(bytes).into())
+            .await
+            .map_err(err)?;
+        Ok(len)
+    })
+}

@@ -5,8 +5,16 @@
 //! by interrupted jobs (or commits that lost a race) and are invisible to every reader: those are
 //! what vacuum removes, with the spill folders (`_lts/tmp`) of ingests that died and the folders
 //! of sharded jobs that were committed (`_lts/jobs/<job>` with `committed.json`).
+//!
+//! It works on folders and on object storage alike: the tables' objects are listed through the
+//! lake's object store and compared with every path the logs mention. Only files older than a
+//! retention period go: a younger unreferenced file may belong to a write still under way
+//! (its commit comes after its files).
 
 use std::collections::BTreeSet;
+
+use futures::TryStreamExt;
+use object_store::ObjectStoreExt;
 use std::path::{Path, PathBuf};
 
 use crate::error::{LakeError, Result};
@@ -17,11 +25,14 @@ use crate::schema::ALL_TABLES;
 /// What [`Lake::vacuum`] found (and removed unless it was a dry run).
 #[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct VacuumReport {
-    /// Files no commit references, as paths on disk (and folders: spill folders of dead ingests,
-    /// committed jobs).
-    pub unreferenced: Vec<PathBuf>,
+    /// Files no commit references, older than the retention period, as paths on disk (a folder
+    /// lake) or URLs (object storage); and folders: spill folders of dead ingests, committed
+    /// jobs.
+    pub unreferenced: Vec<String>,
     /// Their total size in bytes.
     pub bytes: u64,
+    /// Unreferenced files left because they are younger than the retention period.
+    pub too_young: usize,
     /// Whether they were removed.
     pub removed: bool,
 }
@@ -58,20 +69,32 @@ fn remove_folder(dir: PathBuf, dry_run: bool, report: &mut VacuumReport) -> Resu
             source: e,
         })?;
     }
-    report.unreferenced.push(dir);
+    report.unreferenced.push(dir.display().to_string());
     Ok(())
 }
 
-/// Paths of data files added by any commit JSON in `log_dir`.
-fn added_in_log(log_dir: &Path) -> std::io::Result<BTreeSet<String>> {
+/// Paths of data files that any commit JSON of table `name` adds or removes.
+async fn mentioned_in_log(
+    store: &deltalake::logstore::ObjectStoreRef,
+    name: &str,
+) -> Result<BTreeSet<String>> {
+    let err = |e: object_store::Error| LakeError::DataFile {
+        table: name.to_owned(),
+        file: "_delta_log".into(),
+        message: e.to_string(),
+    };
+    let prefix = object_store::path::Path::from(format!("{name}/_delta_log"));
+    let logs: Vec<object_store::ObjectMeta> =
+        store.list(Some(&prefix)).try_collect().await.map_err(err)?;
     let mut out = BTreeSet::new();
-    for entry in std::fs::read_dir(log_dir)? {
-        let p = entry?.path();
-        if p.extension().and_then(|e| e.to_str()) != Some("json") {
+    for meta in logs {
+        if meta.location.extension() != Some("json") {
             continue;
         }
-        let text = std::fs::read_to_string(&p)?;
-        for line in text.lines() {
+        let bytes = async { store.get(&meta.location).await?.bytes().await }
+            .await
+            .map_err(err)?;
+        for line in String::from_utf8_lossy(&bytes).lines() {
             let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
                 continue;
             };
@@ -97,52 +120,65 @@ fn percent_decode(s: &str) -> String {
 }
 
 impl Lake {
-    /// Lists (and unless `dry_run`, deletes) data files that no commit references.
-    pub fn vacuum(&self, dry_run: bool) -> Result<VacuumReport> {
-        let Some(root) = self.local_root() else {
-            return Err(LakeError::Location {
-                location: self.root().to_string(),
-                message: "vacuum works on lake folders only; on object storage, expire \
-                          unreferenced objects with the store's lifecycle rules"
-                    .into(),
-            });
-        };
+    /// Lists (and unless `dry_run`, deletes) data files that no commit references and that are
+    /// older than `retention`, with the spill folders of dead ingests and the folders of
+    /// committed jobs.
+    pub fn vacuum(&self, dry_run: bool, retention: std::time::Duration) -> Result<VacuumReport> {
         let mut report = VacuumReport {
             removed: !dry_run,
             ..Default::default()
         };
+        let store = self.root_store()?;
+        let cutoff = chrono::Utc::now()
+            - chrono::Duration::from_std(retention).unwrap_or(chrono::Duration::MAX);
         for spec in ALL_TABLES {
-            let dir = root.join(spec.name);
-            let io = |e| LakeError::Io {
-                path: dir.display().to_string(),
-                source: e,
-            };
-            let mut referenced = added_in_log(&dir.join("_delta_log")).map_err(io)?;
+            let mut referenced = self.block_on(mentioned_in_log(&store, spec.name))?;
             let active = self.block_on(async {
                 let t = self.load(spec, None).await?;
                 files::list_files(spec.name, &t, &[]).await
             })?;
             referenced.extend(active.into_iter().map(|f| f.path));
-            let mut on_disk = Vec::new();
-            walk(&dir, &mut on_disk).map_err(io)?;
-            for p in on_disk {
-                let rel = p
-                    .strip_prefix(&dir)
-                    .map(|r| r.to_string_lossy().replace('\\', "/"))
-                    .unwrap_or_default();
-                if referenced.contains(&rel) {
+            let err = |e: object_store::Error| LakeError::DataFile {
+                table: spec.name.to_owned(),
+                file: String::new(),
+                message: format!("listing: {e}"),
+            };
+            let prefix = object_store::path::Path::from(spec.name);
+            let objects: Vec<object_store::ObjectMeta> = self
+                .block_on(store.list(Some(&prefix)).try_collect())
+                .map_err(err)?;
+            let log = format!("{}/_delta_log/", spec.name);
+            let table = format!("{}/", spec.name);
+            for obj in objects {
+                let key = obj.location.to_string();
+                let Some(rel) = key.strip_prefix(&table) else {
+                    continue;
+                };
+                if key.starts_with(&log) || referenced.contains(rel) {
                     continue;
                 }
-                report.bytes += std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
+                if obj.last_modified > cutoff {
+                    report.too_young += 1;
+                    continue;
+                }
+                report.bytes += obj.size;
                 if !dry_run {
-                    std::fs::remove_file(&p).map_err(|e| LakeError::Io {
-                        path: p.display().to_string(),
-                        source: e,
+                    self.block_on(store.delete(&obj.location)).map_err(|e| {
+                        LakeError::DataFile {
+                            table: spec.name.to_owned(),
+                            file: rel.to_owned(),
+                            message: format!("removing: {e}"),
+                        }
                     })?;
                 }
-                report.unreferenced.push(p);
+                report.unreferenced.push(self.show(&key));
             }
         }
+        let Some(root) = self.local_root().map(Path::to_path_buf) else {
+            self.vacuum_remote_jobs(&store, dry_run, &mut report)?;
+            report.unreferenced.sort();
+            return Ok(report);
+        };
         // Spill folders of ingests that died (their lock is free).
         let tmp = root.join("_lts").join("tmp");
         if let Ok(entries) = std::fs::read_dir(&tmp) {
@@ -174,5 +210,63 @@ impl Lake {
         }
         report.unreferenced.sort();
         Ok(report)
+    }
+
+    /// An object key of the lake as people read it: a path on disk, or the object's URL.
+    fn show(&self, key: &str) -> String {
+        match self.local_root() {
+            Some(root) => root.join(key).display().to_string(),
+            None => format!("{}{key}", self.root()),
+        }
+    }
+
+    /// The objects of committed jobs on object storage (`_lts/jobs/<job>/...` beside a
+    /// `committed.json`).
+    fn vacuum_remote_jobs(
+        &self,
+        store: &deltalake::logstore::ObjectStoreRef,
+        dry_run: bool,
+        report: &mut VacuumReport,
+    ) -> Result<()> {
+        let err = |e: object_store::Error| LakeError::Location {
+            location: format!("{}{}", self.root(), crate::jobs::JOBS_DIR),
+            message: e.to_string(),
+        };
+        let prefix = object_store::path::Path::from(crate::jobs::JOBS_DIR);
+        let objects: Vec<object_store::ObjectMeta> = self
+            .block_on(store.list(Some(&prefix)).try_collect())
+            .map_err(err)?;
+        let job_of = |key: &str| -> Option<String> {
+            let rest = key.strip_prefix(crate::jobs::JOBS_DIR)?.strip_prefix('/')?;
+            Some(rest.split('/').next()?.to_owned())
+        };
+        let committed: BTreeSet<String> = objects
+            .iter()
+            .filter_map(|o| {
+                let key = o.location.to_string();
+                let job = job_of(&key)?;
+                (key == format!(
+                    "{}/{job}/{}",
+                    crate::jobs::JOBS_DIR,
+                    crate::jobs::COMMITTED_FILE
+                ))
+                .then_some(job)
+            })
+            .collect();
+        for job in &committed {
+            for o in objects
+                .iter()
+                .filter(|o| job_of(o.location.as_ref()).as_ref() == Some(job))
+            {
+                report.bytes += o.size;
+                if !dry_run {
+                    self.block_on(store.delete(&o.location)).map_err(err)?;
+                }
+            }
+            report
+                .unreferenced
+                .push(self.show(&format!("{}/{job}", crate::jobs::JOBS_DIR)));
+        }
+        Ok(())
     }
 }

@@ -14,4 +14,5 @@ pub mod prep;
 pub mod register;
 pub mod simulate;
 pub mod train;
+pub mod verify;
 pub mod view;

@@ -177,10 +177,17 @@ pub fn predict(
         (None, Some((site, session))) => {
             let id = model_id(&plan.model, plan.model_id.as_deref())?;
             let mut meta = prediction_meta(&model, plan.rotations);
+            // Where the model is and how it ran, so that `lts verify --repair` can score the
+            // session again.
+            let dir = plan
+                .model
+                .canonicalize()
+                .unwrap_or_else(|_| plan.model.clone());
             meta.insert(
                 "lts.model_dir".into(),
-                serde_json::json!(plan.model.display().to_string()),
+                serde_json::json!(dir.display().to_string()),
             );
+            meta.insert("lts.batch".into(), serde_json::json!(plan.batch));
             let pm = PredictionMap {
                 xyz: map.xyz,
                 score,

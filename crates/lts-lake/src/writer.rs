@@ -1,0 +1,438 @@
+//! Writing a table's data files: each file is encoded in memory, hashed, named after its hash and
+//! put in one request, and its Delta `add` action carries the hash.
+//!
+//! The SHA-256 of every data file lts writes is computed from the bytes being written (no second
+//! read) and recorded twice in the table's log: in the file name
+//! (`part-<uuid>.sha256-<hex>.zstd.parquet`, which every reader of the log sees and no checkpoint
+//! or log cleanup drops) and in the add action's `tags` (`lts.sha256`, for other Delta tools).
+//! [`crate::checksum`] reads it back from the name. The Parquet writer of the pinned stack writes
+//! no page CRCs (`parquet` 58 leaves them out), so the file hash is the only check.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use arrow::array::{Array, RecordBatch, StringArray, UInt32Array};
+use arrow::datatypes::{DataType, Schema, SchemaRef};
+use bytes::Bytes;
+use deltalake::DeltaTable;
+use deltalake::kernel::Add;
+use deltalake::logstore::{ObjectStoreRef, ObjectStoreRetryExt};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::ParquetMetaData;
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::file::statistics::Statistics;
+use serde_json::{Map, Value};
+use sha2::{Digest, Sha256};
+
+use crate::checksum;
+use crate::error::{LakeError, Result};
+use crate::schema::TableSpec;
+
+/// Rows per Parquet row group: small enough that row-group statistics prune area queries.
+pub const ROW_GROUP_ROWS: usize = 64 * 1024;
+
+/// The Parquet settings of every data file: zstd level 3, row groups of [`ROW_GROUP_ROWS`],
+/// chunk statistics, `created_by` naming lts (no time or host: a rebuilt file is the same bytes).
+pub(crate) fn writer_properties() -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap_or_default()))
+        .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
+        .set_statistics_enabled(EnabledStatistics::Chunk)
+        .set_created_by(format!("lts {}", env!("CARGO_PKG_VERSION")))
+        .build()
+}
+
+/// Writes batches of one table as data files that no commit references yet.
+pub(crate) struct DataWriter {
+    spec: TableSpec,
+    store: ObjectStoreRef,
+    /// The file schema: the table's columns less its partition columns.
+    file_schema: SchemaRef,
+    /// Positions of the partition columns in the table schema, in `partition_by` order.
+    partition_idx: Vec<usize>,
+    /// Positions of the file columns in the table schema.
+    file_idx: Vec<usize>,
+}
+
+impl DataWriter {
+    /// A writer for the data files of `table`, whose description is `spec`.
+    pub(crate) fn for_table(spec: &TableSpec, table: &DeltaTable) -> Self {
+        let full = spec.arrow_schema();
+        let is_partition = |name: &str| spec.partition_by.contains(&name);
+        let partition_idx = spec
+            .partition_by
+            .iter()
+            .filter_map(|p| full.index_of(p).ok())
+            .collect();
+        let file_idx: Vec<usize> = (0..full.fields().len())
+            .filter(|&i| !is_partition(full.field(i).name()))
+            .collect();
+        let file_schema = Arc::new(Schema::new(
+            file_idx
+                .iter()
+                .map(|&i| full.field(i).clone())
+                .collect::<Vec<_>>(),
+        ));
+        Self {
+            spec: *spec,
+            store: table.object_store(),
+            file_schema,
+            partition_idx,
+            file_idx,
+        }
+    }
+
+    /// Writes `batch` (the table's columns, partition columns included) as one data file per
+    /// partition it holds, rows in order, and returns their add actions.
+    pub(crate) async fn write(&self, batch: &RecordBatch) -> Result<Vec<Add>> {
+        let mut adds = Vec::new();
+        for (values, rows) in self.partitions(batch)? {
+            let part = match rows {
+                None => batch.clone(),
+                Some(idx) => self.take(batch, idx)?,
+            };
+            adds.push(self.write_file(&values, &part).await?);
+        }
+        Ok(adds)
+    }
+
+    /// The partitions of `batch`: their values and, where the batch holds more than one, the
+    /// rows of each (in order of first appearance).
+    #[allow(clippy::type_complexity)] // a list of (partition values, row indices)
+    fn partitions(&self, batch: &RecordBatch) -> Result<Vec<(Vec<String>, Option<Vec<u32>>)>> {
+        let cols: Vec<&StringArray> = self
+            .partition_idx
+            .iter()
+            .map(|&i| {
+                batch
+                    .columns()
+                    .get(i)
+                    .and_then(|c| c.as_any().downcast_ref::<StringArray>())
+                    .filter(|c| c.null_count() == 0)
+                    .ok_or_else(|| {
+                        LakeError::corrupt(
+                            self.spec.name,
+                            format!(
+                                "partition column {} missing, not a string or with nulls",
+                                self.spec.partition_by.get(i).copied().unwrap_or("?")
+                            ),
+                        )
+                    })
+            })
+            .collect::<Result<_>>()?;
+        let key = |r: usize| -> Vec<&str> { cols.iter().map(|c| c.value(r)).collect() };
+        let n = batch.num_rows();
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let first = key(0);
+        if (1..n).all(|r| key(r) == first) {
+            return Ok(vec![(first.iter().map(|s| s.to_string()).collect(), None)]);
+        }
+        let mut order: Vec<Vec<&str>> = Vec::new();
+        let mut rows: HashMap<Vec<&str>, Vec<u32>> = HashMap::new();
+        for r in 0..n {
+            let k = key(r);
+            rows.entry(k.clone())
+                .or_insert_with(|| {
+                    order.push(k);
+                    Vec::new()
+                })
+                .push(r as u32);
+        }
+        Ok(order
+            .into_iter()
+            .map(|k| {
+                let idx = rows.remove(&k).unwrap_or_default();
+                (k.iter().map(|s| s.to_string()).collect(), Some(idx))
+            })
+            .collect())
+    }
+
+    /// Encodes one partition's rows as the bytes of one Parquet file, with their SHA-256 and
+    /// footer.
+    fn encode(&self, batch: &RecordBatch) -> Result<(Vec<u8>, String, ParquetMetaData)> {
+        let name = self.spec.name;
+        let cols = self
+            .file_idx
+            .iter()
+            .map(|&i| batch.column(i).clone())
+            .collect::<Vec<_>>();
+        let file_batch = RecordBatch::try_new(self.file_schema.clone(), cols)
+            .map_err(|e| LakeError::arrow(name, e))?;
+        let mut buf = Vec::new();
+        let parquet_err = |e: parquet::errors::ParquetError| LakeError::Corrupt {
+            table: name.to_owned(),
+            message: format!("encoding a data file: {e}"),
+        };
+        let mut w = ArrowWriter::try_new(
+            &mut buf,
+            self.file_schema.clone(),
+            Some(writer_properties()),
+        )
+        .map_err(parquet_err)?;
+        w.write(&file_batch).map_err(parquet_err)?;
+        let meta = w.close().map_err(parquet_err)?;
+        let sha = hex(&Sha256::digest(&buf));
+        Ok((buf, sha, meta))
+    }
+
+    /// Puts `bytes` at `path` (relative to the table root).
+    async fn put(&self, path: &str, bytes: Vec<u8>) -> Result<()> {
+        let name = self.spec.name;
+        let location = deltalake::Path::parse(path).map_err(|e| LakeError::DataFile {
+            table: name.to_owned(),
+            file: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        self.store
+            .put_with_retries(&location, Bytes::from(bytes).into(), 15)
+            .await
+            .map_err(|e| LakeError::DataFile {
+                table: name.to_owned(),
+                file: path.to_owned(),
+                message: format!("writing: {e}"),
+            })?;
+        Ok(())
+    }
+
+    /// Encodes `batch` as [`DataWriter::write`] would and, for each file whose bytes hash as
+    /// one of `targets` records, puts them back at that target's path: the file is then what
+    /// was written, and no commit is needed. Returns the paths restored.
+    pub(crate) async fn restore(
+        &self,
+        batch: &RecordBatch,
+        targets: &[String],
+    ) -> Result<Vec<String>> {
+        let mut restored = Vec::new();
+        for (_, rows) in self.partitions(batch)? {
+            let part = match rows {
+                None => batch.clone(),
+                Some(idx) => self.take(batch, idx)?,
+            };
+            let (bytes, sha, _) = self.encode(&part)?;
+            if let Some(t) = targets
+                .iter()
+                .find(|t| checksum::recorded(t) == Some(sha.as_str()))
+            {
+                self.put(t, bytes).await?;
+                restored.push(t.clone());
+            }
+        }
+        Ok(restored)
+    }
+
+    fn take(&self, batch: &RecordBatch, idx: Vec<u32>) -> Result<RecordBatch> {
+        let idx = UInt32Array::from(idx);
+        let cols = batch
+            .columns()
+            .iter()
+            .map(|c| arrow::compute::take(c.as_ref(), &idx, None))
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(|e| LakeError::arrow(self.spec.name, e))?;
+        RecordBatch::try_new(batch.schema(), cols).map_err(|e| LakeError::arrow(self.spec.name, e))
+    }
+
+    /// Encodes one partition's rows as one Parquet file, puts it and returns its add action.
+    async fn write_file(&self, values: &[String], batch: &RecordBatch) -> Result<Add> {
+        let (buf, sha, meta) = self.encode(batch)?;
+        let dir: Vec<String> = self
+            .spec
+            .partition_by
+            .iter()
+            .zip(values)
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        let file = checksum::file_name(&uuid::Uuid::new_v4().to_string(), &sha);
+        let path = if dir.is_empty() {
+            file
+        } else {
+            format!("{}/{file}", dir.join("/"))
+        };
+        let size = buf.len() as i64;
+        self.put(&path, buf).await?;
+        let modification_time = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_millis() as i64)
+            .unwrap_or(0);
+        Ok(Add {
+            partition_values: self
+                .spec
+                .partition_by
+                .iter()
+                .zip(values)
+                .map(|(k, v)| (k.to_string(), Some(v.clone())))
+                .collect(),
+            path,
+            size,
+            modification_time,
+            data_change: true,
+            stats: Some(stats_json(&meta, &self.file_schema)),
+            tags: Some(HashMap::from([(
+                checksum::TAG.to_owned(),
+                Some(sha.clone()),
+            )])),
+            deletion_vector: None,
+            base_row_id: None,
+            default_row_commit_version: None,
+            clustering_provider: None,
+        })
+    }
+}
+
+/// Lowercase hex of `bytes`.
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes.iter().fold(String::with_capacity(64), |mut s, b| {
+        let _ = write!(s, "{b:02x}");
+        s
+    })
+}
+
+/// The Delta statistics of a file (`numRecords`, and per column `nullCount`, `minValues`,
+/// `maxValues`), from its Parquet footer. Bounds are given for numeric columns and strings of
+/// at most 32 bytes; other columns have none, which readers take as "no pruning".
+fn stats_json(meta: &ParquetMetaData, schema: &Schema) -> String {
+    let mut nulls = Map::new();
+    let mut mins = Map::new();
+    let mut maxs = Map::new();
+    for (i, field) in schema.fields().iter().enumerate() {
+        let mut null_count = Some(0u64);
+        let mut lo: Option<Value> = None;
+        let mut hi: Option<Value> = None;
+        let mut bounded = true;
+        for rg in meta.row_groups() {
+            let Some(stats) = rg.columns().get(i).and_then(|c| c.statistics()) else {
+                null_count = None;
+                bounded = false;
+                continue;
+            };
+            null_count = null_count.zip(stats.null_count_opt()).map(|(a, b)| a + b);
+            match bounds(stats, field.data_type()) {
+                Some((a, b)) => {
+                    lo = Some(match lo {
+                        Some(x) if cmp(&x, &a).is_le() => x,
+                        _ => a,
+                    });
+                    hi = Some(match hi {
+                        Some(x) if cmp(&x, &b).is_ge() => x,
+                        _ => b,
+                    });
+                }
+                None => bounded = false,
+            }
+        }
+        let name = field.name().clone();
+        if let Some(n) = null_count {
+            nulls.insert(name.clone(), Value::from(n));
+        }
+        if bounded && let (Some(a), Some(b)) = (lo, hi) {
+            mins.insert(name.clone(), a);
+            maxs.insert(name, b);
+        }
+    }
+    let mut stats = Map::new();
+    stats.insert(
+        "numRecords".into(),
+        Value::from(meta.file_metadata().num_rows()),
+    );
+    stats.insert("minValues".into(), Value::Object(mins));
+    stats.insert("maxValues".into(), Value::Object(maxs));
+    stats.insert("nullCount".into(), Value::Object(nulls));
+    Value::Object(stats).to_string()
+}
+
+/// A row group's bounds of one column as JSON values, where the column type has them.
+fn bounds(stats: &Statistics, ty: &DataType) -> Option<(Value, Value)> {
+    let float =
+        |a: f64, b: f64| (a.is_finite() && b.is_finite()).then(|| (Value::from(a), Value::from(b)));
+    match (stats, ty) {
+        (Statistics::Int32(s), DataType::Int32) => {
+            Some((Value::from(*s.min_opt()?), Value::from(*s.max_opt()?)))
+        }
+        (Statistics::Int64(s), DataType::Int64) => {
+            Some((Value::from(*s.min_opt()?), Value::from(*s.max_opt()?)))
+        }
+        (Statistics::Float(s), DataType::Float32) => {
+            float(f64::from(*s.min_opt()?), f64::from(*s.max_opt()?))
+        }
+        (Statistics::Double(s), DataType::Float64) => float(*s.min_opt()?, *s.max_opt()?),
+        (Statistics::ByteArray(s), DataType::Utf8) => {
+            let (a, b) = (s.min_opt()?.as_utf8().ok()?, s.max_opt()?.as_utf8().ok()?);
+            (a.len() <= 32 && b.len() <= 32).then(|| (Value::from(a), Value::from(b)))
+        }
+        _ => None,
+    }
+}
+
+/// Orders two bound values of one column (both numbers or both strings).
+fn cmp(a: &Value, b: &Value) -> std::cmp::Ordering {
+    match (a, b) {
+        (Value::String(x), Value::String(y)) => x.cmp(y),
+        _ => {
+            let (x, y) = (a.as_f64().unwrap_or(0.0), b.as_f64().unwrap_or(0.0));
+            match (a.as_i64(), b.as_i64()) {
+                (Some(i), Some(j)) => i.cmp(&j),
+                _ => x.total_cmp(&y),
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow::array::{Float32Array, Int32Array};
+    use arrow::datatypes::Field;
+
+    #[test]
+    fn stats_cover_every_row_group() {
+        let schema = Arc::new(Schema::new(vec![
+            Field::new("x", DataType::Float32, false),
+            Field::new("n", DataType::Int32, true),
+            Field::new("s", DataType::Utf8, false),
+        ]));
+        let rows = ROW_GROUP_ROWS + 10;
+        let batch = RecordBatch::try_new(
+            schema.clone(),
+            vec![
+                Arc::new(Float32Array::from_iter_values(
+                    (0..rows).map(|i| i as f32 - 5.5),
+                )),
+                Arc::new(Int32Array::from_iter(
+                    (0..rows).map(|i| (i % 3 != 0).then_some(-(i as i32))),
+                )),
+                Arc::new(StringArray::from_iter_values(
+                    (0..rows).map(|i| if i == rows - 1 { "zz" } else { "b" }),
+                )),
+            ],
+        )
+        .unwrap();
+        let mut buf = Vec::new();
+        let mut w =
+            ArrowWriter::try_new(&mut buf, schema.clone(), Some(writer_properties())).unwrap();
+        w.write(&batch).unwrap();
+        let meta = w.close().unwrap();
+        assert_eq!(meta.num_row_groups(), 2);
+        let v: Value = serde_json::from_str(&stats_json(&meta, &schema)).unwrap();
+        assert_eq!(v["numRecords"], rows as i64);
+        assert_eq!(v["minValues"]["x"], -5.5);
+        assert_eq!(v["maxValues"]["x"], rows as f64 - 1.0 - 5.5);
+        assert_eq!(
+            v["minValues"]["n"],
+            -(rows as i64 - 1) + (rows - 1).is_multiple_of(3) as i64
+        );
+        assert_eq!(v["maxValues"]["n"], -1);
+        assert_eq!(v["nullCount"]["n"], rows.div_ceil(3) as i64);
+        assert_eq!(v["nullCount"]["x"], 0);
+        assert_eq!(v["minValues"]["s"], "b");
+        assert_eq!(v["maxValues"]["s"], "zz");
+    }
+
+    #[test]
+    fn hex_is_lowercase_and_padded() {
+        assert_eq!(hex(&[0, 10, 255]), "000aff");
+    }
+}
