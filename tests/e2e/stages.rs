@@ -216,3 +216,99 @@ fn registration_recovers_offsets_of_up_to_2_m_and_10_degrees() {
         "the offsets were meant to be large: {largest_yaw} deg"
     );
 }
+
+/// Sessions already in a common frame: `--trust-poses` keeps their frames and records the
+/// residual; a session in another frame fails the check, is recorded as failed with the reason
+/// and what to try, and the others are labelled without it; registered without the flag, it
+/// is found.
+#[test]
+fn trusted_frames_are_kept_and_a_session_that_fails_leaves_the_others_labelled() {
+    let env = Env::new();
+    let still = serde_json::json!({
+        "max_offset_translation_m": 0.0,
+        "max_offset_yaw_deg": 0.0,
+        "max_offset_z_m": 0.0
+    });
+    let sim = crate::util::simulate_tiny(&env, still, 3, 9);
+    crate::util::ingest_voxelised(&env, &sim, 0..3);
+    // s02's points, 6 m and 30 degrees away, as a world-frame map of a fourth session.
+    let lake = env.open_lake();
+    let site = SiteId::new("lot").unwrap();
+    let s02 = SessionId::new("s02").unwrap();
+    let frame = lake.session(&site, &s02).unwrap().unwrap().local_frame();
+    let moved = nalgebra::Isometry3::new(
+        nalgebra::Vector3::new(6.0, -2.0, 0.3),
+        nalgebra::Vector3::z() * 30f64.to_radians(),
+    );
+    let set = lts_core::PointSet {
+        xyz: lake
+            .read_points(&site, &s02, None)
+            .unwrap()
+            .xyz
+            .iter()
+            .map(|p| {
+                let w = frame.to_world(*p);
+                let q = moved * nalgebra::Point3::new(w[0], w[1], w[2]);
+                [q.x, q.y, q.z]
+            })
+            .collect(),
+        scalars: Vec::new(),
+    };
+    let ply = env.path("s03.ply");
+    lts_formats::ply::write_ply(&ply, &set, &Default::default()).unwrap();
+    env.ok(&["ingest", "--site", "lot", "--session", "s03", s(&ply)]);
+    env.ok(&["prep", "--site", "lot"]);
+
+    let out = env.ok(&["register", "--site", "lot", "--trust-poses"]);
+    assert!(
+        out.contains("lot/s03 not registered") && out.contains("without --trust-poses"),
+        "{out}"
+    );
+    assert!(out.contains("3 of 4 sessions registered"), "{out}");
+    let lake = env.open_lake();
+    for id in ["s01", "s02"] {
+        let rec = lake
+            .session(&site, &SessionId::new(id).unwrap())
+            .unwrap()
+            .unwrap();
+        let reg: RegisterStage = rec.stage("register").unwrap();
+        assert_eq!(reg.method, "trusted");
+        assert!(reg.converged && reg.inlier_ratio > 0.8, "{id}: {reg:?}");
+        assert!(
+            (reg.pose().to_homogeneous() - nalgebra::Matrix4::identity()).norm() == 0.0,
+            "{id}: a trusted frame was moved"
+        );
+    }
+    let failed: RegisterStage = lake
+        .session(&site, &SessionId::new("s03").unwrap())
+        .unwrap()
+        .unwrap()
+        .stage("register")
+        .unwrap();
+    assert!(!failed.converged && failed.reason.is_some(), "{failed:?}");
+    let labels = env.ok(&["label", "--site", "lot"]);
+    assert!(labels.contains("3 sessions"), "{labels}");
+
+    // Registered as an independent frame, it is found (the global search), and labelled.
+    let out = env.ok(&["register", "--site", "lot"]);
+    assert!(!out.contains("not registered"), "{out}");
+    let rec = env
+        .open_lake()
+        .session(&site, &SessionId::new("s03").unwrap())
+        .unwrap()
+        .unwrap();
+    let reg: RegisterStage = rec.stage("register").unwrap();
+    assert!(reg.converged, "{reg:?}");
+    // reference_from_s03 undoes the move (in the site frame, whose origin both share).
+    let to_local = |w: [f64; 3]| {
+        let l = frame.to_local(w);
+        nalgebra::Point3::new(f64::from(l[0]), f64::from(l[1]), f64::from(l[2]))
+    };
+    let probe = [frame.origin[0] + 20.0, frame.origin[1] + 15.0, 1.0];
+    let q = moved * nalgebra::Point3::new(probe[0], probe[1], probe[2]);
+    let back = reg.pose() * to_local([q.x, q.y, q.z]);
+    let err = (back - to_local(probe)).norm();
+    assert!(err < 0.03, "the moved session registered {err} m off");
+    let labels = env.ok(&["label", "--site", "lot"]);
+    assert!(labels.contains("4 sessions"), "{labels}");
+}

@@ -69,6 +69,9 @@ pub enum Command {
     Sql(SqlArgs),
     /// Stream a site to Rerun: sessions on a timeline, labels, predictions, trajectories, history.
     View(ViewArgs),
+    /// What lts sees in recordings before ingesting them, with warnings; or, for a site, each
+    /// session's overlap with the reference and registration residual.
+    Check(CheckArgs),
     /// Check every data file the lake's tables reference; non-zero exit when any is damaged.
     Verify(VerifyArgs),
     /// List, and remove, data files that no table version references.
@@ -320,6 +323,10 @@ pub struct RegisterArgs {
     /// Register again sessions whose registration is up to date.
     #[arg(long)]
     pub force: bool,
+    /// The sessions are already in a common frame (GNSS, a multi-session SLAM): keep their
+    /// frames and only measure and record each one's residual against the reference.
+    #[arg(long)]
+    pub trust_poses: bool,
 }
 
 /// `lts label`.
@@ -548,6 +555,26 @@ pub struct ViewArgs {
     /// Also draw a top-down PNG of the same colouring (one panel per session shown).
     #[arg(long)]
     pub png: Option<PathBuf>,
+}
+
+/// `lts check`.
+#[derive(Debug, clap::Args)]
+#[command(group(clap::ArgGroup::new("what").required(true).args(["files", "site"])))]
+pub struct CheckArgs {
+    /// Recordings (.mcap, .pcd, .ply, .bin).
+    pub files: Vec<PathBuf>,
+    /// A site of the lake instead: each session's overlap and registration residual.
+    #[arg(long, conflicts_with = "files")]
+    pub site: Option<String>,
+    /// MCAP: the PointCloud2 topic, when there are several.
+    #[arg(long)]
+    pub cloud_topic: Option<String>,
+    /// MCAP: the pose topic (PoseStamped, Odometry or /tf), when there are several.
+    #[arg(long)]
+    pub pose_topic: Option<String>,
+    /// JSON output.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `lts verify`.

@@ -2,6 +2,7 @@
 
 mod bench;
 mod bench_shards;
+mod check;
 mod demo;
 mod eval;
 mod export;
@@ -42,6 +43,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::History(a) => history::run(&ctx, a),
         Command::Sql(a) => sql::run(&ctx, a),
         Command::View(a) => view::run(&ctx, a),
+        Command::Check(a) => check::run(&ctx, a),
         Command::Verify(a) => verify::run(&ctx, a),
         Command::Vacuum(a) => vacuum::run(&ctx, a),
         Command::Run(a) => run::run(&ctx, a),

@@ -7,6 +7,7 @@
 //! until every input has been read; bad input leaves the lake as it was.
 
 pub mod binner;
+pub mod inspect;
 pub mod source;
 
 use std::path::{Path, PathBuf};
@@ -166,9 +167,22 @@ impl Accumulator<'_> {
 impl ScanSink for Accumulator<'_> {
     fn scan(&mut self, s: WorldScan) -> Result<()> {
         let t = s.world_from_points;
-        let frame = *self
-            .frame
-            .get_or_insert_with(|| LocalFrame::around(t.translation.vector.into()));
+        // The site frame is around the first scan's pose; a scan without one (a world-frame
+        // map saved as PLY, PCD or KITTI) gives it around its first finite point instead, so
+        // that f32 keeps sub-millimetre precision with UTM-sized coordinates there too.
+        let frame = *self.frame.get_or_insert_with(|| {
+            let unposed = t.translation.vector == nalgebra::Vector3::zeros()
+                && t.rotation == nalgebra::UnitQuaternion::identity();
+            let first = s
+                .scan
+                .points
+                .iter()
+                .find(|p| p.iter().all(|v| v.is_finite()));
+            match (unposed, first) {
+                (true, Some(p)) => LocalFrame::around([p[0], p[1], p[2]]),
+                _ => LocalFrame::around(t.translation.vector.into()),
+            }
+        });
         let scan_index = self.poses.len() as u32;
         let mut local = Vec::with_capacity(s.scan.points.len());
         for p in &s.scan.points {

@@ -573,6 +573,7 @@ mod tests {
                     converged: true,
                     prepared_version: version,
                     method: "reference".into(),
+                    reason: None,
                 },
             );
         })

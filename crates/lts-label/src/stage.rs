@@ -112,6 +112,7 @@ fn load_input(
     r: &SessionRecord,
     prep: &PrepStage,
     reg: &RegisterStage,
+    sensor_range_m: f32,
 ) -> Result<Input, LabelStageError> {
     let t = reg.pose();
     let m = lake.read_prepared(&r.site, &r.session)?;
@@ -120,12 +121,12 @@ fn load_input(
             t * nalgebra::Point3::new(m.xyz[i][0] as f64, m.xyz[i][1] as f64, m.xyz[i][2] as f64);
         [p.x as f32, p.y as f32, p.z as f32]
     };
-    let points = m.kept().into_iter().map(to_ref).collect();
+    let points: Vec<[f32; 3]> = m.kept().into_iter().map(to_ref).collect();
     let observed = (0..m.len())
         .filter(|&i| !m.outlier[i])
         .map(to_ref)
         .collect();
-    let sensors = lake
+    let sensors: Vec<[f32; 3]> = lake
         .read_poses(&r.site, &r.session, None)?
         .iter()
         .map(|p| {
@@ -134,6 +135,7 @@ fn load_input(
             [v.x as f32, v.y as f32, v.z as f32]
         })
         .collect();
+    let sensors = viewpoints(sensors, &points, sensor_range_m);
     Ok(Input {
         id: r.session.clone(),
         fingerprint: fingerprint(r, prep, reg),
@@ -144,6 +146,38 @@ fn load_input(
 }
 
 /// The previous run for `site`: its sessions (in index order), fingerprints and parameters.
+/// The sensor positions that can have seen `points`: those within `range` (in x, y) of the
+/// points' bounding box. A map saved without a viewpoint (a world-frame PLY, a PCD with
+/// `VIEWPOINT 0 0 0`) has its "sensor" at the world origin, kilometres away: such positions
+/// are not viewpoints, and without any the coverage is the points' own, with no range limit.
+fn viewpoints(sensors: Vec<[f32; 3]>, points: &[[f32; 3]], range: f32) -> Vec<[f32; 3]> {
+    let Some(first) = points.first() else {
+        return sensors;
+    };
+    let (mut lo, mut hi) = ([first[0], first[1]], [first[0], first[1]]);
+    for p in points {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let seen = |s: &[f32; 3]| {
+        let dx = (lo[0] - s[0]).max(s[0] - hi[0]).max(0.0);
+        let dy = (lo[1] - s[1]).max(s[1] - hi[1]).max(0.0);
+        dx.hypot(dy) <= range
+    };
+    let kept: Vec<[f32; 3]> = sensors.iter().copied().filter(seen).collect();
+    if kept.len() < sensors.len() {
+        tracing::info!(
+            "{} of {} sensor positions lie farther than {range} m from the session's points: \
+             taken as a map without viewpoints",
+            sensors.len() - kept.len(),
+            sensors.len()
+        );
+    }
+    kept
+}
+
 struct Previous {
     sessions: Vec<String>,
     fingerprints: Vec<String>,
@@ -265,7 +299,15 @@ pub(crate) fn run_inputs(
     order.extend(rest);
     let inputs: Vec<Input> = order
         .iter()
-        .map(|&k| load_input(lake, &ready[k].0, &ready[k].1, &ready[k].2))
+        .map(|&k| {
+            load_input(
+                lake,
+                &ready[k].0,
+                &ready[k].1,
+                &ready[k].2,
+                params.sensor_range_m,
+            )
+        })
         .collect::<Result<_, _>>()?;
     let ids: Vec<SessionId> = inputs.iter().map(|i| i.id.clone()).collect();
     Ok(RunInputs {

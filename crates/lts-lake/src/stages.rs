@@ -40,8 +40,12 @@ pub struct RegisterStage {
     pub converged: bool,
     /// The prepared version it was computed from.
     pub prepared_version: i64,
-    /// How it was found (`icp`, `global+icp`, `reference`).
+    /// How it was found (`icp`, `reference`, `trusted`: the session's own frame kept and only
+    /// its residual measured, `failed`: nothing could be computed).
     pub method: String,
+    /// Why it failed, and what to try, for a registration that is not usable.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
 }
 
 impl RegisterStage {
@@ -120,6 +124,7 @@ mod tests {
             converged: true,
             prepared_version: 0,
             method: "icp".into(),
+            reason: None,
         };
         assert!((s.pose().to_homogeneous() - p.to_homogeneous()).norm() < 1e-12);
     }

@@ -4,6 +4,7 @@
 //! build the same plans from a pipeline file. Nothing here parses arguments or prints: progress
 //! goes to a [`lts_core::Progress`], results come back as reports.
 
+pub mod check;
 pub mod eval;
 pub mod export;
 pub mod history;

@@ -298,6 +298,65 @@ pub fn register(
     p: &IcpParams,
 ) -> Result<Registration> {
     validate(p)?;
+    // Far from their frame's origin (a world-frame map), a small rotation about the origin is
+    // a large translation at the points, the two barely separate and the iterations creep
+    // without converging: register in a frame at the reference's centroid instead.
+    if let Some(c) = far_centroid(reference) {
+        let shift = |cloud: &[[f32; 3]]| -> Vec<[f32; 3]> {
+            cloud
+                .par_iter()
+                .map(|q| {
+                    [
+                        (f64::from(q[0]) - c[0]) as f32,
+                        (f64::from(q[1]) - c[1]) as f32,
+                        (f64::from(q[2]) - c[2]) as f32,
+                    ]
+                })
+                .collect()
+        };
+        let to_c = Pose::from_parts(
+            Translation3::new(-c[0], -c[1], -c[2]),
+            UnitQuaternion::identity(),
+        );
+        let r = register_near_origin(
+            &shift(reference),
+            &shift(session),
+            to_c * initial * to_c.inverse(),
+            p,
+        )?;
+        return Ok(Registration {
+            reference_from_session: to_c.inverse() * r.reference_from_session * to_c,
+            ..r
+        });
+    }
+    register_near_origin(reference, session, initial, p)
+}
+
+/// Clouds farther than this from their frame's origin are registered about their centroid.
+const FAR_FROM_ORIGIN_M: f64 = 250.0;
+
+/// The centroid of `cloud` when it lies farther than [`FAR_FROM_ORIGIN_M`] from the origin.
+fn far_centroid(cloud: &[[f32; 3]]) -> Option<[f64; 3]> {
+    if cloud.is_empty() {
+        return None;
+    }
+    let sum = cloud
+        .par_iter()
+        .map(|q| [f64::from(q[0]), f64::from(q[1]), f64::from(q[2])])
+        .reduce(|| [0.0; 3], |a, b| [a[0] + b[0], a[1] + b[1], a[2] + b[2]]);
+    let n = cloud.len() as f64;
+    let c = [sum[0] / n, sum[1] / n, sum[2] / n];
+    let far = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt() > FAR_FROM_ORIGIN_M;
+    (far && c.iter().all(|v| v.is_finite())).then_some(c)
+}
+
+/// [`register`] in the clouds' own frame.
+fn register_near_origin(
+    reference: &[[f32; 3]],
+    session: &[[f32; 3]],
+    initial: Pose,
+    p: &IcpParams,
+) -> Result<Registration> {
     for (what, c) in [("reference", reference), ("session", session)] {
         if c.len() < 6 {
             return Err(PrepError::TooFewPoints {
@@ -639,9 +698,80 @@ pub fn global_align(
     ))
 }
 
-/// [`register`] from `initial`; when that fails or fits poorly (below `icp.min_inlier_ratio`),
-/// [`global_align`] and [`register`] again from its guess, keeping the better of the two (a
-/// converged one first, then the higher inlier ratio).
+/// How well `session`, moved by `reference_from_session`, fits `reference` at the finest level
+/// of the pyramid: the inlier ratio and RMSE that [`register`] reports, without moving it. For
+/// sessions whose frames are trusted (`lts register --trust-poses`).
+pub fn residual(
+    reference: &[[f32; 3]],
+    session: &[[f32; 3]],
+    reference_from_session: &Pose,
+    p: &IcpParams,
+) -> Result<(f64, f64)> {
+    validate(p)?;
+    check_finite(reference)?;
+    check_finite(session)?;
+    let voxel = p.voxel_pyramid_m.last().copied().unwrap_or(0.1);
+    let (src, rpts) = (downsample(session, voxel), downsample(reference, voxel));
+    if src.len() < 6 || rpts.len() < 3 {
+        return Err(PrepError::TooFewPoints {
+            got: src.len().min(rpts.len()),
+            need: 6,
+            what: "residual at the finest level",
+        });
+    }
+    let rf = build_ref(rpts, p)?;
+    Ok(fitness(
+        &rf,
+        &src,
+        reference_from_session,
+        p.inlier_distance_m,
+        p.method,
+    ))
+}
+
+/// The reference's and the session's points that did not move (see [`stable_points`]).
+pub type StablePoints = (Vec<[f32; 3]>, Vec<[f32; 3]>);
+
+/// The points of each cloud that the other explains under `reference_from_session`: session
+/// points within `dist` of a reference point once moved, and reference points within `dist`
+/// of a moved session point. What moved between the recordings (a car that drove on, a
+/// pedestrian) is left out of both.
+pub fn stable_points(
+    reference: &[[f32; 3]],
+    session: &[[f32; 3]],
+    reference_from_session: &Pose,
+    dist: f64,
+) -> Result<StablePoints> {
+    let moved: Vec<[f32; 3]> = session
+        .par_iter()
+        .map(|s| {
+            let x = reference_from_session * Point3::from(v3(s));
+            [x.x as f32, x.y as f32, x.z as f32]
+        })
+        .collect();
+    let d2 = (dist * dist) as f32;
+    let near = |cloud: &[[f32; 3]], tree: &Tree, keep: &[[f32; 3]]| -> Vec<[f32; 3]> {
+        cloud
+            .par_iter()
+            .zip(keep.par_iter())
+            .filter(|(q, _)| tree.nearest(q).1 <= d2)
+            .map(|(_, k)| *k)
+            .collect()
+    };
+    let ref_tree = Tree::new(reference)?;
+    let ses_tree = Tree::new(&moved)?;
+    Ok((
+        near(reference, &ses_tree, reference),
+        near(&moved, &ref_tree, session),
+    ))
+}
+
+/// [`register`] from `initial`; when that does not converge, [`register`] again from
+/// `initial` on the points that the first result finds stable ([`stable_points`] within
+/// `icp.inlier_distance_m`: what moved between the recordings no longer pulls, which is what
+/// keeps a near-identity pair with a car driving along a street at identity); when that fails
+/// too, [`global_align`] and [`register`] from its guess, keeping the better (a converged one
+/// first, then the higher inlier ratio).
 pub fn register_with_fallback(
     reference: &[[f32; 3]],
     session: &[[f32; 3]],
@@ -652,6 +782,30 @@ pub fn register_with_fallback(
     let first = register(reference, session, initial, icp)?;
     if first.converged {
         return Ok(first);
+    }
+    let (ref_stable, ses_stable) = stable_points(
+        reference,
+        session,
+        &first.reference_from_session,
+        icp.inlier_distance_m,
+    )?;
+    if ref_stable.len() >= 6 && ses_stable.len() >= 6 {
+        let on_stable = register(&ref_stable, &ses_stable, initial, icp)?;
+        if on_stable.converged {
+            tracing::info!(
+                stable = ses_stable.len(),
+                of = session.len(),
+                "registration converged on the points that did not move"
+            );
+            // Its fit over every point, as the other registrations report it.
+            let (inlier_ratio, rmse_m) =
+                residual(reference, session, &on_stable.reference_from_session, icp)?;
+            return Ok(Registration {
+                inlier_ratio,
+                rmse_m,
+                ..on_stable
+            });
+        }
     }
     tracing::info!(
         inlier_ratio = first.inlier_ratio,

@@ -7,7 +7,7 @@ use lts_lake::{Lake, SessionRecord};
 use serde::{Deserialize, Serialize};
 
 use crate::ground::{GroundParams, ground_filter};
-use crate::icp::{GlobalParams, IcpParams, register_with_fallback};
+use crate::icp::{GlobalParams, IcpParams, Registration, register_with_fallback, residual};
 use crate::normals::NormalParams;
 use crate::sor::{SorParams, sor_outliers};
 
@@ -50,6 +50,11 @@ pub struct RegisterConfig {
     pub icp: IcpParams,
     /// The global search used when ICP from the initial guess fails.
     pub global: GlobalParams,
+    /// Keep every session's own frame (they are already common: GNSS, a multi-session SLAM)
+    /// and only measure and record the residual; a session whose residual fails the fitness
+    /// check is recorded as failed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub trust_poses: bool,
 }
 
 /// What prep did for one session.
@@ -260,6 +265,94 @@ pub fn reference_of(
     }
 }
 
+/// The registration of one session to the reference's points (a failure recorded, not
+/// returned: one session that cannot be registered does not stop the others).
+fn register_one(
+    lake: &Lake,
+    site: &SiteId,
+    r: &SessionRecord,
+    ref_pts: &[[f32; 3]],
+    reference: &SessionId,
+    cfg: &RegisterConfig,
+) -> Result<RegisterStage, StageError> {
+    let Some(prep) = r.stage::<PrepStage>("prep") else {
+        return Err(StageError::Input(format!(
+            "session {} is not prepared",
+            r.session
+        )));
+    };
+    let pts = registration_points(&lake.read_prepared(site, &r.session)?);
+    // The recordings' own poses put every session in the shared site frame already: the
+    // initial guess is the identity there.
+    let outcome = if cfg.trust_poses {
+        residual(ref_pts, &pts, &Pose::identity(), &cfg.icp).map(|(inlier_ratio, rmse_m)| {
+            Registration {
+                reference_from_session: Pose::identity(),
+                inlier_ratio,
+                rmse_m,
+                iterations: 0,
+                converged: inlier_ratio >= cfg.icp.min_inlier_ratio && rmse_m.is_finite(),
+            }
+        })
+    } else {
+        register_with_fallback(ref_pts, &pts, Pose::identity(), &cfg.icp, &cfg.global)
+    };
+    let method = if cfg.trust_poses { "trusted" } else { "icp" };
+    let stage = |reg: &Registration, method: &str, reason: Option<String>| RegisterStage {
+        done_at: now(),
+        reference: reference.to_string(),
+        reference_from_session: RegisterStage::matrix_of(&reg.reference_from_session),
+        inlier_ratio: reg.inlier_ratio,
+        rmse_m: if reg.rmse_m.is_finite() {
+            reg.rmse_m
+        } else {
+            0.0
+        },
+        converged: reg.converged,
+        prepared_version: prep.prepared_version,
+        method: method.into(),
+        reason,
+    };
+    Ok(match outcome {
+        Ok(reg) if reg.converged => stage(&reg, method, None),
+        Ok(reg) if cfg.trust_poses => {
+            let why = format!(
+                "in its own frame only {:.1} % of its points lie within {} m of the reference's \
+                 (at least {:.0} % needed): its frame is not the reference's; register it without \
+                 --trust-poses",
+                100.0 * reg.inlier_ratio,
+                cfg.icp.inlier_distance_m,
+                100.0 * cfg.icp.min_inlier_ratio
+            );
+            stage(&reg, method, Some(why))
+        }
+        Ok(reg) => {
+            let why = format!(
+                "ICP from its own frame and from the global search did not converge (best: {:.1} % \
+                 inliers, rmse {:.3} m): it may not overlap the reference; try another \
+                 --reference, or --trust-poses if the frames are already common",
+                100.0 * reg.inlier_ratio,
+                reg.rmse_m
+            );
+            stage(&reg, method, Some(why))
+        }
+        Err(e) => {
+            let failed = Registration {
+                reference_from_session: Pose::identity(),
+                inlier_ratio: 0.0,
+                rmse_m: 0.0,
+                iterations: 0,
+                converged: false,
+            };
+            stage(
+                &failed,
+                "failed",
+                Some(format!("{e}; check its prepared points (lts prep)")),
+            )
+        }
+    })
+}
+
 /// Registers every prepared session of `site` to the reference; sessions whose registration
 /// does not converge are recorded as failed (and reported), not as good.
 ///
@@ -294,6 +387,7 @@ pub fn register_site(
             && old.reference == reference.session.as_str()
             && old.prepared_version == prep.prepared_version
             && (old.converged || r.session == reference.session)
+            && (r.session == reference.session || (old.method == "trusted") == cfg.trust_poses)
         {
             reports.push(RegisterReport {
                 session: r.session.clone(),
@@ -312,34 +406,15 @@ pub fn register_site(
                 converged: true,
                 prepared_version: ref_prep.prepared_version,
                 method: "reference".into(),
+                reason: None,
             }
         } else {
-            let pts = registration_points(&lake.read_prepared(site, &r.session)?);
-            // The recordings' own poses put every session in the shared site frame already:
-            // the initial guess is the identity there.
-            let reg =
-                register_with_fallback(&ref_pts, &pts, Pose::identity(), &cfg.icp, &cfg.global)
-                    .map_err(|source| StageError::Prep {
-                        session: r.session.clone(),
-                        source,
-                    })?;
-            RegisterStage {
-                done_at: now(),
-                reference: reference.session.to_string(),
-                reference_from_session: RegisterStage::matrix_of(&reg.reference_from_session),
-                inlier_ratio: reg.inlier_ratio,
-                rmse_m: reg.rmse_m,
-                converged: reg.converged,
-                prepared_version: prep.prepared_version,
-                method: "icp".into(),
-            }
+            register_one(lake, site, r, &ref_pts, &reference.session, cfg)?
         };
-        if !stage.converged {
+        if let Some(why) = &stage.reason {
             tracing::warn!(
-                "session {}: registration did not converge (inlier ratio {:.2}, rmse {:.3} m); it will not be labelled",
-                r.session,
-                stage.inlier_ratio,
-                stage.rmse_m
+                "session {}: not registered: {why}; it will not be labelled",
+                r.session
             );
         }
         reports.push(RegisterReport {

@@ -50,7 +50,11 @@ pub fn run_register(ctx: &Context, a: RegisterArgs) -> anyhow::Result<()> {
     let plan = RegisterPlan {
         site: SiteId::new(&a.site).context("--site")?,
         reference: session_flag(a.reference.as_deref(), "--reference")?,
-        config: read_config(a.config.as_deref())?,
+        config: {
+            let mut c: lts_prep::stage::RegisterConfig = read_config(a.config.as_deref())?;
+            c.trust_poses |= a.trust_poses;
+            c
+        },
         force: a.force,
     };
     let run = register(&ctx.open_lake()?, &plan)?;
@@ -58,12 +62,31 @@ pub fn run_register(ctx: &Context, a: RegisterArgs) -> anyhow::Result<()> {
         println!("{}", RegisterRun::line(&plan.site, r, true));
     }
     let failed = run.failed();
-    if !failed.is_empty() {
-        anyhow::bail!(
-            "--site {}: registration failed for {}",
+    if failed.is_empty() {
+        return Ok(());
+    }
+    for r in run.sessions.iter().filter(|r| !r.stage.converged) {
+        println!(
+            "{}/{} not registered: {}",
             plan.site,
+            r.session,
+            r.stage.reason.as_deref().unwrap_or("no reason recorded")
+        );
+    }
+    let registered = run.sessions.len() - failed.len();
+    if registered < 2 {
+        anyhow::bail!(
+            "--site {}: no session could be registered to the reference ({} failed: {})",
+            plan.site,
+            failed.len(),
             failed.join(", ")
         );
     }
+    println!(
+        "{registered} of {} sessions registered; {} left out of the labels until registered: {}",
+        run.sessions.len(),
+        failed.len(),
+        failed.join(", ")
+    );
     Ok(())
 }

@@ -58,17 +58,32 @@ impl Stage for RegisterStage {
                 }
             }
             let failed = run.failed();
-            if !failed.is_empty() {
+            if !failed.is_empty() && run.sessions.len() - failed.len() < 2 {
                 return Err(r.err(
                     "register",
-                    format!("registration failed for {}", failed.join(", ")),
+                    format!(
+                        "no session could be registered to the reference (failed: {})",
+                        failed.join(", ")
+                    ),
                 ));
             }
-            let kept = run.sessions.iter().filter(|s| s.kept).count();
-            Ok(match (did.is_empty(), kept) {
+            let kept = run
+                .sessions
+                .iter()
+                .filter(|s| s.kept && s.stage.converged)
+                .count();
+            let summary = match (did.is_empty(), kept) {
                 (true, n) => format!("all {n} registrations up to date"),
                 (false, 0) => format!("registered {}", list(&did)),
                 (false, n) => format!("registered {}; {n} registrations unchanged", list(&did)),
+            };
+            Ok(if failed.is_empty() {
+                summary
+            } else {
+                format!(
+                    "{summary}; not registered (left out of the labels): {}",
+                    failed.join(", ")
+                )
             })
         })
     }
