@@ -138,12 +138,82 @@ fn validate(p: &IcpParams) -> Result<()> {
     Ok(())
 }
 
-/// One level's reference: points, tree, normals (point-to-plane) or covariances (GICP).
+/// One level's reference: points, tree, normals (point-to-plane) or covariances (GICP), and
+/// the cells its points occupy.
 struct RefLevel {
     points: Vec<[f32; 3]>,
     tree: Tree,
     normals: Vec<Vector3<f64>>,
     covs: Vec<Matrix3<f64>>,
+    cells: Cells,
+}
+
+/// The cubic cells of side `size` that a cloud's points occupy. A query whose own cell and 26
+/// neighbours are empty has no point within `size`: its nearest-neighbour search, which is
+/// slowest exactly there (a session far from the reference, before the global search), can be
+/// skipped, with the same result as a search whose answer is rejected for its distance.
+struct Cells {
+    size: f64,
+    set: std::collections::HashSet<u64, std::hash::BuildHasherDefault<CellHasher>>,
+}
+
+impl Cells {
+    fn new(points: &[[f32; 3]], size: f64) -> Self {
+        let mut c = Cells {
+            size,
+            set: Default::default(),
+        };
+        c.set.reserve(points.len() / 4);
+        for q in points {
+            c.set.insert(pack(c.key(q)));
+        }
+        c
+    }
+
+    fn key(&self, q: &[f32; 3]) -> [i64; 3] {
+        q.map(|v| (f64::from(v) / self.size).floor() as i64)
+    }
+
+    /// Whether a point of the cloud may lie within `size` of `q`.
+    fn may_have_near(&self, q: &[f32; 3]) -> bool {
+        let k = self.key(q);
+        if self.set.contains(&pack(k)) {
+            return true;
+        }
+        (-1..=1).any(|dx| {
+            (-1..=1).any(|dy| {
+                (-1..=1).any(|dz| self.set.contains(&pack([k[0] + dx, k[1] + dy, k[2] + dz])))
+            })
+        })
+    }
+}
+
+/// A cell index as one number (21 bits an axis; indices that wrap can only collide, which
+/// makes [`Cells::may_have_near`] say "maybe", never a wrong "no").
+fn pack(k: [i64; 3]) -> u64 {
+    let b = |v: i64| (v as u64) & 0x1f_ffff;
+    (b(k[0]) << 42) | (b(k[1]) << 21) | b(k[2])
+}
+
+/// A multiply-shift hasher for packed cell indices.
+#[derive(Default)]
+struct CellHasher(u64);
+
+impl std::hash::Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0.rotate_left(8) ^ u64::from(b)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        }
+    }
+
+    fn write_u64(&mut self, v: u64) {
+        let x = (v ^ (v >> 31)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        self.0 = x ^ (x >> 29);
+    }
 }
 
 fn v3(p: &[f32; 3]) -> Vector3<f64> {
@@ -167,7 +237,10 @@ fn regularised_cov(points: &[[f32; 3]], idx: &[(usize, f32)]) -> Matrix3<f64> {
     }
 }
 
-fn build_ref(points: Vec<[f32; 3]>, p: &IcpParams) -> Result<RefLevel> {
+/// The reference of one level whose correspondences reach `reach` metres at most.
+fn build_ref(points: Vec<[f32; 3]>, p: &IcpParams, reach: f64) -> Result<RefLevel> {
+    // A little wider than the reach, so that a point exactly at it is still searched.
+    let cells = Cells::new(&points, reach.max(p.inlier_distance_m) * 1.001);
     let tree = Tree::new(&points)?;
     let k = p.normal_k;
     let (normals, covs) = match p.method {
@@ -196,6 +269,7 @@ fn build_ref(points: Vec<[f32; 3]>, p: &IcpParams) -> Result<RefLevel> {
         tree,
         normals,
         covs,
+        cells,
     })
 }
 
@@ -237,6 +311,9 @@ fn linearise(
         .fold(zero, |mut acc, (i, s)| {
             let x = t * Point3::from(v3(s));
             let q32 = [x.x as f32, x.y as f32, x.z as f32];
+            if !rf.cells.may_have_near(&q32) {
+                return acc;
+            }
             let (j, d2) = rf.tree.nearest(&q32);
             if f64::from(d2) > max_d2 {
                 return acc;
@@ -385,7 +462,7 @@ fn register_near_origin(
                 what: "ICP finest level",
             });
         }
-        let rf = build_ref(rpts, p)?;
+        let rf = build_ref(rpts, p, p.max_correspondence_voxels * voxel)?;
         let src_covs = match p.method {
             IcpMethod::Gicp => session_covs(&src, p.normal_k)?,
             IcpMethod::PointToPlane => Vec::new(),
@@ -438,7 +515,11 @@ fn fitness(rf: &RefLevel, src: &[[f32; 3]], t: &Pose, dist: f64, method: IcpMeth
         .par_iter()
         .map(|s| {
             let x = t * Point3::from(v3(s));
-            let (j, d2) = rf.tree.nearest(&[x.x as f32, x.y as f32, x.z as f32]);
+            let q32 = [x.x as f32, x.y as f32, x.z as f32];
+            if dist <= rf.cells.size && !rf.cells.may_have_near(&q32) {
+                return (0usize, 0.0);
+            }
+            let (j, d2) = rf.tree.nearest(&q32);
             if f64::from(d2) > dist * dist {
                 return (0usize, 0.0);
             }
@@ -719,7 +800,7 @@ pub fn residual(
             what: "residual at the finest level",
         });
     }
-    let rf = build_ref(rpts, p)?;
+    let rf = build_ref(rpts, p, p.max_correspondence_voxels * voxel)?;
     Ok(fitness(
         &rf,
         &src,
@@ -766,8 +847,9 @@ pub fn stable_points(
     ))
 }
 
-/// [`register`] from `initial`; when that does not converge, [`register`] again from
-/// `initial` on the points that the first result finds stable ([`stable_points`] within
+/// [`register`] from `initial`; when that does not converge but fits (inlier ratio at least
+/// `icp.min_inlier_ratio`), [`register`] again from `initial` on the points that the first
+/// result finds stable ([`stable_points`] within
 /// `icp.inlier_distance_m`: what moved between the recordings no longer pulls, which is what
 /// keeps a near-identity pair with a car driving along a street at identity); when that fails
 /// too, [`global_align`] and [`register`] from its guess, keeping the better (a converged one
@@ -783,12 +865,19 @@ pub fn register_with_fallback(
     if first.converged {
         return Ok(first);
     }
-    let (ref_stable, ses_stable) = stable_points(
-        reference,
-        session,
-        &first.reference_from_session,
-        icp.inlier_distance_m,
-    )?;
+    // Only a first result that fits (it stopped short of the step tolerance, not far off) says
+    // which points are stable; a poor one goes straight to the global search.
+    let fits = first.inlier_ratio >= icp.min_inlier_ratio;
+    let (ref_stable, ses_stable) = if fits {
+        stable_points(
+            reference,
+            session,
+            &first.reference_from_session,
+            icp.inlier_distance_m,
+        )?
+    } else {
+        (Vec::new(), Vec::new())
+    };
     if ref_stable.len() >= 6 && ses_stable.len() >= 6 {
         let on_stable = register(&ref_stable, &ses_stable, initial, icp)?;
         if on_stable.converged {
@@ -825,6 +914,34 @@ pub fn register_with_fallback(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn empty_neighbour_cells_mean_no_point_within_reach() {
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % 20_000) as f32 / 100.0 - 100.0
+        };
+        let points: Vec<[f32; 3]> = (0..2000).map(|_| [next(), next(), next() / 10.0]).collect();
+        let cells = Cells::new(&points, 1.5);
+        let (mut skipped, mut searched) = (0, 0);
+        for _ in 0..5000 {
+            let q = [next(), next(), next() / 10.0];
+            let nearest = points
+                .iter()
+                .map(|p| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f32>().sqrt())
+                .fold(f32::INFINITY, f32::min);
+            if cells.may_have_near(&q) {
+                searched += 1;
+            } else {
+                skipped += 1;
+                assert!(f64::from(nearest) > 1.5, "{q:?}: a point {nearest} m away");
+            }
+        }
+        assert!(skipped > 100 && searched > 100, "{skipped} {searched}");
+    }
     use crate::synth::{SceneParams, scene, transform};
 
     fn errors(est: &Pose, truth: &Pose) -> (f64, f64) {

@@ -323,6 +323,48 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         &GlobalParams::default(),
     )?;
     let icp_s = t.elapsed().as_secs_f64();
+    // The same session as an independent SLAM run would give it: turned 137 degrees and moved
+    // 58 m. The transform to find is the small-offset one composed with the move's inverse.
+    let moved = Pose::from_parts(
+        nalgebra::Translation3::new(50.0, -30.0, 2.0),
+        nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Vector3::z_axis(),
+            137f64.to_radians(),
+        ),
+    );
+    let far: Vec<[f32; 3]> = session
+        .iter()
+        .map(|q| {
+            let m =
+                moved * nalgebra::Point3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]));
+            [m.x as f32, m.y as f32, m.z as f32]
+        })
+        .collect();
+    let t = Instant::now();
+    let far_reg = register_with_fallback(
+        &reference,
+        &far,
+        Pose::identity(),
+        &IcpParams::default(),
+        &GlobalParams::default(),
+    )?;
+    let far_s = t.elapsed().as_secs_f64();
+    let want = reg.reference_from_session * moved.inverse();
+    let centre = {
+        let n = session.len().max(1) as f64;
+        let sum = far.iter().fold([0.0f64; 3], |a, q| {
+            [
+                a[0] + f64::from(q[0]),
+                a[1] + f64::from(q[1]),
+                a[2] + f64::from(q[2]),
+            ]
+        });
+        nalgebra::Point3::new(sum[0] / n, sum[1] / n, sum[2] / n)
+    };
+    let far_err_m = (far_reg.reference_from_session * centre - want * centre).norm();
+    let far_err_deg = (far_reg.reference_from_session.rotation.inverse() * want.rotation)
+        .angle()
+        .to_degrees();
     lts_label::bench::write_npy_f32(&dir.join("ref.npy"), &reference)?;
     lts_label::bench::write_npy_f32(&dir.join("ses.npy"), &session)?;
     let py = std::process::Command::new("python3")
@@ -376,6 +418,19 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         "registration (small_gicp PLANE_ICP, 0.25 m)",
         icp_s,
         ratio(icp_s, "icp_s")
+    );
+    println!(
+        "{:<44} {:>8.2} s   {:.2}x the small offset; {:.3} m, {:.3} deg from the small-offset result{}",
+        "registration, 137 deg and 58 m apart",
+        far_s,
+        far_s / icp_s.max(1e-9),
+        far_err_m,
+        far_err_deg,
+        if far_reg.converged {
+            ""
+        } else {
+            " (did not converge)"
+        }
     );
     println!(
         "lts: {} ground by CSF ({} after the normals check), {} outliers; registration converged {} (inliers {:.1} %)",
