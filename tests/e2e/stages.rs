@@ -312,3 +312,143 @@ fn trusted_frames_are_kept_and_a_session_that_fails_leaves_the_others_labelled()
     let labels = env.ok(&["label", "--site", "lot"]);
     assert!(labels.contains("4 sessions"), "{labels}");
 }
+
+/// Sessions of independent SLAM runs: the same simulated maps, three of them turned by 90, 137
+/// and 179 degrees and moved 40-80 m (and a metre or two in height), register as well as with
+/// their small offsets (within 3 cm at their points and 0.1 degree of the small-offset
+/// registration moved along) and give the same labels (ROC AUC within 0.005).
+#[test]
+fn sessions_in_independent_frames_register_as_small_offsets_do() {
+    let moves = [
+        (90.0f64, [40.0, -25.0, 1.0]),
+        (137.0, [-55.0, 35.0, -1.5]),
+        (179.0, [60.0, 50.0, 2.0]),
+    ];
+    let small = Env::new();
+    let sim = small.path("sim");
+    let cfg = small.path("config.json");
+    std::fs::copy(tiny_config(), &cfg).unwrap();
+    small.ok(&[
+        "simulate",
+        "--out",
+        s(&sim),
+        "--sessions",
+        "4",
+        "--seed",
+        "6",
+        "--config",
+        s(&cfg),
+        "--format",
+        "ply",
+        "--no-images",
+    ]);
+    let turned = Env::new();
+    let pose = |k: usize| -> nalgebra::Isometry3<f64> {
+        if k == 0 {
+            return nalgebra::Isometry3::identity();
+        }
+        let (yaw, t) = moves[k - 1];
+        nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(t[0], t[1], t[2]),
+            nalgebra::Vector3::z() * yaw.to_radians(),
+        )
+    };
+    let moved_ply = |src: &std::path::Path, dst: &std::path::Path, m: &nalgebra::Isometry3<f64>| {
+        let mut set = lts_formats::ply::read_ply(src).unwrap();
+        for p in &mut set.xyz {
+            let q = m * nalgebra::Point3::new(p[0], p[1], p[2]);
+            *p = [q.x, q.y, q.z];
+        }
+        let opts = lts_formats::ply::PlyWriteOptions {
+            xyz_kind: lts_core::ScalarKind::F64,
+            ..Default::default()
+        };
+        lts_formats::ply::write_ply(dst, &set, &opts).unwrap();
+    };
+    for k in 0..4 {
+        let id = format!("s{k:02}");
+        let map = sim.join(format!("{id}.ply"));
+        small.ok(&["ingest", "--site", "lot", "--session", &id, s(&map)]);
+        let far = turned.path(&format!("{id}.ply"));
+        moved_ply(&map, &far, &pose(k));
+        moved_ply(
+            &sim.join(format!("{id}.truth.ply")),
+            &turned.path(&format!("{id}.truth.ply")),
+            &pose(k),
+        );
+        turned.ok(&["ingest", "--site", "lot", "--session", &id, s(&far)]);
+    }
+    for env in [&small, &turned] {
+        env.ok(&["prep", "--site", "lot"]);
+        let out = env.ok(&["register", "--site", "lot"]);
+        assert!(!out.contains("not registered"), "{out}");
+        env.ok(&["label", "--site", "lot"]);
+    }
+    let site = SiteId::new("lot").unwrap();
+    let (a, b) = (small.open_lake(), turned.open_lake());
+    for k in 1..4 {
+        let id = SessionId::new(format!("s{k:02}")).unwrap();
+        let reg = |lake: &lts_lake::Lake| -> (RegisterStage, lts_core::LocalFrame) {
+            let r = lake.session(&site, &id).unwrap().unwrap();
+            (r.stage("register").unwrap(), r.local_frame())
+        };
+        let ((ra, fa), (rb, fb)) = (reg(&a), reg(&b));
+        assert!(rb.converged, "{id}: {rb:?}");
+        // Where the session's points are, in world coordinates of the small-offset frame.
+        let pts = a.read_points(&site, &id, None).unwrap();
+        let n = pts.len() as f64;
+        let c = pts.xyz.iter().fold([0.0f64; 3], |s, p| {
+            let w = fa.to_world(*p);
+            [s[0] + w[0] / n, s[1] + w[1] / n, s[2] + w[2] / n]
+        });
+        // Small-offset registration, in world terms: world_from_local * T * local_from_world.
+        let world = |f: &lts_core::LocalFrame, r: &RegisterStage| {
+            let o = nalgebra::Translation3::new(f.origin[0], f.origin[1], f.origin[2]);
+            nalgebra::Isometry3::from_parts(o, Default::default())
+                * r.pose()
+                * nalgebra::Isometry3::from_parts(o.inverse(), Default::default())
+        };
+        let want = world(&fa, &ra) * pose(k).inverse();
+        let got = world(&fb, &rb);
+        let moved_c = pose(k) * nalgebra::Point3::new(c[0], c[1], c[2]);
+        let err_m = (got * moved_c - want * moved_c).norm();
+        let err_deg = (got.rotation.inverse() * want.rotation)
+            .angle()
+            .to_degrees();
+        eprintln!(
+            "{id}: turned {} deg: {err_m:.4} m, {err_deg:.4} deg from the small-offset registration",
+            moves[k - 1].0
+        );
+        assert!(
+            err_m < 0.03 && err_deg < 0.1,
+            "{id}: {err_m} m, {err_deg} deg"
+        );
+    }
+    // The labels: the same ranking of the truth's dynamic points.
+    for k in 1..4 {
+        let id = format!("s{k:02}");
+        let auc = |env: &Env, truth: &std::path::Path| -> f64 {
+            let lab = env.path(&format!("{id}.labels.ply"));
+            env.ok(&[
+                "export",
+                "--site",
+                "lot",
+                "--session",
+                &id,
+                "--frame",
+                "session",
+                "--out",
+                s(&lab),
+            ]);
+            let ev = env.ok(&["eval", "--truth", s(truth), "--pred", s(&lab), "--json"]);
+            let ev: serde_json::Value = serde_json::from_str(&ev).unwrap();
+            ev["roc_auc"].as_f64().unwrap()
+        };
+        let (x, y) = (
+            auc(&small, &sim.join(format!("{id}.truth.ply"))),
+            auc(&turned, &turned.path(&format!("{id}.truth.ply"))),
+        );
+        eprintln!("{id}: labels ROC AUC {x:.4} with small offsets, {y:.4} turned");
+        assert!((x - y).abs() <= 0.005, "{id}: {x} against {y}");
+    }
+}

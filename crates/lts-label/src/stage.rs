@@ -126,9 +126,18 @@ fn load_input(
         .filter(|&i| !m.outlier[i])
         .map(to_ref)
         .collect();
+    // A PLY file has no viewpoint: ingest records the world origin as its sensor pose, which
+    // is no viewpoint at all (unless poses were given with --poses).
+    let origin = r.local_frame().origin;
+    let ply = !r.sources.is_empty() && r.sources.iter().all(|s| s.format == "ply");
+    let no_viewpoint = |p: &lts_core::Pose| {
+        let w = p.translation.vector + nalgebra::Vector3::new(origin[0], origin[1], origin[2]);
+        ply && w.norm() < 1e-6 && p.rotation.angle() < 1e-9
+    };
     let sensors: Vec<[f32; 3]> = lake
         .read_poses(&r.site, &r.session, None)?
         .iter()
+        .filter(|p| !no_viewpoint(&p.local_from_sensor))
         .map(|p| {
             let q = t * p.local_from_sensor;
             let v = q.translation.vector;
