@@ -72,7 +72,8 @@ pub enum Command {
     /// What lts sees in recordings before ingesting them, with warnings; or, for a site, each
     /// session's overlap with the reference and registration residual.
     Check(CheckArgs),
-    /// Check every data file the lake's tables reference; non-zero exit when any is damaged.
+    /// Check every data file the lake's tables reference against the SHA-256 it was written
+    /// with; non-zero exit when any is missing or damaged (--repair rebuilds what it can).
     Verify(VerifyArgs),
     /// List, and remove, data files that no table version references.
     Vacuum(VacuumArgs),
@@ -589,8 +590,9 @@ pub struct VerifyArgs {
     /// Only check that every data file is there with its size (no data read).
     #[arg(long, conflicts_with = "repair")]
     pub quick: bool,
-    /// Put back damaged files that the lake can rebuild (prepared points and labels from the
-    /// raw points, raw points and poses from their source recordings) and say what it cannot.
+    /// Put back damaged files that the lake can rebuild, bit for bit and in place (prepared
+    /// points and labels from the raw points, raw points and poses from their source
+    /// recordings, predictions from their model folder) and say what it cannot.
     #[arg(long)]
     pub repair: bool,
     /// JSON output.
