@@ -23,14 +23,13 @@ pub fn data_files(lake: &Lake) -> Vec<(TableSpec, String)> {
     out
 }
 
-/// The bytes of every data file, by (table, path).
-fn snapshot(lake: &Lake) -> BTreeMap<(String, String), u64> {
+/// The size of every data file of a local lake, by (table, path).
+fn sizes(lake: &Lake) -> BTreeMap<(String, String), u64> {
+    let root = lake.local_root().unwrap();
     data_files(lake)
         .into_iter()
         .map(|(t, p)| {
-            // Flipping a byte twice with the same mask restores it; a zero-length flip past
-            // the end reads the size without changing anything.
-            let len = lts_lake::testing::flip_byte(lake, &t, &p, u64::MAX, 1).unwrap();
+            let len = std::fs::metadata(root.join(t.name).join(&p)).unwrap().len();
             ((t.name.to_owned(), p), len)
         })
         .collect()
@@ -103,7 +102,7 @@ fn verify_finds_every_flipped_byte_of_every_table() {
     assert!(sound.problems.is_empty(), "{:?}", sound.problems);
     assert_eq!(sound.checksummed, files.len());
     assert!(sound.unverifiable.is_empty());
-    let sizes = snapshot(&lake);
+    let sizes = sizes(&lake);
     let mut rng = Offsets(0x9e37_79b9_7f4a_7c15);
     for (t, p) in &files {
         let len = sizes[&(t.name.to_owned(), p.clone())];

@@ -4,10 +4,8 @@
 //! Files written before checksums existed have names without the marker: they are
 //! unverifiable, never taken as sound.
 
-use sha2::{Digest, Sha256};
-
 use crate::error::{LakeError, Result};
-use crate::writer::hex;
+use crate::hash::sha256;
 
 /// The add-action tag that carries the same hash for other Delta tools.
 pub const TAG: &str = "lts.sha256";
@@ -27,11 +25,6 @@ pub fn recorded(path: &str) -> Option<&str> {
     sha.bytes()
         .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
         .then_some(sha)
-}
-
-/// SHA-256 of `bytes` as lowercase hex.
-pub(crate) fn sha256(bytes: &[u8]) -> String {
-    hex(&Sha256::digest(bytes))
 }
 
 /// Refuses `bytes` read from `file` of `table` when the file's name records a hash they do not

@@ -8,9 +8,7 @@ use arrow::array::{
 };
 use deltalake::kernel::{Action, Add};
 use deltalake::protocol::SaveMode;
-use futures::TryStreamExt;
 use lts_core::{LabelMap, PreparedMap, SessionId, SiteId};
-use object_store::ObjectStoreExt;
 use serde_json::Value;
 
 use crate::error::{LakeError, Result};
@@ -335,74 +333,9 @@ impl Lake {
     /// The commit infos of the labels table, oldest first: (version, lts metadata).
     pub fn label_commits(&self) -> Result<Vec<(i64, serde_json::Map<String, Value>)>> {
         Ok(self
-            .commits(&LABELS)?
+            .log_commits(&LABELS)?
             .into_iter()
-            .map(|(v, lts, _)| (v, lts))
+            .filter_map(|c| Some((c.version, c.info?)))
             .collect())
-    }
-
-    /// The `lts.*` commit-info entries of every commit of table `spec` still in its log, with
-    /// the paths each commit added, in version order.
-    #[allow(clippy::type_complexity)] // (version, lts.* entries, added paths)
-    pub fn commits(
-        &self,
-        spec: &TableSpec,
-    ) -> Result<Vec<(i64, serde_json::Map<String, Value>, Vec<String>)>> {
-        let name = spec.name;
-        let mut out = Vec::new();
-        let logs = self.block_on(async {
-            let table = self.load(spec, None).await?;
-            let store = table.object_store();
-            let metas: Vec<_> = store
-                .list(Some(&deltalake::Path::from("_delta_log")))
-                .try_collect()
-                .await
-                .map_err(|e| LakeError::corrupt(name, format!("listing its log: {e}")))?;
-            let mut logs = Vec::new();
-            for meta in metas {
-                let file = meta.location.filename().unwrap_or_default().to_owned();
-                let Some(v) = file
-                    .strip_suffix(".json")
-                    .and_then(|stem| stem.parse::<i64>().ok())
-                else {
-                    continue;
-                };
-                let bytes = async { store.get(&meta.location).await?.bytes().await }
-                    .await
-                    .map_err(|e| LakeError::corrupt(name, format!("reading {file}: {e}")))?;
-                logs.push((v, bytes));
-            }
-            Ok::<_, LakeError>(logs)
-        })?;
-        for (v, bytes) in logs {
-            let text = String::from_utf8_lossy(&bytes);
-            let mut lts = None;
-            let mut added = Vec::new();
-            for line in text.lines() {
-                let Ok(Value::Object(o)) = serde_json::from_str::<Value>(line) else {
-                    continue;
-                };
-                if let Some(Value::Object(ci)) = o.get("commitInfo") {
-                    lts = Some(
-                        ci.iter()
-                            .filter(|(k, _)| k.starts_with("lts."))
-                            .map(|(k, v)| (k.clone(), v.clone()))
-                            .collect::<serde_json::Map<String, Value>>(),
-                    );
-                }
-                if let Some(p) = o
-                    .get("add")
-                    .and_then(|a| a.get("path"))
-                    .and_then(|p| p.as_str())
-                {
-                    added.push(p.to_owned());
-                }
-            }
-            if let Some(lts) = lts {
-                out.push((v, lts, added));
-            }
-        }
-        out.sort_by_key(|(v, _, _)| *v);
-        Ok(out)
     }
 }

@@ -73,52 +73,6 @@ fn remove_folder(dir: PathBuf, dry_run: bool, report: &mut VacuumReport) -> Resu
     Ok(())
 }
 
-/// Paths of data files that any commit JSON of table `name` adds or removes.
-async fn mentioned_in_log(
-    store: &deltalake::logstore::ObjectStoreRef,
-    name: &str,
-) -> Result<BTreeSet<String>> {
-    let err = |e: object_store::Error| LakeError::DataFile {
-        table: name.to_owned(),
-        file: "_delta_log".into(),
-        message: e.to_string(),
-    };
-    let prefix = object_store::path::Path::from(format!("{name}/_delta_log"));
-    let logs: Vec<object_store::ObjectMeta> =
-        store.list(Some(&prefix)).try_collect().await.map_err(err)?;
-    let mut out = BTreeSet::new();
-    for meta in logs {
-        if meta.location.extension() != Some("json") {
-            continue;
-        }
-        let bytes = async { store.get(&meta.location).await?.bytes().await }
-            .await
-            .map_err(err)?;
-        for line in String::from_utf8_lossy(&bytes).lines() {
-            let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
-                continue;
-            };
-            for key in ["add", "remove"] {
-                if let Some(path) = v
-                    .get(key)
-                    .and_then(|a| a.get("path"))
-                    .and_then(|p| p.as_str())
-                {
-                    out.insert(percent_decode(path));
-                }
-            }
-        }
-    }
-    Ok(out)
-}
-
-fn percent_decode(s: &str) -> String {
-    url::form_urlencoded::parse(format!("x={}", s.replace('+', "%2B")).as_bytes())
-        .next()
-        .map(|(_, v)| v.into_owned())
-        .unwrap_or_else(|| s.to_owned())
-}
-
 impl Lake {
     /// Lists (and unless `dry_run`, deletes) data files that no commit references and that are
     /// older than `retention`, with the spill folders of dead ingests and the folders of
@@ -132,7 +86,12 @@ impl Lake {
         let cutoff = chrono::Utc::now()
             - chrono::Duration::from_std(retention).unwrap_or(chrono::Duration::MAX);
         for spec in ALL_TABLES {
-            let mut referenced = self.block_on(mentioned_in_log(&store, spec.name))?;
+            // Every file any commit still in the log adds or removes.
+            let mut referenced: BTreeSet<String> = self
+                .log_commits(spec)?
+                .into_iter()
+                .flat_map(|c| c.added.into_iter().chain(c.removed))
+                .collect();
             let active = self.block_on(async {
                 let t = self.load(spec, None).await?;
                 files::list_files(spec.name, &t, &[]).await

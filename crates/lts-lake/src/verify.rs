@@ -6,7 +6,6 @@
 //! finds damage that breaks the encoding, not a changed value) and reported as unverifiable.
 
 use std::collections::BTreeMap;
-use std::io::Read;
 use std::path::Path;
 
 use futures::StreamExt;
@@ -17,9 +16,9 @@ use sha2::{Digest, Sha256};
 
 use crate::error::Result;
 use crate::files::{self, DataFile};
+use crate::hash::hex;
 use crate::lake::Lake;
 use crate::schema::{ALL_TABLES, POINTS, POSES, TableSpec};
-use crate::writer::hex;
 
 /// How thoroughly [`Lake::verify`] looks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -279,20 +278,7 @@ fn check_local(table: &str, dir: &Path, f: &DataFile, depth: VerifyDepth) -> Fil
             Err(e) => FileCheck::Damaged(format!("unreadable: {e}")),
         };
     };
-    let hashed = (|| -> std::io::Result<String> {
-        let mut file = std::fs::File::open(&path)?;
-        let mut h = Sha256::new();
-        let mut buf = vec![0u8; 1 << 20];
-        loop {
-            let n = file.read(&mut buf)?;
-            if n == 0 {
-                break;
-            }
-            h.update(&buf[..n]);
-        }
-        Ok(hex(&h.finalize()))
-    })();
-    match hashed {
+    match crate::hash::sha256_file(&path) {
         Ok(got) => compare(&got, want),
         Err(e) => FileCheck::Damaged(format!("unreadable: {e}")),
     }

@@ -24,7 +24,6 @@ use parquet::file::metadata::ParquetMetaData;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::file::statistics::Statistics;
 use serde_json::{Map, Value};
-use sha2::{Digest, Sha256};
 
 use crate::checksum;
 use crate::error::{LakeError, Result};
@@ -88,14 +87,25 @@ impl DataWriter {
     /// partition it holds, rows in order, and returns their add actions.
     pub(crate) async fn write(&self, batch: &RecordBatch) -> Result<Vec<Add>> {
         let mut adds = Vec::new();
-        for (values, rows) in self.partitions(batch)? {
-            let part = match rows {
-                None => batch.clone(),
-                Some(idx) => self.take(batch, idx)?,
-            };
+        for (values, part) in self.split(batch)? {
             adds.push(self.write_file(&values, &part).await?);
         }
         Ok(adds)
+    }
+
+    /// `batch` split by partition: each partition's values and rows (the batch itself when it
+    /// holds one partition).
+    fn split(&self, batch: &RecordBatch) -> Result<Vec<(Vec<String>, RecordBatch)>> {
+        self.partitions(batch)?
+            .into_iter()
+            .map(|(values, rows)| {
+                let part = match rows {
+                    None => batch.clone(),
+                    Some(idx) => self.take(batch, idx)?,
+                };
+                Ok((values, part))
+            })
+            .collect()
     }
 
     /// The partitions of `batch`: their values and, where the batch holds more than one, the
@@ -175,7 +185,7 @@ impl DataWriter {
         .map_err(parquet_err)?;
         w.write(&file_batch).map_err(parquet_err)?;
         let meta = w.close().map_err(parquet_err)?;
-        let sha = hex(&Sha256::digest(&buf));
+        let sha = crate::hash::sha256(&buf);
         Ok((buf, sha, meta))
     }
 
@@ -207,11 +217,7 @@ impl DataWriter {
         targets: &[String],
     ) -> Result<Vec<String>> {
         let mut restored = Vec::new();
-        for (_, rows) in self.partitions(batch)? {
-            let part = match rows {
-                None => batch.clone(),
-                Some(idx) => self.take(batch, idx)?,
-            };
+        for (_, part) in self.split(batch)? {
             let (bytes, sha, _) = self.encode(&part)?;
             if let Some(t) = targets
                 .iter()
@@ -280,15 +286,6 @@ impl DataWriter {
             clustering_provider: None,
         })
     }
-}
-
-/// Lowercase hex of `bytes`.
-pub(crate) fn hex(bytes: &[u8]) -> String {
-    use std::fmt::Write;
-    bytes.iter().fold(String::with_capacity(64), |mut s, b| {
-        let _ = write!(s, "{b:02x}");
-        s
-    })
 }
 
 /// The Delta statistics of a file (`numRecords`, and per column `nullCount`, `minValues`,
@@ -429,10 +426,5 @@ mod tests {
         assert_eq!(v["nullCount"]["x"], 0);
         assert_eq!(v["minValues"]["s"], "b");
         assert_eq!(v["maxValues"]["s"], "zz");
-    }
-
-    #[test]
-    fn hex_is_lowercase_and_padded() {
-        assert_eq!(hex(&[0, 10, 255]), "000aff");
     }
 }

@@ -271,16 +271,11 @@ fn register_one(
     lake: &Lake,
     site: &SiteId,
     r: &SessionRecord,
+    prep: &PrepStage,
     ref_pts: &[[f32; 3]],
     reference: &SessionId,
     cfg: &RegisterConfig,
 ) -> Result<RegisterStage, StageError> {
-    let Some(prep) = r.stage::<PrepStage>("prep") else {
-        return Err(StageError::Input(format!(
-            "session {} is not prepared",
-            r.session
-        )));
-    };
     let pts = registration_points(&lake.read_prepared(site, &r.session)?);
     // The recordings' own poses put every session in the shared site frame already: the
     // initial guess is the identity there.
@@ -409,7 +404,7 @@ pub fn register_site(
                 reason: None,
             }
         } else {
-            register_one(lake, site, r, &ref_pts, &reference.session, cfg)?
+            register_one(lake, site, r, &prep, &ref_pts, &reference.session, cfg)?
         };
         if let Some(why) = &stage.reason {
             tracing::warn!(

@@ -224,11 +224,12 @@ fn restore_predictions(
     targets: &[String],
     progress: &dyn Progress,
 ) -> anyhow::Result<(Vec<String>, String)> {
-    let commits = lake.commits(&lts_lake::schema::PREDICTIONS)?;
-    let (_, meta, _) = commits
+    let commits = lake.log_commits(&lts_lake::schema::PREDICTIONS)?;
+    let meta = commits
         .iter()
         .rev()
-        .find(|(_, _, added)| targets.iter().any(|t| added.contains(t)))
+        .find(|c| targets.iter().any(|t| c.added.contains(t)))
+        .and_then(|c| c.info.as_ref())
         .context("the commit that wrote it is no longer in the log: run `lts predict` again")?;
     let dir = meta
         .get("lts.model_dir")
