@@ -106,6 +106,43 @@ fn train_predict_export_on_a_tiny_site() {
     assert_eq!(set.len(), labels.len());
     assert!(set.scalar("scalar_stability").is_some());
 
+    // A session's own recording scored with --input gets the scores the session gets: the
+    // file is read, prepared and tiled as ingest and prep made the session.
+    env.ok(&[
+        "predict",
+        "--model",
+        s(&model),
+        "--site",
+        "lot",
+        "--session",
+        "s00",
+    ]);
+    let s00 = lts_core::SessionId::new("s00").unwrap();
+    let lake = env.open_lake();
+    let stored = lake.read_predictions(&site, &s00, &models[0]).unwrap();
+    let own = env.path("s00-input.ply");
+    env.ok(&[
+        "predict",
+        "--model",
+        s(&model),
+        "--input",
+        s(&out.join("s00.mcap")),
+        "--out",
+        s(&own),
+    ]);
+    let set = lts_formats::ply::read_ply(&own).unwrap();
+    let from_file = &set.scalar("scalar_stability").unwrap().values;
+    assert_eq!(from_file.len(), stored.len());
+    let worst = from_file
+        .iter()
+        .zip(&stored.score)
+        .map(|(a, b)| (a - *b as f64).abs())
+        .fold(0.0f64, f64::max);
+    assert!(
+        worst < 1e-6,
+        "--input scores differ from the session's by {worst}"
+    );
+
     // A file of points scored directly.
     let scored = env.path("truth-scored.ply");
     let msg = env.ok(&[

@@ -193,6 +193,10 @@ pub enum BenchWhat {
         /// Training batches timed per configuration (after one warm-up batch).
         #[arg(long, default_value_t = 3)]
         batches: usize,
+        /// Also score a synthetic session of this many points with each configuration's
+        /// passes and scoring, and print the time (0: skip).
+        #[arg(long, default_value_t = 0)]
+        session_points: usize,
     },
     /// Labelling of a simulated site in one process and as sharded jobs (plan, N worker
     /// processes at once, commit) with each worker count, as ratios measured in one run.
@@ -436,6 +440,12 @@ pub struct PredictArgs {
     /// `infer.rotations`, with which its threshold was chosen).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=64))]
     pub rotations: Option<u32>,
+    /// How a tile's points reach the network: `dense` (each tile run once on a sample of its
+    /// points, every point scored by the last layer's interpolation) or `cover` (every point an
+    /// input point, the tile split over as many submaps as needed: slower). Default: the
+    /// model's `infer.scoring` (`dense` for models trained since it existed).
+    #[arg(long, value_parser = one_of::<lts_model::config::Scoring>(&["dense", "cover"]))]
+    pub scoring: Option<lts_model::config::Scoring>,
 }
 
 /// `lts eval`.

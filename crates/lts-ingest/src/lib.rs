@@ -288,24 +288,32 @@ struct ReadSession<'p> {
     _spill: (tempfile::TempDir, std::fs::File),
 }
 
-/// Reads `files` (checked by [`check_inputs`] as `kinds`) into a binner, in the site's frame.
+/// The site's frame (None for a new site) and where a session of it spills its points.
+fn lake_inputs(lake: &Lake, opts: &IngestOptions) -> Result<(Option<LocalFrame>, PathBuf)> {
+    let site_frame = lake.site_frame(&opts.site)?;
+    let spill_root = match lake.local_root() {
+        Some(r) => r.join("_lts").join("tmp"),
+        None => std::env::temp_dir(),
+    };
+    Ok((site_frame, spill_root))
+}
+
+/// Reads `files` (checked by [`check_inputs`] as `kinds`) into a binner, in the site's frame
+/// (`site_frame`; a new site's frame comes from the first pose, or the first point of an
+/// unposed scan), spilling under `spill_root`.
 fn read_session<'p>(
-    lake: &Lake,
+    site_frame: Option<LocalFrame>,
+    spill_root: PathBuf,
     files: &[PathBuf],
     kinds: &[SourceKind],
     opts: &IngestOptions,
     progress: &'p dyn Progress,
 ) -> Result<ReadSession<'p>> {
-    let site_frame = lake.site_frame(&opts.site)?;
     let total_bytes: u64 = files
         .iter()
         .map(|f| std::fs::metadata(f).map(|m| m.len()).unwrap_or(0))
         .sum();
 
-    let spill_root = match lake.local_root() {
-        Some(r) => r.join("_lts").join("tmp"),
-        None => std::env::temp_dir(),
-    };
     std::fs::create_dir_all(&spill_root).map_err(|e| IngestError::Io {
         path: spill_root.clone(),
         source: e,
@@ -449,13 +457,14 @@ pub fn ingest(
         }
         .into());
     }
+    let (site_frame, spill_root) = lake_inputs(lake, opts)?;
     let ReadSession {
         acc,
         frame_id,
         input_points,
         total_bytes,
         _spill,
-    } = read_session(lake, files, &kinds, opts, progress)?;
+    } = read_session(site_frame, spill_root, files, &kinds, opts, progress)?;
     progress.status("hashing sources");
     let sources: Vec<SourceFile> = files
         .par_iter()
@@ -542,7 +551,9 @@ pub fn restore(
     progress: &dyn Progress,
 ) -> Result<Vec<String>> {
     let kinds = check_inputs(files, opts)?;
-    let ReadSession { acc, _spill, .. } = read_session(lake, files, &kinds, opts, progress)?;
+    let (site_frame, spill_root) = lake_inputs(lake, opts)?;
+    let ReadSession { acc, _spill, .. } =
+        read_session(site_frame, spill_root, files, &kinds, opts, progress)?;
     let mut restored = Vec::new();
     if !targets.points.is_empty() {
         progress.status("restoring points");
@@ -572,4 +583,41 @@ fn recorded_at_default(first_stamp: Option<i64>, file: &Path) -> DateTime<Utc> {
         .and_then(|m| m.modified())
         .map(DateTime::<Utc>::from)
         .unwrap_or_else(|_| Utc::now())
+}
+
+/// A recording read as `lts ingest` reads it, in memory: the frame a new site would get, the
+/// points in the order the lake would keep them, and the scans' poses.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    /// The frame the points are in (world minus its origin).
+    pub frame: LocalFrame,
+    /// The points, as `Lake::read_points` would give them back after an ingest.
+    pub map: lts_core::SessionMap,
+    /// One row per scan, as `Lake::read_poses` would give them back.
+    pub poses: Vec<PoseRow>,
+}
+
+/// Reads `files` as `lts ingest` would into a new site (the same readers, poses, voxel filter
+/// and point order), without a lake: what `lts predict --input` scores, so that a session's own
+/// recording is scored as the session is. Spills to the system's temporary folder.
+pub fn read_recording(
+    files: &[PathBuf],
+    opts: &IngestOptions,
+    progress: &dyn Progress,
+) -> Result<Recording> {
+    let kinds = check_inputs(files, opts)?;
+    let ReadSession { acc, _spill, .. } =
+        read_session(None, std::env::temp_dir(), files, &kinds, opts, progress)?;
+    let frame = acc.frame.unwrap_or_else(LocalFrame::identity);
+    let poses = acc.poses;
+    let mut map = lts_core::SessionMap::default();
+    acc.binner.drain::<IngestError>(|chunk| {
+        if let Some(i) = chunk.intensity {
+            map.intensity.get_or_insert_with(Vec::new).extend(i);
+        }
+        map.xyz.extend(chunk.xyz);
+        map.scan.extend(chunk.scan);
+        Ok(())
+    })?;
+    Ok(Recording { frame, map, poses })
 }

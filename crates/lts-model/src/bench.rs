@@ -32,13 +32,71 @@ pub struct ModelBench {
     pub backward_s: f64,
     /// Training throughput, submaps per second (forward + backward + step).
     pub train_submaps_per_s: f64,
-    /// Inference throughput on the whole lot in one pass, points per second (planning
-    /// included); a configuration's `infer.rotations` passes take that many times as long.
+    /// Inference throughput on the whole lot in one pass scored as the configuration says,
+    /// points per second (planning included); a configuration's `infer.rotations` passes take
+    /// that many times as long.
     pub infer_points_per_s: f64,
+    /// The same with the other scoring (`cover` for a `dense` configuration and back), on the
+    /// same lot in the same run.
+    pub infer_other_points_per_s: f64,
+    /// Points of the lot scored.
+    pub infer_points: usize,
+}
+
+/// What [`run_session_bench`] measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SessionBench {
+    /// Points scored.
+    pub points: usize,
+    /// Side lengths of the synthetic lot, metres.
+    pub size_m: [f32; 2],
+    /// Passes (the configuration's `infer.rotations`).
+    pub passes: usize,
+    /// Seconds for all of them, planning included.
+    pub seconds: f64,
+}
+
+/// Density of the benchmarks' lots (see [`crate::synthetic::dense_lot`]).
+const BENCH_DENSITY: f32 = 10.0;
+
+/// The lot on which inference is measured: 40 x 30 m at about 100 scored points per m^2.
+fn infer_lot() -> crate::data::MapInput {
+    crate::synthetic::dense_lot(7, 40.0, 30.0, BENCH_DENSITY)
+}
+
+/// Scores a synthetic lot of about `points` points (a 4:3 rectangle at the density of a map
+/// voxelised at 5 cm) with an untrained network of `cfg`, in the configuration's passes and
+/// scoring: the time a session of that size takes.
+pub fn run_session_bench(cfg: &ModelConfig, points: usize) -> Result<SessionBench> {
+    // About 104 points per m^2 of cars and 800 per metre of wall at density 10: solve for
+    // the width of a 4:3 lot.
+    let (a, b) = (104.0 * 0.75f64, 800.0f64);
+    let w = ((-b + (b * b + 4.0 * a * points as f64).sqrt()) / (2.0 * a)).max(10.0) as f32;
+    let l = 0.75 * w;
+    let map = crate::synthetic::dense_lot(11, w, l, BENCH_DENSITY);
+    let dev = Device::Cpu;
+    let mut ps = ParamStore::new(&dev, 1);
+    let net = PointNet2::new(&mut ps, cfg, ModelKind::Regression)?;
+    let t = Instant::now();
+    let (scores, _) = crate::predict::predict_map(
+        &net,
+        cfg,
+        &map,
+        cfg.train.batch_size.max(4),
+        &cfg.infer,
+        &dev,
+        &lts_core::NoProgress,
+    )?;
+    Ok(SessionBench {
+        points: scores.len(),
+        size_m: [w, l],
+        passes: cfg.infer.rotations,
+        seconds: t.elapsed().as_secs_f64(),
+    })
 }
 
 /// Measures `cfg` over `batches` training batches (after one warm-up batch) and one inference
-/// pass over a 40 x 30 m synthetic lot. With `dump`, that folder receives `config.json`, the
+/// pass over a 40 x 30 m synthetic lot at the density of a real map, with each scoring. With `dump`, that folder receives `config.json`, the
 /// initial parameters (`params.safetensors`), every batch (`batch{b}.safetensors`, the warm-up
 /// one as `batch0`) and the warm-up batch's prediction before any step (`pred0.safetensors`).
 pub fn run_model_bench(
@@ -117,17 +175,30 @@ pub fn run_model_bench(
         }
     }
     let nb = batches.max(1) as f64;
-    let t = Instant::now();
-    let (scores, _) = crate::predict::predict_map(
-        &net,
-        cfg,
-        &map,
-        cfg.train.batch_size.max(4),
-        1,
-        &dev,
-        &lts_core::NoProgress,
-    )?;
-    let infer = t.elapsed().as_secs_f64();
+    let lot = infer_lot();
+    let one_pass = |scoring| -> Result<f64> {
+        let t = Instant::now();
+        let infer = crate::config::InferConfig {
+            rotations: 1,
+            scoring,
+        };
+        let batch = cfg.train.batch_size.max(4);
+        let (scores, _) = crate::predict::predict_map(
+            &net,
+            cfg,
+            &lot,
+            batch,
+            &infer,
+            &dev,
+            &lts_core::NoProgress,
+        )?;
+        Ok(scores.len() as f64 / t.elapsed().as_secs_f64())
+    };
+    let infer = one_pass(cfg.infer.scoring)?;
+    let other = one_pass(match cfg.infer.scoring {
+        crate::config::Scoring::Dense => crate::config::Scoring::Cover,
+        crate::config::Scoring::Cover => crate::config::Scoring::Dense,
+    })?;
     Ok(ModelBench {
         parameters: ps.count(),
         batch: cfg.train.batch_size,
@@ -135,7 +206,9 @@ pub fn run_model_bench(
         forward_s: fwd / nb,
         backward_s: bwd / nb,
         train_submaps_per_s: cfg.train.batch_size as f64 / ((fwd + bwd) / nb),
-        infer_points_per_s: scores.len() as f64 / infer,
+        infer_points_per_s: infer,
+        infer_other_points_per_s: other,
+        infer_points: lot.xyz.len(),
     })
 }
 

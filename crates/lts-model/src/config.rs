@@ -88,6 +88,52 @@ pub struct TrainConfig {
     pub seed: u64,
 }
 
+/// How the points of a tile reach the network at inference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scoring {
+    /// Each tile runs once, on a sample of its points as in training, and the last
+    /// feature-propagation layer interpolates to every point of the tile (PointNet++'s own
+    /// upsampling, 3-NN inverse distance): the cost follows the area, not the points.
+    Dense,
+    /// Every point is one of the network's input points: a tile is split over as many submaps
+    /// as its points fill. What models saved before `dense` existed were scored with.
+    Cover,
+}
+
+impl Scoring {
+    /// Its name, as in a configuration file: `dense` or `cover`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Scoring::Dense => "dense",
+            Scoring::Cover => "cover",
+        }
+    }
+
+    const fn cover() -> Self {
+        Scoring::Cover
+    }
+}
+
+impl std::fmt::Display for Scoring {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Scoring {
+    type Err = String;
+
+    /// `dense` or `cover`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "dense" => Ok(Scoring::Dense),
+            "cover" => Ok(Scoring::Cover),
+            _ => Err(format!("{s:?}: want dense or cover")),
+        }
+    }
+}
+
 /// How a whole map is scored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -96,12 +142,20 @@ pub struct InferConfig {
     /// 360 degrees / `rotations`; a point's score is the mean over all passes and all the
     /// submaps that hold it (1: one pass, no rotation).
     pub rotations: usize,
+    /// How a tile's points reach the network (absent in models saved before it existed:
+    /// `cover`, as they were scored).
+    #[serde(default = "Scoring::cover")]
+    pub scoring: Scoring,
 }
 
 impl Default for InferConfig {
-    /// One pass: what models saved without this section were scored and thresholded with.
+    /// One pass, every point an input point: what models saved without this section were
+    /// scored and thresholded with.
     fn default() -> Self {
-        InferConfig { rotations: 1 }
+        InferConfig {
+            rotations: 1,
+            scoring: Scoring::Cover,
+        }
     }
 }
 
@@ -191,6 +245,7 @@ impl ModelConfig {
             },
             infer: InferConfig {
                 rotations: ROTATIONS,
+                scoring: Scoring::Dense,
             },
         }
     }
@@ -392,8 +447,16 @@ mod tests {
         let mut v = serde_json::to_value(ModelConfig::small()).expect("ser");
         assert_eq!(v["infer"]["rotations"], 4);
         v.as_object_mut().expect("object").remove("infer");
-        let old: ModelConfig = serde_json::from_value(v).expect("older config");
+        let old: ModelConfig = serde_json::from_value(v.clone()).expect("older config");
         assert_eq!(old.infer.rotations, 1);
+        assert_eq!(old.infer.scoring, Scoring::Cover);
+        assert_eq!(ModelConfig::small().infer.scoring, Scoring::Dense);
+        v["infer"] = serde_json::json!({ "rotations": 4 });
+        let old: ModelConfig = serde_json::from_value(v).expect("config before dense scoring");
+        assert_eq!(
+            (old.infer.rotations, old.infer.scoring),
+            (4, Scoring::Cover)
+        );
         let mut c = ModelConfig::small();
         c.infer.rotations = 0;
         assert!(c.validate().is_err());

@@ -44,26 +44,7 @@ pub fn load_session(
             "{name}: not prepared (run `lts prep --site {site}` first)"
         )));
     }
-    let to_ref = |p: [f32; 3]| {
-        let q = pose * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-        [q.x as f32, q.y as f32, q.z as f32]
-    };
-    let rot = |n: [f32; 3]| {
-        let v = pose.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
-        [v.x as f32, v.y as f32, v.z as f32]
-    };
-    let kept = prepared.kept();
-    let mut map = MapInput {
-        name: name.clone(),
-        xyz: kept.iter().map(|&i| to_ref(prepared.xyz[i])).collect(),
-        normal: kept.iter().map(|&i| rot(prepared.normal[i])).collect(),
-        ground: (0..prepared.len())
-            .filter(|&i| prepared.ground[i] && !prepared.outlier[i])
-            .step_by(GROUND_STRIDE)
-            .map(|i| to_ref(prepared.xyz[i]))
-            .collect(),
-        target: None,
-    };
+    let mut map = map_input(name.clone(), &prepared, &pose);
     if labels {
         let l = lake.read_labels(site, session, &[], None)?;
         if l.is_empty() {
@@ -81,6 +62,33 @@ pub fn load_session(
         map.target = Some(l.label);
     }
     Ok(map)
+}
+
+/// A prepared map as the network reads it, moved by `pose` (into the reference frame): the
+/// scored points (off-ground, not outliers) with their normals, and every `GROUND_STRIDE`-th
+/// ground point. A session of the lake and a file given to `lts predict --input` go through
+/// this one function.
+pub fn map_input(name: String, prepared: &lts_core::PreparedMap, pose: &Pose) -> MapInput {
+    let to_ref = |p: [f32; 3]| {
+        let q = pose * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        [q.x as f32, q.y as f32, q.z as f32]
+    };
+    let rot = |n: [f32; 3]| {
+        let v = pose.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+        [v.x as f32, v.y as f32, v.z as f32]
+    };
+    let kept = prepared.kept();
+    MapInput {
+        name,
+        xyz: kept.iter().map(|&i| to_ref(prepared.xyz[i])).collect(),
+        normal: kept.iter().map(|&i| rot(prepared.normal[i])).collect(),
+        ground: (0..prepared.len())
+            .filter(|&i| prepared.ground[i] && !prepared.outlier[i])
+            .step_by(GROUND_STRIDE)
+            .map(|i| to_ref(prepared.xyz[i]))
+            .collect(),
+        target: None,
+    }
 }
 
 /// The sessions of a site that its latest labelling run labelled, in the run's order

@@ -75,24 +75,59 @@ pub fn ball_query(pts: &[[f32; 3]], centroids: &[[f32; 3]], radius: f32, k: usiz
     out
 }
 
+/// Puts `c` into `best` (the three lexicographically smallest (squared distance, index) pairs
+/// so far, in order) where it belongs.
+fn offer(best: &mut [(f32, u32); 3], c: (f32, u32)) {
+    let less = |a: (f32, u32), b: (f32, u32)| a.0 < b.0 || (a.0 == b.0 && a.1 < b.1);
+    if less(c, best[2]) {
+        best[2] = c;
+        if less(best[2], best[1]) {
+            best.swap(1, 2);
+            if less(best[1], best[0]) {
+                best.swap(0, 1);
+            }
+        }
+    }
+}
+
 /// For each point of `fine`, its 3 nearest points of `coarse` (fewer when `coarse` has fewer,
-/// the list then padded with the nearest) and inverse-distance weights summing to 1.
+/// the list then padded with the nearest) and inverse-distance weights summing to 1. Ties go
+/// to the lower index, as a scan of `coarse` in order gives them: the search visits `coarse`
+/// sorted by x outwards from the query's x and stops where x alone is farther than the third
+/// nearest, which finds the same three.
 pub fn three_nn(fine: &[[f32; 3]], coarse: &[[f32; 3]]) -> (Vec<u32>, Vec<f32>) {
     let mut idx = Vec::with_capacity(fine.len() * 3);
     let mut w = Vec::with_capacity(fine.len() * 3);
+    let mut order: Vec<u32> = (0..coarse.len() as u32).collect();
+    order.sort_by(|&a, &b| coarse[a as usize][0].total_cmp(&coarse[b as usize][0]));
+    let xs: Vec<f32> = order.iter().map(|&j| coarse[j as usize][0]).collect();
+    let sorted: Vec<[f32; 3]> = order.iter().map(|&j| coarse[j as usize]).collect();
     for p in fine {
-        let mut best = [(f32::INFINITY, 0u32); 3];
-        for (j, q) in coarse.iter().enumerate() {
-            let d = dist2(*p, *q);
-            if d < best[2].0 {
-                best[2] = (d, j as u32);
-                if best[2].0 < best[1].0 {
-                    best.swap(1, 2);
-                    if best[1].0 < best[0].0 {
-                        best.swap(0, 1);
-                    }
-                }
+        // (squared distance, index), lexicographically smallest first.
+        let mut best = [(f32::INFINITY, u32::MAX); 3];
+        let start = xs.partition_point(|&x| x < p[0]);
+        let (mut lo, mut hi) = (start, start);
+        loop {
+            let gap_lo = (lo > 0).then(|| p[0] - xs[lo - 1]);
+            let gap_hi = (hi < xs.len()).then(|| xs[hi] - p[0]);
+            let (take_lo, gap) = match (gap_lo, gap_hi) {
+                (None, None) => break,
+                (Some(a), None) => (true, a),
+                (None, Some(b)) => (false, b),
+                (Some(a), Some(b)) => (a <= b, a.min(b)),
+            };
+            // Every point left is at least `gap` away in x alone.
+            if gap * gap > best[2].0 {
+                break;
             }
+            let k = if take_lo {
+                lo -= 1;
+                lo
+            } else {
+                hi += 1;
+                hi - 1
+            };
+            offer(&mut best, (dist2(*p, sorted[k]), order[k]));
         }
         let found = coarse.len().min(3);
         for slot in found..3 {
@@ -101,7 +136,7 @@ pub fn three_nn(fine: &[[f32; 3]], coarse: &[[f32; 3]]) -> (Vec<u32>, Vec<f32>) 
         let recip: Vec<f32> = best.iter().map(|(d, _)| 1.0 / (d.sqrt() + 1e-8)).collect();
         let sum: f32 = recip[..found.max(1)].iter().sum();
         for (slot, (r, (_, j))) in recip.iter().zip(best).enumerate() {
-            idx.push(j);
+            idx.push(if j == u32::MAX { 0 } else { j });
             w.push(if slot < found.max(1) { r / sum } else { 0.0 });
         }
     }
@@ -202,6 +237,58 @@ impl BatchPlan {
     }
 }
 
+/// The interpolation of a batch's first level to query points other than the submaps' own:
+/// for each query, its 3 nearest centroids of its submap's first set-abstraction level (rows
+/// global to the batch, as in [`LevelPlan::interp_idx`]) and their inverse-distance weights,
+/// found as [`three_nn`] finds them for a submap's input points.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct DensePlan {
+    /// Queries of all submaps, submap after submap.
+    pub queries: usize,
+    /// `[queries * 3]` rows of the first level.
+    pub interp_idx: Vec<u32>,
+    /// The matching weights, summing to 1 per query.
+    pub interp_w: Vec<f32>,
+}
+
+/// Queries per parallel piece of a [`DensePlan`].
+const DENSE_CHUNK: usize = 2048;
+
+impl DensePlan {
+    /// Plans `queries[b]`, coordinates in submap `b`'s frame (as its input points), against
+    /// `plan`'s first level; in parallel over submaps and pieces of their queries.
+    pub fn new(plan: &BatchPlan, queries: &[Vec<[f32; 3]>]) -> DensePlan {
+        let Some(first) = plan.levels.first() else {
+            return DensePlan::default();
+        };
+        let n = first.points;
+        let pieces: Vec<(usize, &[[f32; 3]])> = queries
+            .iter()
+            .enumerate()
+            .flat_map(|(b, q)| q.chunks(DENSE_CHUNK).map(move |c| (b, c)))
+            .collect();
+        let parts: Vec<(Vec<u32>, Vec<f32>)> = pieces
+            .par_iter()
+            .map(|&(b, q)| {
+                let coarse = &first.xyz[b * n..(b + 1) * n];
+                let (mut idx, w) = three_nn(q, coarse);
+                let off = (b * n) as u32;
+                idx.iter_mut().for_each(|i| *i += off);
+                (idx, w)
+            })
+            .collect();
+        let mut out = DensePlan {
+            queries: queries.iter().map(Vec::len).sum(),
+            ..Default::default()
+        };
+        for (idx, w) in parts {
+            out.interp_idx.extend(idx);
+            out.interp_w.extend(w);
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -288,6 +375,44 @@ mod tests {
                 assert!((w[i * 3 + s] - r[s] / rs).abs() < 1e-5);
             }
         }
+    }
+
+    #[test]
+    fn a_dense_plan_is_three_nn_of_each_submaps_first_level() {
+        let layers = crate::config::ModelConfig::tiny().sa;
+        let subs = vec![cloud(256, 1), cloud(256, 2)];
+        let plan = BatchPlan::new(&subs, &layers);
+        let queries = vec![cloud(5000, 3), cloud(700, 4)];
+        let dense = DensePlan::new(&plan, &queries);
+        let n = layers[0].centroids;
+        assert_eq!(dense.queries, 5700);
+        assert_eq!(dense.interp_idx.len(), 5700 * 3);
+        let mut row = 0;
+        for (b, q) in queries.iter().enumerate() {
+            let coarse = &plan.levels[0].xyz[b * n..(b + 1) * n];
+            for p in q {
+                // Brute force: the three nearest centroids of the query's own submap.
+                let mut order: Vec<usize> = (0..n).collect();
+                order.sort_by(|&x, &y| dist2(*p, coarse[x]).total_cmp(&dist2(*p, coarse[y])));
+                let got = &dense.interp_idx[row * 3..row * 3 + 3];
+                for s in 0..3 {
+                    assert_eq!(got[s] as usize, b * n + order[s], "query {row}");
+                }
+                let r: Vec<f32> = order[..3]
+                    .iter()
+                    .map(|&j| 1.0 / (dist2(*p, coarse[j]).sqrt() + 1e-8))
+                    .collect();
+                let rs: f32 = r.iter().sum();
+                for (w, r) in dense.interp_w[row * 3..row * 3 + 3].iter().zip(&r) {
+                    assert!((w - r / rs).abs() < 1e-5);
+                }
+                row += 1;
+            }
+        }
+        // A submap's own points get the interpolation its plan gives them.
+        let own = DensePlan::new(&plan, &subs);
+        assert_eq!(own.interp_idx, plan.levels[0].interp_idx);
+        assert_eq!(own.interp_w, plan.levels[0].interp_w);
     }
 
     #[test]

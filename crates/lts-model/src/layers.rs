@@ -88,12 +88,23 @@ impl BatchNorm {
         if train {
             return Ok(self.forward(x, true)?.relu()?);
         }
+        let (scale, shift) = self.inference_affine()?;
+        if x.device().is_cpu() {
+            let (scale, shift) = (scale.to_vec1::<f32>()?, shift.to_vec1::<f32>()?);
+            return Ok(crate::infer_ops::affine_relu(x, &scale, &shift)?);
+        }
+        Ok(x.broadcast_mul(&scale)?.broadcast_add(&shift)?.relu()?)
+    }
+
+    /// Inference mode as a per-channel `(scale, shift)`: `x * scale + shift` normalises with
+    /// the running statistics.
+    pub fn inference_affine(&self) -> Result<(Tensor, Tensor)> {
         let scale = self
             .gamma
             .as_tensor()
             .div(&(self.running_var.as_tensor() + BN_EPS)?.sqrt()?)?;
         let shift = (self.beta.as_tensor() - (self.running_mean.as_tensor() * &scale)?)?;
-        Ok(x.broadcast_mul(&scale)?.broadcast_add(&shift)?.relu()?)
+        Ok((scale, shift))
     }
 
     /// Moves the running statistics towards a batch's mean and biased variance over `rows`.
@@ -150,6 +161,11 @@ impl DenseBnRelu {
             dense: Dense::new(ps, &format!("{name}.dense"), input, output, false)?,
             bn: BatchNorm::new(ps, &format!("{name}.bn"), output)?,
         })
+    }
+
+    /// The block's batch norm.
+    pub fn bn(&self) -> &BatchNorm {
+        &self.bn
     }
 
     /// Batch norm and ReLU of an already computed pre-activation `[rows, out]`.

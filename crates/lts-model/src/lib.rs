@@ -13,6 +13,7 @@ pub mod data;
 pub mod dataset;
 pub mod error;
 pub mod geometry;
+pub mod infer_ops;
 pub mod layers;
 pub mod loss;
 pub mod model_dir;

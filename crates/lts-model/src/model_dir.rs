@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use candle_core::Device;
 use serde::{Deserialize, Serialize};
 
-use crate::config::ModelConfig;
+use crate::config::{InferConfig, ModelConfig, Scoring};
 use crate::data::MapInput;
 use crate::error::{ModelError, Result};
 use crate::network::{ModelKind, PointNet2};
@@ -192,13 +192,22 @@ impl TrainedModel {
         rotations.unwrap_or(self.config.infer.rotations)
     }
 
-    /// Scores every point of `map` (see [`crate::predict::predict_map`]) in
-    /// [`TrainedModel::passes`] passes.
+    /// How a prediction scores: the configuration's inference settings with `rotations` and
+    /// `scoring` in their place where given.
+    pub fn infer(&self, rotations: Option<usize>, scoring: Option<Scoring>) -> InferConfig {
+        InferConfig {
+            rotations: self.passes(rotations),
+            scoring: scoring.unwrap_or(self.config.infer.scoring),
+        }
+    }
+
+    /// Scores every point of `map` (see [`crate::predict::predict_map`]) as `infer` says
+    /// (see [`TrainedModel::infer`]).
     pub fn predict(
         &self,
         map: &MapInput,
         batch_size: usize,
-        rotations: Option<usize>,
+        infer: &InferConfig,
         progress: &dyn lts_core::Progress,
     ) -> Result<(Vec<f32>, Vec<u32>)> {
         crate::predict::predict_map(
@@ -206,7 +215,7 @@ impl TrainedModel {
             &self.config,
             map,
             batch_size,
-            self.passes(rotations),
+            infer,
             &self.device,
             progress,
         )

@@ -63,6 +63,31 @@ struct FeaturePropagation {
     rest: Vec<DenseBnRelu>,
 }
 
+impl FeaturePropagation {
+    /// Interpolates the coarse features `x` to the finer points (3 rows of `x` per point,
+    /// `idx` `[n * 3]`, weights `w` `[n, 3, 1]`), adds the skip link `skip` `[n, c]`, MLP.
+    fn forward(
+        &self,
+        x: &Tensor,
+        skip: &Tensor,
+        idx: &Tensor,
+        w: &Tensor,
+        train: bool,
+    ) -> Result<Tensor> {
+        let hc = self.coarse.forward(x)?;
+        let interp = crate::ops::interpolate(&hc, idx, w)?;
+        let pre = (interp + self.skip.forward(skip)?)?;
+        let mut x = self.bn.forward_relu(&pre, train)?;
+        for layer in &self.rest {
+            x = layer.forward(&x, train)?;
+        }
+        Ok(x)
+    }
+}
+
+/// A batch run up to its first level's features ([`PointNet2::encode`]).
+pub struct Encoded(Tensor);
+
 /// The network.
 pub struct PointNet2 {
     kind: ModelKind,
@@ -147,6 +172,35 @@ impl BatchTensors {
     }
 }
 
+/// Points at which to score an encoded batch besides (or instead of) its submaps' own input
+/// points: their inputs and their 3 nearest centroids of the first set-abstraction level, as
+/// tensors on the network's device (see [`crate::geometry::DensePlan`]).
+pub struct DenseQueries {
+    features: Tensor,
+    interp_idx: Tensor,
+    interp_w: Tensor,
+}
+
+impl DenseQueries {
+    /// Moves queries to `device`: their inputs (`[n][6]`, as a submap's input points get
+    /// them), their 3 nearest first-level rows (`[n * 3]`) and weights (`[n * 3]`), as a
+    /// [`crate::geometry::DensePlan`] gives them.
+    pub fn new(
+        features: &[[f32; INPUT_CHANNELS]],
+        interp_idx: &[u32],
+        interp_w: &[f32],
+        device: &Device,
+    ) -> Result<Self> {
+        let n = features.len();
+        let flat: Vec<f32> = features.iter().flatten().copied().collect();
+        Ok(DenseQueries {
+            features: Tensor::from_vec(flat, (n, INPUT_CHANNELS), device)?,
+            interp_idx: Tensor::from_slice(interp_idx, n * 3, device)?,
+            interp_w: Tensor::from_slice(interp_w, (n, 3, 1), device)?,
+        })
+    }
+}
+
 fn mlp(
     ps: &mut ParamStore,
     name: &str,
@@ -165,6 +219,11 @@ fn mlp(
 impl PointNet2 {
     /// Builds the network of `cfg` with its parameters in `ps`.
     pub fn new(ps: &mut ParamStore, cfg: &ModelConfig, kind: ModelKind) -> Result<Self> {
+        cfg.validate()
+            .map_err(|message| crate::ModelError::Config {
+                path: "(the model's configuration)".into(),
+                message,
+            })?;
         let mut sa = Vec::new();
         let mut widths = vec![INPUT_CHANNELS];
         let mut c = INPUT_CHANNELS;
@@ -218,6 +277,31 @@ impl PointNet2 {
     /// The raw outputs: `[batch * points, 1]` logits (regression; apply a sigmoid) or
     /// `[batch * points, 2]` log-probabilities (classifier).
     pub fn forward(&self, t: &BatchTensors, train: bool) -> Result<Tensor> {
+        let x1 = self.encode_to_first_level(t, train)?;
+        self.decode_from_first_level(&x1, &t.features, &t.interp_idx[0], &t.interp_w[0], train)
+    }
+
+    /// Runs a batch in inference mode up to the last feature-propagation layer: the features
+    /// of the first set-abstraction level's centroids, from which [`PointNet2::scores_at`]
+    /// scores any points of the submaps.
+    pub fn encode(&self, t: &BatchTensors) -> Result<Encoded> {
+        Ok(Encoded(self.encode_to_first_level(t, false)?))
+    }
+
+    /// Scores the points of `q` from an encoded batch: the last feature-propagation layer
+    /// interpolates the first level's features to them (3-NN, inverse distance) with their own
+    /// inputs as its skip link, then the head. Every step after the encoding works point by
+    /// point, so a query that is one of a submap's input points gets the score
+    /// [`PointNet2::scores`] gives it, and the queries can be scored in pieces.
+    pub fn scores_at(&self, e: &Encoded, q: &DenseQueries) -> Result<Vec<f32>> {
+        let y =
+            self.decode_from_first_level(&e.0, &q.features, &q.interp_idx, &q.interp_w, false)?;
+        self.to_scores(&y)
+    }
+
+    /// Set abstraction, then every feature-propagation layer but the last (the one that
+    /// reaches the input points).
+    fn encode_to_first_level(&self, t: &BatchTensors, train: bool) -> Result<Tensor> {
         let mut feats = vec![t.features.clone()];
         for (i, l) in self.sa.iter().enumerate() {
             let prev = &feats[i];
@@ -232,13 +316,20 @@ impl PointNet2 {
             let hc = x_cent.matmul(&wx.t()?)?;
             let groups = hc.dim(0)?;
             let k = t.group[i].dim(0)? / groups.max(1);
-            let c1 = h.dim(1)?;
-            let g = h
-                .index_select(&t.group[i], 0)?
-                .reshape((groups, k, c1))?
-                .broadcast_sub(&hc.unsqueeze(1)?)?
-                .reshape((groups * k, c1))?;
-            let mut x = l.first.activate(&g, train)?;
+            let mut x = if !train && h.device().is_cpu() {
+                // Inference: gather, centre, normalise and rectify in one pass.
+                let (scale, shift) = l.first.bn().inference_affine()?;
+                crate::infer_ops::group_affine_relu(
+                    &h,
+                    &t.group[i].to_vec1::<u32>()?,
+                    &hc,
+                    &scale.to_vec1::<f32>()?,
+                    &shift.to_vec1::<f32>()?,
+                )?
+            } else {
+                let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
+                l.first.activate(&g, train)?
+            };
             for layer in &l.rest {
                 x = layer.forward(&x, train)?;
             }
@@ -247,23 +338,35 @@ impl PointNet2 {
         }
         let levels = self.sa.len();
         let mut x = feats[levels].clone();
-        for (i, f) in self.fp.iter().enumerate() {
+        for (i, f) in self.fp.iter().take(levels.saturating_sub(1)).enumerate() {
             let coarse_level = levels - 1 - i; // index into interp tensors
-            let skip = &feats[levels - 1 - i];
-            let hc = f.coarse.forward(&x)?;
-            let rows = skip.dim(0)?;
-            let d = hc.dim(1)?;
-            let interp = hc
-                .index_select(&t.interp_idx[coarse_level], 0)?
-                .reshape((rows, 3, d))?
-                .broadcast_mul(&t.interp_w[coarse_level])?
-                .sum(1)?;
-            let pre = (interp + f.skip.forward(skip)?)?;
-            x = f.bn.forward_relu(&pre, train)?;
-            for layer in &f.rest {
-                x = layer.forward(&x, train)?;
-            }
+            x = f.forward(
+                &x,
+                &feats[coarse_level],
+                &t.interp_idx[coarse_level],
+                &t.interp_w[coarse_level],
+                train,
+            )?;
         }
+        Ok(x)
+    }
+
+    /// The last feature-propagation layer onto points with inputs `skip0`, their 3 nearest
+    /// first-level rows `idx0` (`[n * 3]`) and weights `w0` (`[n, 3, 1]`), then the head.
+    fn decode_from_first_level(
+        &self,
+        x1: &Tensor,
+        skip0: &Tensor,
+        idx0: &Tensor,
+        w0: &Tensor,
+        train: bool,
+    ) -> Result<Tensor> {
+        let Some(last) = self.fp.last() else {
+            return Err(crate::ModelError::Data(
+                "a network without feature-propagation layers scores nothing".into(),
+            ));
+        };
+        let mut x = last.forward(x1, skip0, idx0, w0, train)?;
         for layer in &self.head {
             x = layer.forward(&x, train)?;
         }
@@ -277,9 +380,12 @@ impl PointNet2 {
     /// Per-point stability in [0, 1]: the sigmoid of the regression, or the classifier's
     /// probability of "dynamic".
     pub fn scores(&self, t: &BatchTensors) -> Result<Vec<f32>> {
-        let y = self.forward(t, false)?;
+        self.to_scores(&self.forward(t, false)?)
+    }
+
+    fn to_scores(&self, y: &Tensor) -> Result<Vec<f32>> {
         let s = match self.kind {
-            ModelKind::Regression => candle_nn::ops::sigmoid(&y)?.squeeze(1)?,
+            ModelKind::Regression => candle_nn::ops::sigmoid(y)?.squeeze(1)?,
             ModelKind::Classifier => y.narrow(1, 1, 1)?.exp()?.squeeze(1)?,
         };
         Ok(s.to_dtype(DType::F32)?.to_vec1()?)

@@ -1,11 +1,14 @@
 //! Custom tensor operations with their own backward pass: max pooling over the neighbours of
-//! each ball. Candle's generic `max` backward compares every element against the broadcast
-//! maximum and is the most expensive step of a PointNet++ backward pass on the CPU; this one
-//! remembers where each maximum came from and scatters the gradient there.
+//! each ball, and the feature-propagation layers' 3-NN interpolation. Candle's generic `max`
+//! backward compares every element against the broadcast maximum and is the most expensive step
+//! of a PointNet++ backward pass on the CPU; this one remembers where each maximum came from and
+//! scatters the gradient there. The interpolation as Candle operations (gather, broadcast
+//! multiply, sum) makes three passes and a tensor three times the output; this one is a
+//! single weighted gather, and its backward a weighted scatter.
 
 use std::sync::Mutex;
 
-use candle_core::{CpuStorage, CustomOp1, Device, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 /// Max over dimension 1 of a `[groups, k, channels]` tensor, giving `[groups, channels]`.
@@ -86,6 +89,253 @@ pub fn group_max(x: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// `out[r] = sum_s w[3r + s] * x[idx[3r + s]]`: each output row the weighted sum of three
+/// rows of `x` `[m, d]`. The weights are data (the gradient flows to `x` only).
+struct Interpolate {
+    idx: Vec<u32>,
+    w: Vec<f32>,
+}
+
+impl CustomOp1 for Interpolate {
+    fn name(&self) -> &'static str {
+        "lts-interpolate"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (_, d) = layout.shape().dims2()?;
+        let CpuStorage::F32(data) = storage else {
+            candle_core::bail!("lts-interpolate: only f32 is supported");
+        };
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            candle_core::bail!("lts-interpolate: the input must be contiguous");
+        };
+        let x = &data[start..end];
+        let rows = self.idx.len() / 3;
+        let mut out = vec![0f32; rows * d];
+        out.par_chunks_mut(d.max(1) * 64)
+            .enumerate()
+            .for_each(|(piece, o)| {
+                for (j, orow) in o.chunks_exact_mut(d).enumerate() {
+                    let r = piece * 64 + j;
+                    for s in 0..3 {
+                        let i = self.idx[3 * r + s] as usize;
+                        let w = self.w[3 * r + s];
+                        let xrow = &x[i * d..(i + 1) * d];
+                        for ch in 0..d {
+                            orow[ch] += w * xrow[ch];
+                        }
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(out), Shape::from((rows, d))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        let (m, d) = arg.dims2()?;
+        let grad: Vec<f32> = grad_res.contiguous()?.flatten_all()?.to_vec1()?;
+        let mut out = vec![0f32; m * d];
+        // Channels split between threads: each scatters into its own columns.
+        let cols = d.div_ceil(rayon::current_num_threads().max(1)).max(1);
+        let pieces: Vec<(usize, Vec<f32>)> = (0..d)
+            .step_by(cols)
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|c0| {
+                let c1 = (c0 + cols).min(d);
+                let w = c1 - c0;
+                let mut acc = vec![0f32; m * w];
+                for (k, (&i, &wt)) in self.idx.iter().zip(&self.w).enumerate() {
+                    let r = k / 3;
+                    let g = &grad[r * d + c0..r * d + c1];
+                    let a = &mut acc[i as usize * w..(i as usize + 1) * w];
+                    for ch in 0..w {
+                        a[ch] += wt * g[ch];
+                    }
+                }
+                (c0, acc)
+            })
+            .collect();
+        for (c0, acc) in pieces {
+            let w = acc.len() / m.max(1);
+            for i in 0..m {
+                out[i * d + c0..i * d + c0 + w].copy_from_slice(&acc[i * w..(i + 1) * w]);
+            }
+        }
+        Ok(Some(Tensor::from_vec(out, (m, d), arg.device())?))
+    }
+}
+
+/// The 3-NN interpolation of feature propagation: row `r` of the result is
+/// `sum_s w[3r + s] * x[idx[3r + s]]` for `x` `[m, d]`, `idx` `[n * 3]` (u32) and `w`
+/// `[n, 3, 1]` (the layout [`crate::geometry::LevelPlan`] gives them), `[n, d]`. On the CPU a
+/// custom op with a scatter backward; elsewhere Candle's gather, multiply and sum.
+pub fn interpolate(x: &Tensor, idx: &Tensor, w: &Tensor) -> Result<Tensor> {
+    match x.device() {
+        Device::Cpu => {
+            let idx: Vec<u32> = idx.to_vec1()?;
+            let w: Vec<f32> = w.flatten_all()?.to_vec1()?;
+            if idx.len() != w.len() || !idx.len().is_multiple_of(3) {
+                candle_core::bail!(
+                    "lts-interpolate: {} indices and {} weights; want three of each per row",
+                    idx.len(),
+                    w.len()
+                );
+            }
+            let m = x.dim(0)?;
+            if let Some(&bad) = idx.iter().find(|&&i| i as usize >= m) {
+                candle_core::bail!("lts-interpolate: index {bad} of {m} rows");
+            }
+            x.contiguous()?.apply_op1(Interpolate { idx, w })
+        }
+        _ => {
+            let rows = idx.dim(0)? / 3;
+            let d = x.dim(1)?;
+            x.index_select(idx, 0)?
+                .reshape((rows, 3, d))?
+                .broadcast_mul(w)?
+                .sum(1)
+        }
+    }
+}
+
+/// `out[g * k + j] = h[idx[g * k + j]] - centre[g]`: the members of every ball gathered from
+/// the per-point rows `h` `[n, c]`, less their ball's centre row of `centre` `[groups, c]`.
+struct GroupCentre {
+    idx: Vec<u32>,
+    k: usize,
+}
+
+impl CustomOp2 for GroupCentre {
+    fn name(&self) -> &'static str {
+        "lts-group-centre"
+    }
+
+    fn cpu_fwd(
+        &self,
+        h: &CpuStorage,
+        hl: &Layout,
+        centre: &CpuStorage,
+        cl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (n, c) = hl.shape().dims2()?;
+        let (groups, cc) = cl.shape().dims2()?;
+        if cc != c || self.idx.len() != groups * self.k {
+            candle_core::bail!(
+                "lts-group-centre: [{n}, {c}] gathered by {} indices into {groups} groups of {} with [{groups}, {cc}] centres",
+                self.idx.len(),
+                self.k
+            );
+        }
+        let (CpuStorage::F32(h), CpuStorage::F32(centre)) = (h, centre) else {
+            candle_core::bail!("lts-group-centre: only f32 is supported");
+        };
+        let (Some((h0, h1)), Some((c0, c1))) = (hl.contiguous_offsets(), cl.contiguous_offsets())
+        else {
+            candle_core::bail!("lts-group-centre: the inputs must be contiguous");
+        };
+        let (h, centre) = (&h[h0..h1], &centre[c0..c1]);
+        let k = self.k.max(1);
+        let mut out = vec![0f32; self.idx.len() * c];
+        out.par_chunks_mut(k * c.max(1))
+            .enumerate()
+            .for_each(|(g, o)| {
+                let cen = &centre[g * c..(g + 1) * c];
+                for (j, orow) in o.chunks_exact_mut(c).enumerate() {
+                    let i = self.idx[g * k + j] as usize;
+                    let hrow = &h[i * c..(i + 1) * c];
+                    for ch in 0..c {
+                        orow[ch] = hrow[ch] - cen[ch];
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(out), Shape::from((self.idx.len(), c))))
+    }
+
+    fn bwd(
+        &self,
+        h: &Tensor,
+        centre: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (n, c) = h.dims2()?;
+        let groups = centre.dim(0)?;
+        let k = self.k.max(1);
+        let grad: Vec<f32> = grad_res.contiguous()?.flatten_all()?.to_vec1()?;
+        // The centres: minus the sum over each ball's members.
+        let mut gc = vec![0f32; groups * c];
+        gc.par_chunks_mut(c.max(1)).enumerate().for_each(|(g, o)| {
+            for j in 0..k {
+                let row = &grad[(g * k + j) * c..(g * k + j + 1) * c];
+                for ch in 0..c {
+                    o[ch] -= row[ch];
+                }
+            }
+        });
+        // The points: every member's gradient scattered back, channels split between threads
+        // so that each scatters into its own columns.
+        let cols = c.div_ceil(rayon::current_num_threads().max(1)).max(1);
+        let starts: Vec<usize> = (0..c).step_by(cols).collect();
+        let pieces: Vec<(usize, Vec<f32>)> = starts
+            .into_par_iter()
+            .map(|c0| {
+                let c1 = (c0 + cols).min(c);
+                let w = c1 - c0;
+                let mut acc = vec![0f32; n * w];
+                for (r, &i) in self.idx.iter().enumerate() {
+                    let g = &grad[r * c + c0..r * c + c1];
+                    let a = &mut acc[i as usize * w..(i as usize + 1) * w];
+                    for ch in 0..w {
+                        a[ch] += g[ch];
+                    }
+                }
+                (c0, acc)
+            })
+            .collect();
+        let mut gh = vec![0f32; n * c];
+        for (c0, acc) in pieces {
+            let w = acc.len() / n.max(1);
+            for i in 0..n {
+                gh[i * c + c0..i * c + c0 + w].copy_from_slice(&acc[i * w..(i + 1) * w]);
+            }
+        }
+        Ok((
+            Some(Tensor::from_vec(gh, (n, c), h.device())?),
+            Some(Tensor::from_vec(gc, (groups, c), centre.device())?),
+        ))
+    }
+}
+
+/// The members of every ball less its centre: row `g * k + j` of the result is
+/// `h[idx[g * k + j]] - centre[g]` for `h` `[n, c]`, `idx` `[groups * k]` (u32) and `centre`
+/// `[groups, c]`, `[groups * k, c]`. On the CPU a custom op whose backward scatters to `h` and
+/// sums to `centre` in parallel; elsewhere Candle's gather and broadcast subtraction.
+pub fn group_centre(h: &Tensor, idx: &Tensor, centre: &Tensor) -> Result<Tensor> {
+    let groups = centre.dim(0)?;
+    let rows = idx.dim(0)?;
+    let c = h.dim(1)?;
+    if groups == 0 || !rows.is_multiple_of(groups) {
+        candle_core::bail!("lts-group-centre: {rows} members for {groups} groups");
+    }
+    let k = rows / groups;
+    match h.device() {
+        Device::Cpu => {
+            let idx: Vec<u32> = idx.to_vec1()?;
+            let n = h.dim(0)?;
+            if let Some(&bad) = idx.iter().find(|&&i| i as usize >= n) {
+                candle_core::bail!("lts-group-centre: index {bad} of {n} rows");
+            }
+            h.contiguous()?
+                .apply_op2(&centre.contiguous()?, GroupCentre { idx, k })
+        }
+        _ => h
+            .index_select(idx, 0)?
+            .reshape((groups, k, c))?
+            .broadcast_sub(&centre.unsqueeze(1)?)?
+            .reshape((rows, c)),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -97,6 +347,176 @@ mod tests {
         let a: Vec<f32> = group_max(&x)?.flatten_all()?.to_vec1()?;
         let b: Vec<f32> = x.max(1)?.flatten_all()?.to_vec1()?;
         assert_eq!(a, b);
+        Ok(())
+    }
+
+    fn candle_interpolate(x: &Tensor, idx: &Tensor, w: &Tensor) -> Result<Tensor> {
+        let rows = idx.dim(0)? / 3;
+        x.index_select(idx, 0)?
+            .reshape((rows, 3, x.dim(1)?))?
+            .broadcast_mul(w)?
+            .sum(1)
+    }
+
+    #[test]
+    fn interpolation_equals_gather_multiply_sum_and_its_gradient_candles() -> Result<()> {
+        let dev = Device::Cpu;
+        let (m, d, n) = (9, 5, 200);
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (m, d), &dev)?)?;
+        let idx: Vec<u32> = (0..n * 3).map(|i| ((i * 7 + i / 5) % m) as u32).collect();
+        let idx = Tensor::from_vec(idx, n * 3, &dev)?;
+        let w = Tensor::rand(0f32, 1.0, (n, 3, 1), &dev)?;
+        let a = interpolate(x.as_tensor(), &idx, &w)?;
+        let b = candle_interpolate(x.as_tensor(), &idx, &w)?;
+        let diff = (&a - &b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(diff < 1e-5, "forward differs by {diff}");
+        let up = Tensor::randn(0f32, 1.0, (n, d), &dev)?;
+        let ga = (a * &up)?.sum_all()?.backward()?;
+        let gb = (b * &up)?.sum_all()?.backward()?;
+        let (ga, gb) = (
+            ga.get(x.as_tensor()).expect("gradient"),
+            gb.get(x.as_tensor()).expect("gradient"),
+        );
+        let diff = (ga - gb)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(diff < 1e-4, "gradient differs by {diff}");
+        let bad = Tensor::from_vec(vec![m as u32; 3], 3, &dev)?;
+        assert!(interpolate(x.as_tensor(), &bad, &w.narrow(0, 0, 1)?).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn group_centre_and_its_gradients_equal_candles_gather_and_subtraction() -> Result<()> {
+        let dev = Device::Cpu;
+        let (n, c, groups, k) = (40, 6, 7, 5);
+        let h = Var::from_tensor(&Tensor::randn(0f32, 1.0, (n, c), &dev)?)?;
+        let cen = Var::from_tensor(&Tensor::randn(0f32, 1.0, (groups, c), &dev)?)?;
+        let idx: Vec<u32> = (0..groups * k).map(|i| ((i * 11 + 2) % n) as u32).collect();
+        let idx = Tensor::from_vec(idx, groups * k, &dev)?;
+        let a = group_centre(h.as_tensor(), &idx, cen.as_tensor())?;
+        let b = h
+            .as_tensor()
+            .index_select(&idx, 0)?
+            .reshape((groups, k, c))?
+            .broadcast_sub(&cen.as_tensor().unsqueeze(1)?)?
+            .reshape((groups * k, c))?;
+        let d = (&a - &b)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert_eq!(d, 0.0);
+        let up = Tensor::randn(0f32, 1.0, (groups * k, c), &dev)?;
+        let ga = (a * &up)?.sum_all()?.backward()?;
+        let gb = (b * &up)?.sum_all()?.backward()?;
+        for v in [&h, &cen] {
+            let (x, y) = (
+                ga.get(v.as_tensor()).expect("gradient"),
+                gb.get(v.as_tensor()).expect("gradient"),
+            );
+            let d = (x - y)?.abs()?.max_all()?.to_scalar::<f32>()?;
+            assert!(d < 1e-4, "gradient differs by {d}");
+        }
+        let bad = Tensor::from_vec(vec![n as u32; groups * k], groups * k, &dev)?;
+        assert!(group_centre(h.as_tensor(), &bad, cen.as_tensor()).is_err());
+        Ok(())
+    }
+
+    /// The analytic gradients of sum(u * group_centre(h, c)) against central finite
+    /// differences, for both arguments.
+    #[test]
+    fn group_centre_backward_matches_finite_differences() -> Result<()> {
+        let dev = Device::Cpu;
+        let (n, c, groups, k) = (8, 3, 4, 3);
+        let hv: Vec<f32> = (0..n * c).map(|i| ((i * 7 % 17) as f32) * 0.1).collect();
+        let cv: Vec<f32> = (0..groups * c)
+            .map(|i| ((i * 5 % 11) as f32) * 0.1)
+            .collect();
+        let idx: Vec<u32> = (0..groups * k).map(|i| ((i * 3 + 1) % n) as u32).collect();
+        let idx = Tensor::from_vec(idx, groups * k, &dev)?;
+        let u = Tensor::randn(0f32, 1.0, (groups * k, c), &dev)?;
+        let h = Var::from_tensor(&Tensor::from_vec(hv.clone(), (n, c), &dev)?)?;
+        let cen = Var::from_tensor(&Tensor::from_vec(cv.clone(), (groups, c), &dev)?)?;
+        let grads = (group_centre(h.as_tensor(), &idx, cen.as_tensor())? * &u)?
+            .sum_all()?
+            .backward()?;
+        let f = |hv: &[f32], cv: &[f32]| -> Result<f32> {
+            let h = Tensor::from_vec(hv.to_vec(), (n, c), &dev)?;
+            let cen = Tensor::from_vec(cv.to_vec(), (groups, c), &dev)?;
+            (group_centre(&h, &idx, &cen)? * &u)?
+                .sum_all()?
+                .to_scalar::<f32>()
+        };
+        let step = 1e-2f32;
+        let gh: Vec<f32> = grads
+            .get(h.as_tensor())
+            .expect("h")
+            .flatten_all()?
+            .to_vec1()?;
+        for i in 0..hv.len() {
+            let (mut up, mut dn) = (hv.clone(), hv.clone());
+            up[i] += step;
+            dn[i] -= step;
+            let numeric = (f(&up, &cv)? - f(&dn, &cv)?) / (2.0 * step);
+            assert!(
+                (numeric - gh[i]).abs() < 2e-3,
+                "h[{i}]: {numeric} against {}",
+                gh[i]
+            );
+        }
+        let gc: Vec<f32> = grads
+            .get(cen.as_tensor())
+            .expect("c")
+            .flatten_all()?
+            .to_vec1()?;
+        for i in 0..cv.len() {
+            let (mut up, mut dn) = (cv.clone(), cv.clone());
+            up[i] += step;
+            dn[i] -= step;
+            let numeric = (f(&hv, &up)? - f(&hv, &dn)?) / (2.0 * step);
+            assert!(
+                (numeric - gc[i]).abs() < 2e-3,
+                "c[{i}]: {numeric} against {}",
+                gc[i]
+            );
+        }
+        Ok(())
+    }
+
+    /// The analytic gradient of sum(u * interpolate(x)) against central finite differences.
+    #[test]
+    fn interpolation_backward_matches_finite_differences() -> Result<()> {
+        let dev = Device::Cpu;
+        let (m, d, n) = (6, 4, 30);
+        let vals: Vec<f32> = (0..m * d)
+            .map(|i| ((i * 13 % 29) as f32) * 0.1 - 1.0)
+            .collect();
+        let idx: Vec<u32> = (0..n * 3).map(|i| ((i * 5 + 1) % m) as u32).collect();
+        let idx = Tensor::from_vec(idx, n * 3, &dev)?;
+        let w = Tensor::rand(0f32, 1.0, (n, 3, 1), &dev)?;
+        let u = Tensor::randn(0f32, 1.0, (n, d), &dev)?;
+        let x = Var::from_tensor(&Tensor::from_vec(vals.clone(), (m, d), &dev)?)?;
+        let grads = (interpolate(x.as_tensor(), &idx, &w)? * &u)?
+            .sum_all()?
+            .backward()?;
+        let analytic: Vec<f32> = grads
+            .get(x.as_tensor())
+            .expect("gradient")
+            .flatten_all()?
+            .to_vec1()?;
+        let f = |v: &[f32]| -> Result<f32> {
+            let t = Tensor::from_vec(v.to_vec(), (m, d), &dev)?;
+            (interpolate(&t, &idx, &w)? * &u)?
+                .sum_all()?
+                .to_scalar::<f32>()
+        };
+        let h = 1e-2f32;
+        for i in 0..vals.len() {
+            let (mut up, mut dn) = (vals.clone(), vals.clone());
+            up[i] += h;
+            dn[i] -= h;
+            let numeric = (f(&up)? - f(&dn)?) / (2.0 * h);
+            assert!(
+                (numeric - analytic[i]).abs() < 2e-3,
+                "element {i}: numeric {numeric} analytic {}",
+                analytic[i]
+            );
+        }
         Ok(())
     }
 

@@ -3,10 +3,11 @@
 
 use candle_core::Device;
 
-use crate::config::ModelConfig;
-use crate::data::{Augment, Batch, MapInput, cover_tile, make_submap, tiles};
+use crate::config::{InferConfig, ModelConfig, Scoring};
+use crate::data::{Augment, Batch, MapInput, cover_tile, make_submap, sample_members, tiles};
 use crate::error::Result;
-use crate::network::{BatchTensors, PointNet2};
+use crate::geometry::DensePlan;
+use crate::network::{BatchTensors, DenseQueries, INPUT_CHANNELS, PointNet2};
 use crate::params::Rng;
 
 /// Per-point averages of every prediction a point received.
@@ -33,6 +34,14 @@ impl Votes {
                 self.sum[p as usize] += s as f64;
                 self.count[p as usize] += 1;
             }
+        }
+    }
+
+    /// Adds one score per point of `points`, which are distinct (a tile's members).
+    pub fn add_distinct(&mut self, points: &[u32], scores: &[f32]) {
+        for (&p, &s) in points.iter().zip(scores) {
+            self.sum[p as usize] += s as f64;
+            self.count[p as usize] += 1;
         }
     }
 
@@ -63,12 +72,138 @@ fn passes(rotations: usize) -> impl Iterator<Item = Augment> {
     })
 }
 
-/// Scores every point of `map`: tiles as in training, each tile's points split over as many
-/// submaps as needed, `batch_size` submaps per forward pass, all of it `rotations` times with
-/// the submaps turned about z by a further 360 degrees / `rotations` each time, and every
-/// point's scores averaged (over overlapping tiles and passes). `progress` counts the submaps
-/// scored, after every batch.
+/// Queries scored at once after a batch's encoding: bounds the memory of the last
+/// feature-propagation layer and the head whatever a tile's density.
+const QUERY_PIECE: usize = 65_536;
+
+/// Scores every point of `map`: tiles as in training, `batch_size` tiles per forward pass, all
+/// of it `infer.rotations` times with the submaps turned about z by a further
+/// 360 degrees / `rotations` each time, and every point's scores averaged (over overlapping
+/// tiles and passes). With [`Scoring::Dense`] each tile runs once on a sample of its points
+/// and every point of it is scored by interpolation; with [`Scoring::Cover`] a tile's points
+/// are split over as many submaps as needed. `progress` counts the tiles (dense) or submaps
+/// (cover) scored, after every batch.
 pub fn predict_map(
+    net: &PointNet2,
+    cfg: &ModelConfig,
+    map: &MapInput,
+    batch_size: usize,
+    infer: &InferConfig,
+    device: &Device,
+    progress: &dyn lts_core::Progress,
+) -> Result<(Vec<f32>, Vec<u32>)> {
+    match infer.scoring {
+        Scoring::Dense => {
+            predict_dense(net, cfg, map, batch_size, infer.rotations, device, progress)
+        }
+        Scoring::Cover => {
+            predict_cover(net, cfg, map, batch_size, infer.rotations, device, progress)
+        }
+    }
+}
+
+/// One batch of tiles planned for dense scoring: the sampled submaps with their plan, and
+/// every point of the tiles as queries.
+struct DenseBatch {
+    batch: Batch,
+    plan: DensePlan,
+    points: Vec<u32>,
+    features: Vec<[f32; INPUT_CHANNELS]>,
+}
+
+/// Samples and plans the tiles `chunk` (pass augmentation, tile index) of `map_tiles`.
+fn plan_dense(
+    cfg: &ModelConfig,
+    map: &MapInput,
+    map_tiles: &[crate::data::Tile],
+    chunk: &[(Augment, usize)],
+    rng: &mut Rng,
+) -> DenseBatch {
+    let mut submaps = Vec::with_capacity(chunk.len());
+    let mut queries = Vec::with_capacity(chunk.len());
+    for &(aug, k) in chunk {
+        let t = &map_tiles[k];
+        let sample = sample_members(&t.members, cfg.submap.points, rng);
+        submaps.push(make_submap(map, t, sample, aug, rng));
+        queries.push(make_submap(map, t, t.members.clone(), aug, rng));
+    }
+    let n = submaps.len();
+    let batch = Batch::new(cfg, vec![0; n], submaps);
+    let xyz: Vec<Vec<[f32; 3]>> = queries.iter().map(|q| q.xyz.clone()).collect();
+    let plan = DensePlan::new(&batch.plan, &xyz);
+    let points: Vec<u32> = queries
+        .iter()
+        .flat_map(|q| q.points.iter().copied())
+        .collect();
+    let features = queries.into_iter().flat_map(|q| q.features).collect();
+    DenseBatch {
+        batch,
+        plan,
+        points,
+        features,
+    }
+}
+
+fn predict_dense(
+    net: &PointNet2,
+    cfg: &ModelConfig,
+    map: &MapInput,
+    batch_size: usize,
+    rotations: usize,
+    device: &Device,
+    progress: &dyn lts_core::Progress,
+) -> Result<(Vec<f32>, Vec<u32>)> {
+    let map_tiles = tiles(map, &cfg.submap);
+    let jobs: Vec<(Augment, usize)> = passes(rotations)
+        .flat_map(|aug| (0..map_tiles.len()).map(move |k| (aug, k)))
+        .collect();
+    let total = jobs.len();
+    progress.phase("scoring tiles", Some(total as u64), lts_core::Unit::Items);
+    let mut votes = Votes::new(map.xyz.len());
+    let per = batch_size.max(1);
+    // The next batches are sampled and planned on a thread of their own while the network
+    // runs (the planning is sequential in the generator, so the scores do not depend on the
+    // timing); two batches ahead at most.
+    std::thread::scope(|scope| -> Result<()> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<DenseBatch>(2);
+        let (jobs, map_tiles) = (&jobs, &map_tiles);
+        scope.spawn(move || {
+            let mut rng = Rng::new(cfg.train.seed ^ 0x5EED);
+            for chunk in jobs.chunks(per) {
+                if tx
+                    .send(plan_dense(cfg, map, map_tiles, chunk, &mut rng))
+                    .is_err()
+                {
+                    break; // the network stopped on an error
+                }
+            }
+        });
+        let mut done = 0;
+        for b in rx {
+            let encoded = net.encode(&BatchTensors::new(
+                &b.batch.plan,
+                &b.batch.features,
+                device,
+            )?)?;
+            for start in (0..b.points.len()).step_by(QUERY_PIECE) {
+                let end = (start + QUERY_PIECE).min(b.points.len());
+                let q = DenseQueries::new(
+                    &b.features[start..end],
+                    &b.plan.interp_idx[start * 3..end * 3],
+                    &b.plan.interp_w[start * 3..end * 3],
+                    device,
+                )?;
+                votes.add_distinct(&b.points[start..end], &net.scores_at(&encoded, &q)?);
+            }
+            done += b.batch.submaps.len();
+            progress.position(done as u64);
+        }
+        Ok(())
+    })?;
+    Ok(votes.finish())
+}
+
+fn predict_cover(
     net: &PointNet2,
     cfg: &ModelConfig,
     map: &MapInput,

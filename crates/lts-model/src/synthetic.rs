@@ -6,7 +6,15 @@ use crate::params::Rng;
 
 /// A lot of `w` x `l` metres from `seed`; about 60 wall points per metre, 80 per pole, 500 per car.
 pub fn lot(seed: u64, w: f32, l: f32) -> MapInput {
+    dense_lot(seed, w, l, 1.0)
+}
+
+/// [`lot`] with `density` times as many points on every surface (1: the same points as `lot`);
+/// at 10 about 100 scored points per square metre, the density of a LiDAR map voxelised at
+/// 5 cm with its ground removed.
+pub fn dense_lot(seed: u64, w: f32, l: f32, density: f32) -> MapInput {
     let mut rng = Rng::new(seed);
+    let per = |n: f32| (n * density) as usize;
     let mut m = MapInput {
         name: format!("synthetic-{seed}"),
         target: Some(Vec::new()),
@@ -19,13 +27,13 @@ pub fn lot(seed: u64, w: f32, l: f32) -> MapInput {
             t.push(y);
         }
     };
-    for _ in 0..(w * 60.0) as usize {
+    for _ in 0..per(w * 60.0) {
         let x = rng.uniform() as f32 * w;
         let z = rng.uniform() as f32 * 3.0;
         push(&mut m, [x, 0.0, z], [0.0, 1.0, 0.0], 0.0);
     }
     for k in 0..(w / 4.0) as usize {
-        for _ in 0..80 {
+        for _ in 0..per(80.0) {
             let a = rng.uniform() as f32 * std::f32::consts::TAU;
             let z = rng.uniform() as f32 * 4.0;
             let c = [2.0 + 4.0 * k as f32, 2.0];
@@ -41,7 +49,7 @@ pub fn lot(seed: u64, w: f32, l: f32) -> MapInput {
     while row + 1.8 < l {
         let mut x = 1.0;
         while x + 4.5 < w {
-            for _ in 0..500 {
+            for _ in 0..per(500.0) {
                 let u = rng.uniform() as f32;
                 let v = rng.uniform() as f32;
                 match rng.below(3) {

@@ -59,7 +59,8 @@ fn score_metrics(scores: &[f32], labels: &[f32], thr: f32) -> (f64, f64) {
     (auc, rmse)
 }
 
-/// Scores every map with `net` (tiled inference in `rotations` passes) and returns all scores
+/// Scores every map with `net` (tiled inference in `rotations` passes, scored as the
+/// configuration says) and returns all scores
 /// and all labels, map after map.
 fn score_maps(
     net: &PointNet2,
@@ -75,7 +76,10 @@ fn score_maps(
             cfg,
             m,
             opts.eval_batch,
-            rotations,
+            &crate::config::InferConfig {
+                rotations,
+                scoring: cfg.infer.scoring,
+            },
             &opts.device,
             &lts_core::NoProgress,
         )?;

@@ -3,11 +3,12 @@
 
 use candle_core::{Device, Tensor};
 use lts_core::NoProgress;
-use lts_model::config::ModelConfig;
+use lts_model::config::{ModelConfig, Scoring};
 use lts_model::data::{Augment, Batch, MapInput, make_submap, sample_members, tiles};
+use lts_model::geometry::DensePlan;
 use lts_model::loss::weighted_rmse;
 use lts_model::model_dir::TrainedModel;
-use lts_model::network::{BatchTensors, ModelKind, PointNet2};
+use lts_model::network::{BatchTensors, DenseQueries, ModelKind, PointNet2};
 use lts_model::optim::{Optimizer, OptimizerParams};
 use lts_model::params::{ParamStore, Rng};
 use lts_model::train::{TrainOptions, train};
@@ -108,6 +109,117 @@ fn a_small_network_overfits_a_small_submap() -> lts_model::Result<()> {
     let s = net.scores(&t)?;
     let rmse = lts_eval::rmse(&s, &y).expect("rmse");
     assert!(rmse < 0.05, "RMSE after overfitting: {rmse}");
+    // Scored as queries of the dense path, the submap's own points get the same scores: the
+    // interpolation to them is the one their plan holds, and every later step is per point.
+    let plan = DensePlan::new(&b.plan, &[b.submaps[0].xyz.clone()]);
+    let q = DenseQueries::new(&b.features, &plan.interp_idx, &plan.interp_w, &Device::Cpu)?;
+    let dense = net.scores_at(&net.encode(&t)?, &q)?;
+    let worst = s
+        .iter()
+        .zip(&dense)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        worst < 1e-5,
+        "dense scores of the input points differ by {worst}"
+    );
+    Ok(())
+}
+
+/// ROC AUC of `scores` against `labels` >= 0.5, by the rank-sum formula (ties averaged).
+fn auc(scores: &[f32], labels: &[f32]) -> f64 {
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
+    let mut ranks = vec![0.0f64; scores.len()];
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i;
+        while j + 1 < order.len() && scores[order[j + 1]] == scores[order[i]] {
+            j += 1;
+        }
+        for k in i..=j {
+            ranks[order[k]] = (i + j) as f64 / 2.0 + 1.0;
+        }
+        i = j + 1;
+    }
+    let pos: Vec<usize> = (0..labels.len()).filter(|&i| labels[i] >= 0.5).collect();
+    let (np, nn) = (pos.len() as f64, (labels.len() - pos.len()) as f64);
+    let sum: f64 = pos.iter().map(|&i| ranks[i]).sum();
+    (sum - np * (np + 1.0) / 2.0) / (np * nn)
+}
+
+/// Pearson correlation of two score lists.
+fn correlation(a: &[f32], b: &[f32]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (
+        a.iter().map(|&v| v as f64).sum::<f64>() / n,
+        b.iter().map(|&v| v as f64).sum::<f64>() / n,
+    );
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (&x, &y) in a.iter().zip(b) {
+        let (x, y) = (x as f64 - ma, y as f64 - mb);
+        sab += x * y;
+        saa += x * x;
+        sbb += y * y;
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+#[test]
+fn dense_scoring_ranks_points_as_scoring_every_point_does() -> lts_model::Result<()> {
+    // A trained tiny model on lots dense enough that a tile holds several submaps' worth of
+    // points, so that the two scorings differ: `cover` runs every point through the network,
+    // `dense` runs a sample of each tile and interpolates to the rest.
+    let mut cfg = ModelConfig::tiny();
+    cfg.train.epochs = 6;
+    let trainm = vec![lts_model::synthetic::dense_lot(3, 24.0, 18.0, 3.0)];
+    let val = lts_model::synthetic::dense_lot(4, 20.0, 18.0, 3.0);
+    let dir = tempfile::tempdir().expect("tmp");
+    let opts = TrainOptions {
+        kind: ModelKind::Regression,
+        resume: false,
+        device: Device::Cpu,
+        eval_batch: 4,
+        validate_every: 100,
+    };
+    train(&cfg, &trainm, &[], dir.path(), &opts, &NoProgress)?;
+    let model = TrainedModel::load(dir.path(), &Device::Cpu)?;
+    let most = tiles(&val, &cfg.submap)
+        .iter()
+        .map(|t| t.members.len())
+        .max()
+        .unwrap_or(0);
+    assert!(
+        most > 3 * cfg.submap.points,
+        "{most} points in the fullest tile"
+    );
+    let labels = val.target.clone().expect("labels");
+    let mut scored = Vec::new();
+    for scoring in [Scoring::Cover, Scoring::Dense] {
+        let infer = model.infer(Some(2), Some(scoring));
+        let (s, votes) = model.predict(&val, 4, &infer, &NoProgress)?;
+        assert!(
+            votes.iter().all(|&v| v >= 2),
+            "{scoring}: a point was not scored"
+        );
+        scored.push(s);
+    }
+    let (a_cover, a_dense) = (auc(&scored[0], &labels), auc(&scored[1], &labels));
+    let r = correlation(&scored[0], &scored[1]);
+    assert!(a_cover > 0.8, "the model learnt little: ROC AUC {a_cover}");
+    assert!(
+        (a_cover - a_dense).abs() < 0.01,
+        "ROC AUC {a_cover} (cover) against {a_dense} (dense)"
+    );
+    // The same ranking within a tolerance (0.986 measured when this was written), and not the
+    // same computation: the interpolated scores differ.
+    assert!(r > 0.95, "scores correlate by {r}");
+    assert!(
+        scored[0]
+            .iter()
+            .zip(&scored[1])
+            .any(|(a, b)| (a - b).abs() > 1e-3)
+    );
     Ok(())
 }
 
@@ -159,22 +271,37 @@ fn training_resumes_where_it_stopped_and_inference_scores_every_point() -> lts_m
         assert!(d < 1e-4, "{name} differs by {d} after resuming");
     }
     let model = TrainedModel::load(&straight, &Device::Cpu)?;
-    let (scores, votes) = model.predict(&val[0], 3, None, &lts_core::NoProgress)?;
+    assert_eq!(model.config.infer.scoring, Scoring::Dense);
+    let one = model.infer(None, None);
+    let (scores, votes) = model.predict(&val[0], 3, &one, &lts_core::NoProgress)?;
     assert_eq!(scores.len(), val[0].xyz.len());
     assert!(votes.iter().all(|&v| v >= 1), "a point was never scored");
     assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)));
-    // Every point is scored at least once by every tile that holds it (more often where it
-    // fills up a short submap); in three passes at different headings, at least three times
-    // as often, and the headings change what the network sees.
+    // Dense scoring: every point is scored exactly once by every tile that holds it; in three
+    // passes at different headings, three times, and the headings change what the network
+    // sees. Scoring every point as an input point, at least once per tile (more often where
+    // it fills up a short submap).
     let mut held = vec![0u32; val[0].xyz.len()];
     for t in tiles(&val[0], &model.config.submap) {
         for &m in &t.members {
             held[m as usize] += 1;
         }
     }
-    assert!(votes.iter().zip(&held).all(|(&v, &h)| v >= h && h >= 1));
-    let (turned, votes3) = model.predict(&val[0], 3, Some(3), &lts_core::NoProgress)?;
-    assert!(votes3.iter().zip(&held).all(|(&v, &h)| v >= 3 * h));
+    assert!(votes.iter().zip(&held).all(|(&v, &h)| v == h && h >= 1));
+    let (turned, votes3) = model.predict(
+        &val[0],
+        3,
+        &model.infer(Some(3), None),
+        &lts_core::NoProgress,
+    )?;
+    assert!(votes3.iter().zip(&held).all(|(&v, &h)| v == 3 * h));
+    let (_, covered) = model.predict(
+        &val[0],
+        3,
+        &model.infer(None, Some(Scoring::Cover)),
+        &lts_core::NoProgress,
+    )?;
+    assert!(covered.iter().zip(&held).all(|(&v, &h)| v >= h));
     let (once, thrice) = (votes.iter().sum::<u32>(), votes3.iter().sum::<u32>());
     assert!(
         thrice > 2 * once,

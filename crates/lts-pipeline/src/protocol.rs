@@ -308,10 +308,11 @@ pub fn run_experiment(
             let map = lts_model::dataset::load_session(lake, &area.site, &sid, true)?;
             for (model, name) in &models {
                 let t0 = std::time::Instant::now();
-                let scored = model.predict(&map, 8, None, progress);
+                let infer = model.infer(None, None);
+                let scored = model.predict(&map, 8, &infer, progress);
                 progress.finish();
                 let (score, votes) = scored?;
-                let mut meta = prediction_meta(model, None);
+                let mut meta = prediction_meta(model, &infer);
                 meta.insert("lts.experiment".into(), serde_json::json!(exp.name));
                 lake.write_predictions(
                     &area.site,

@@ -227,6 +227,8 @@ pub struct PredictSpec {
     pub batch: Option<usize>,
     /// Passes at different headings; default: the model's `infer.rotations`.
     pub rotations: Option<u32>,
+    /// `"dense"` or `"cover"`; default: the model's `infer.scoring`.
+    pub scoring: Option<lts_model::config::Scoring>,
     /// Name of the model in the lake; default: the model folder's name.
     pub model_id: Option<String>,
 }

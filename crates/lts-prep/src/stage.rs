@@ -140,6 +140,18 @@ pub fn compute_prep(
             "session {session} has no points"
         )));
     }
+    let prepared = prepare_session_map(map, &poses, cfg).map_err(err)?;
+    Ok((prepared, record.points_version))
+}
+
+/// Prepares a session's points as `lts prep` does, from the points and scan poses that the lake
+/// holds (or that `lts_ingest::read_recording` gives for a file not in the lake): normals of
+/// every point oriented towards the sensor of its scan, then [`prepare_points`].
+pub fn prepare_session_map(
+    map: lts_core::SessionMap,
+    poses: &[lts_lake::PoseRow],
+    cfg: &PrepConfig,
+) -> Result<PreparedMap, crate::error::PrepError> {
     let sensor_of = |i: usize| -> [f32; 3] {
         poses
             .get(map.scan[i] as usize)
@@ -151,8 +163,7 @@ pub fn compute_prep(
     };
     // Normals of every point (the ground check needs them), oriented towards the sensor.
     let sensor: Vec<[f32; 3]> = (0..map.len()).map(sensor_of).collect();
-    let prepared = prepare_points(map.xyz, Some(&sensor), cfg).map_err(err)?;
-    Ok((prepared, record.points_version))
+    prepare_points(map.xyz, Some(&sensor), cfg)
 }
 
 /// Writes the prepared maps of sessions of `site` (each with the points version it was computed

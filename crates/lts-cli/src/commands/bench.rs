@@ -24,7 +24,11 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
         } => bench_ingest(points, scan_points, out.as_deref()),
         BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
         BenchWhat::Label { sessions, points } => bench_label(sessions, points),
-        BenchWhat::Model { config, batches } => bench_model(&config, batches),
+        BenchWhat::Model {
+            config,
+            batches,
+            session_points,
+        } => bench_model(&config, batches, session_points),
         BenchWhat::Shards {
             sessions,
             workers,
@@ -105,11 +109,11 @@ fn last_json_line(stdout: &str) -> Option<&str> {
 
 /// Training and inference throughput of each configuration, measured in the same run; where
 /// PyTorch can be imported, the same network in PyTorch on the same batches beside it.
-fn bench_model(configs: &[String], batches: usize) -> anyhow::Result<()> {
+fn bench_model(configs: &[String], batches: usize, session_points: usize) -> anyhow::Result<()> {
     let python = python();
     let torch = torch_available(&python);
     println!(
-        "{:<8} {:>10} {:>6} {:>9} {:>9} {:>10} {:>13} {:>14}",
+        "{:<8} {:>10} {:>6} {:>9} {:>9} {:>10} {:>13} {:>14} {:>14}",
         "config",
         "parameters",
         "batch",
@@ -117,8 +121,11 @@ fn bench_model(configs: &[String], batches: usize) -> anyhow::Result<()> {
         "fwd s",
         "bwd+step s",
         "train sub/s",
-        "infer pts/s"
+        "dense pts/s",
+        "cover pts/s"
     );
+    let mut sessions = Vec::new();
+    let mut lot_points = 0;
     let mut compared = Vec::new();
     let mut passes = Vec::new();
     for name in configs {
@@ -126,9 +133,17 @@ fn bench_model(configs: &[String], batches: usize) -> anyhow::Result<()> {
         let dir = tempfile::tempdir().context("temporary folder")?;
         let dump = torch.is_ok().then(|| dir.path());
         let b = lts_model::bench::run_model_bench(&cfg, batches, dump)?;
-        passes.push(format!("{name} {}", cfg.infer.rotations));
+        passes.push(format!(
+            "{name} {} ({})",
+            cfg.infer.rotations, cfg.infer.scoring
+        ));
+        lot_points = b.infer_points;
+        let (dense, cover) = match cfg.infer.scoring {
+            lts_model::config::Scoring::Dense => (b.infer_points_per_s, b.infer_other_points_per_s),
+            lts_model::config::Scoring::Cover => (b.infer_other_points_per_s, b.infer_points_per_s),
+        };
         println!(
-            "{:<8} {:>10} {:>6} {:>9.3} {:>9.3} {:>10.3} {:>13.2} {:>14.0}",
+            "{:<8} {:>10} {:>6} {:>9.3} {:>9.3} {:>10.3} {:>13.2} {:>14.0} {:>14.0}",
             name,
             b.parameters,
             b.batch,
@@ -136,16 +151,34 @@ fn bench_model(configs: &[String], batches: usize) -> anyhow::Result<()> {
             b.forward_s,
             b.backward_s,
             b.train_submaps_per_s,
-            b.infer_points_per_s
+            dense,
+            cover
         );
+        if session_points > 0 {
+            sessions.push((
+                name,
+                lts_model::bench::run_session_bench(&cfg, session_points)?,
+            ));
+        }
         if torch.is_ok() {
             compared.push((name, b, run_torch(&python, dir.path(), batches)));
         }
     }
     println!(
-        "(infer: one pass over a 40 x 30 m lot; `lts predict` makes infer.rotations passes: {})",
+        "(infer: one pass over a 40 x 30 m lot of {lot_points} points, about 100 per m^2; `lts predict` makes infer.rotations passes, scored as the configuration says: {})",
         passes.join(", ")
     );
+    for (name, s) in &sessions {
+        println!(
+            "{name}: a synthetic session of {} points ({:.0} x {:.0} m) scored in {} passes in {:.1} s ({:.0} points/s per pass)",
+            s.points,
+            s.size_m[0],
+            s.size_m[1],
+            s.passes,
+            s.seconds,
+            s.points as f64 * s.passes as f64 / s.seconds
+        );
+    }
     match torch {
         Err(why) => println!(
             "(PyTorch cannot be imported by {python} ({why}), so no same-run PyTorch ratio is printed; set LTS_PYTHON to a Python that has it.)"

@@ -29,6 +29,7 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
         model_id: a.model_id.clone(),
         batch: a.batch,
         rotations: a.rotations.map(|r| r as usize),
+        scoring: a.scoring,
     };
     let what = match &plan.input {
         PredictInput::Session { site, session } => format!("{site}/{session}"),

@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 use anyhow::Context as _;
 use lts_core::{ModelId, PointSet, PredictionMap, Progress, SessionId, SiteId};
 use lts_lake::Lake;
+use lts_model::config::{InferConfig, Scoring};
 use lts_model::data::MapInput;
 use lts_model::model_dir::TrainedModel;
-use lts_prep::stage::{PrepConfig, prepare_points};
+use lts_prep::stage::PrepConfig;
 
 use crate::plans::export::write_scored;
 
@@ -42,6 +43,8 @@ pub struct PredictPlan {
     pub batch: usize,
     /// Passes at different headings (default: the model's).
     pub rotations: Option<usize>,
+    /// How a tile's points reach the network (default: the model's `infer.scoring`).
+    pub scoring: Option<Scoring>,
 }
 
 /// Where the scores went.
@@ -84,20 +87,24 @@ pub fn model_id(dir: &Path, given: Option<&str>) -> anyhow::Result<ModelId> {
     })
 }
 
-/// The commit metadata of predictions made by `model` in `rotations` passes (default: the
-/// model's): its threshold, kind and pass count.
+/// The commit metadata of predictions made by `model` as `infer` says: its threshold, kind,
+/// pass count and scoring.
 pub fn prediction_meta(
     model: &TrainedModel,
-    rotations: Option<usize>,
+    infer: &InferConfig,
 ) -> HashMap<String, serde_json::Value> {
     HashMap::from([
+        (
+            "lts.scoring".to_owned(),
+            serde_json::json!(infer.scoring.as_str()),
+        ),
         (
             "lts.threshold".to_owned(),
             serde_json::json!(model.info.threshold),
         ),
         (
             "lts.rotations".to_owned(),
-            serde_json::json!(model.passes(rotations)),
+            serde_json::json!(infer.rotations),
         ),
         (
             "lts.kind".to_owned(),
@@ -106,38 +113,30 @@ pub fn prediction_meta(
     ])
 }
 
-/// Reads a point-cloud file and prepares it like a session (sensor unknown: normals upwards).
+/// Reads a recording and prepares it as `lts ingest` and `lts prep` (default parameters) would
+/// make it a session of a new site: the same readers, frame, point order, sensor poses for the
+/// normals and preparation, so that a session's own recording is scored as the session is
+/// (MCAP, PLY, PCD, KITTI .bin).
 pub fn load_file(path: &Path) -> anyhow::Result<(MapInput, lts_core::LocalFrame)> {
-    let set = crate::plans::eval::read_points(path, true)?;
-    let finite: Vec<[f64; 3]> = set
-        .xyz
-        .iter()
-        .copied()
-        .filter(|p| p.iter().all(|v| v.is_finite()))
-        .collect();
-    if finite.len() < 16 {
+    let opts = lts_ingest::IngestOptions::new(SiteId::new("input")?, SessionId::new("input")?);
+    let rec = lts_ingest::read_recording(&[path.to_path_buf()], &opts, &lts_core::NoProgress)
+        .with_context(|| format!("reading {}", path.display()))?;
+    if rec.map.len() < 16 {
         anyhow::bail!(
             "{}: {} finite points, too few to score",
             path.display(),
-            finite.len()
+            rec.map.len()
         );
     }
-    let frame = lts_core::LocalFrame::around(finite[0]);
-    let xyz: Vec<[f32; 3]> = finite.iter().map(|p| frame.to_local(*p)).collect();
-    let prepared = prepare_points(xyz, None, &PrepConfig::default())
-        .with_context(|| format!("preparing {}", path.display()))?;
-    let kept = prepared.kept();
-    let map = MapInput {
-        name: path.display().to_string(),
-        xyz: kept.iter().map(|&i| prepared.xyz[i]).collect(),
-        normal: kept.iter().map(|&i| prepared.normal[i]).collect(),
-        ground: (0..prepared.len())
-            .filter(|&i| prepared.ground[i] && !prepared.outlier[i])
-            .map(|i| prepared.xyz[i])
-            .collect(),
-        target: None,
-    };
-    Ok((map, frame))
+    let prepared =
+        lts_prep::stage::prepare_session_map(rec.map, &rec.poses, &PrepConfig::default())
+            .with_context(|| format!("preparing {}", path.display()))?;
+    let map = lts_model::dataset::map_input(
+        path.display().to_string(),
+        &prepared,
+        &lts_core::Pose::identity(),
+    );
+    Ok((map, rec.frame))
 }
 
 /// Scores the plan's input with its model; `progress` counts submaps.
@@ -161,7 +160,8 @@ pub fn predict(
             (map, frame, None)
         }
     };
-    let scored = model.predict(&map, plan.batch, plan.rotations, progress);
+    let infer = model.infer(plan.rotations, plan.scoring);
+    let scored = model.predict(&map, plan.batch, &infer, progress);
     progress.finish();
     let (score, votes) = scored?;
     let points = score.len();
@@ -176,7 +176,7 @@ pub fn predict(
         }
         (None, Some((site, session))) => {
             let id = model_id(&plan.model, plan.model_id.as_deref())?;
-            let mut meta = prediction_meta(&model, plan.rotations);
+            let mut meta = prediction_meta(&model, &infer);
             // Where the model is and how it ran, so that `lts verify --repair` can score the
             // session again.
             let dir = plan

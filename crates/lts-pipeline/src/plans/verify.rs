@@ -251,9 +251,17 @@ fn restore_predictions(
         .and_then(|v| v.as_u64())
         .map(|b| b as usize)
         .unwrap_or(8);
+    // Predictions from before the setting was recorded were all scored with `cover`.
+    let scoring = match meta.get("lts.scoring").and_then(|v| v.as_str()) {
+        Some(s) => s
+            .parse::<lts_model::config::Scoring>()
+            .map_err(|e| anyhow::anyhow!("its commit's lts.scoring: {e}"))?,
+        None => lts_model::config::Scoring::Cover,
+    };
     let trained = lts_model::model_dir::TrainedModel::load(&dir, &lts_model::device())?;
+    let infer = trained.infer(rotations, Some(scoring));
     let map = lts_model::dataset::load_session(lake, site, session, false)?;
-    let (score, votes) = trained.predict(&map, batch, rotations, progress)?;
+    let (score, votes) = trained.predict(&map, batch, &infer, progress)?;
     progress.finish();
     let pm = lts_core::PredictionMap {
         xyz: map.xyz,

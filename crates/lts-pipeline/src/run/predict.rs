@@ -101,6 +101,9 @@ impl Stage for PredictStage {
         if let Some(r) = spec.rotations {
             model["rotations"] = json!(r);
         }
+        if let Some(s) = spec.scoring {
+            model["scoring"] = json!(s.as_str());
+        }
         let old_items = r.old_items(name);
         let mut items = BTreeMap::new();
         let mut todo: Vec<(SessionId, Value, String)> = Vec::new();
@@ -161,6 +164,7 @@ impl Stage for PredictStage {
                 model_id: Some(model_id.to_string()),
                 batch: spec.batch.unwrap_or(8),
                 rotations: spec.rotations.map(|n| n as usize),
+                scoring: spec.scoring,
             };
             predict(&r.lake, &plan, r.progress)
                 .with_context(|| format!("{}: [predict] session {session}", p.path.display()))?;
