@@ -28,7 +28,7 @@ fn style(total: Option<u64>, unit: Unit) -> ProgressStyle {
     let template = match (total, unit) {
         (None, _) => "{spinner} [{elapsed_precise}] {prefix} {msg}",
         (Some(_), Unit::Items) => {
-            "{spinner} [{elapsed_precise}] {prefix} {bar:30} {pos}/{len} {msg}"
+            "{spinner} [{elapsed_precise}] {prefix} {bar:30} {pos}/{len} ({eta} left) {msg}"
         }
         (Some(_), Unit::Bytes) => {
             "{spinner} [{elapsed_precise}] {prefix} {bar:30} {bytes}/{total_bytes} ({bytes_per_sec}) {msg}"

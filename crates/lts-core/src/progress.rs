@@ -38,6 +38,22 @@ pub struct NoProgress;
 
 impl Progress for NoProgress {}
 
+/// A duration for people: `45 s`, `12 min`, `2 h 05 min` (rounded; `?` when not finite).
+pub fn duration_words(seconds: f64) -> String {
+    if !seconds.is_finite() || seconds < 0.0 {
+        return "?".to_owned();
+    }
+    let s = seconds.round() as u64;
+    match s {
+        0..=99 => format!("{s} s"),
+        100..=5999 => format!("{} min", (s + 30) / 60),
+        _ => {
+            let m = (s + 30) / 60;
+            format!("{} h {:02} min", m / 60, m % 60)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -56,6 +72,17 @@ mod tests {
         fn line(&self, text: &str) {
             self.0.lock().expect("lock").push(text.to_owned());
         }
+    }
+
+    #[test]
+    fn durations_read_as_people_say_them() {
+        assert_eq!(duration_words(44.6), "45 s");
+        assert_eq!(duration_words(99.0), "99 s");
+        assert_eq!(duration_words(100.0), "2 min");
+        assert_eq!(duration_words(725.0), "12 min");
+        assert_eq!(duration_words(7500.0), "2 h 05 min");
+        assert_eq!(duration_words(f64::NAN), "?");
+        assert_eq!(duration_words(-1.0), "?");
     }
 
     #[test]

@@ -6,20 +6,12 @@
 //! differentiable path ([`crate::layers::BatchNorm::forward_relu`] with `train`).
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
+
+use crate::ops::f32_slice;
 use rayon::prelude::*;
 
 /// Rows per parallel piece.
 const ROWS: usize = 256;
-
-fn f32_slice<'a>(name: &str, storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
-    let CpuStorage::F32(data) = storage else {
-        candle_core::bail!("{name}: only f32 is supported");
-    };
-    let Some((start, end)) = layout.contiguous_offsets() else {
-        candle_core::bail!("{name}: the input must be contiguous");
-    };
-    Ok(&data[start..end])
-}
 
 /// `relu(x * scale + shift)` over the rows of `[rows, channels]`.
 struct AffineRelu {

@@ -11,6 +11,60 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+/// The f32 elements of a contiguous CPU tensor, or an error naming the op.
+pub(crate) fn f32_slice<'a>(
+    op: &str,
+    storage: &'a CpuStorage,
+    layout: &Layout,
+) -> Result<&'a [f32]> {
+    let CpuStorage::F32(data) = storage else {
+        candle_core::bail!("{op}: only f32 is supported");
+    };
+    let Some((start, end)) = layout.contiguous_offsets() else {
+        candle_core::bail!("{op}: the input must be contiguous");
+    };
+    Ok(&data[start..end])
+}
+
+/// `out[targets[k]] += weight(k) * grad[source(k)]` for every entry `k` of `targets`, rows of
+/// `c` channels, into an `[n, c]` result: the backward of a (weighted) gather. The channels are
+/// split between threads, each scattering into its own columns, so no two threads write one
+/// element.
+fn scatter_rows(
+    grad: &[f32],
+    c: usize,
+    targets: &[u32],
+    source: impl Fn(usize) -> usize + Sync,
+    weight: impl Fn(usize) -> f32 + Sync,
+    n: usize,
+) -> Vec<f32> {
+    let cols = c.div_ceil(rayon::current_num_threads().max(1)).max(1);
+    let starts: Vec<usize> = (0..c).step_by(cols).collect();
+    let pieces: Vec<(usize, usize, Vec<f32>)> = starts
+        .into_par_iter()
+        .map(|c0| {
+            let w = (c0 + cols).min(c) - c0;
+            let mut acc = vec![0f32; n * w];
+            for (k, &i) in targets.iter().enumerate() {
+                let (r, wt) = (source(k), weight(k));
+                let g = &grad[r * c + c0..r * c + c0 + w];
+                let a = &mut acc[i as usize * w..(i as usize + 1) * w];
+                for ch in 0..w {
+                    a[ch] += wt * g[ch];
+                }
+            }
+            (c0, w, acc)
+        })
+        .collect();
+    let mut out = vec![0f32; n * c];
+    for (c0, w, acc) in pieces {
+        for i in 0..n {
+            out[i * c + c0..i * c + c0 + w].copy_from_slice(&acc[i * w..(i + 1) * w]);
+        }
+    }
+    out
+}
+
 /// Max over dimension 1 of a `[groups, k, channels]` tensor, giving `[groups, channels]`.
 /// The gradient goes to the first maximum of each (group, channel), as in PyTorch.
 struct GroupMax {
@@ -24,13 +78,7 @@ impl CustomOp1 for GroupMax {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (g, k, c) = layout.shape().dims3()?;
-        let CpuStorage::F32(data) = storage else {
-            candle_core::bail!("lts-group-max: only f32 is supported");
-        };
-        let Some((start, end)) = layout.contiguous_offsets() else {
-            candle_core::bail!("lts-group-max: the input must be contiguous");
-        };
-        let data = &data[start..end];
+        let data = f32_slice(self.name(), storage, layout)?;
         let mut out = vec![0f32; g * c];
         let mut arg = vec![0u32; g * c];
         out.par_chunks_mut(c.max(1))
@@ -103,13 +151,7 @@ impl CustomOp1 for Interpolate {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (_, d) = layout.shape().dims2()?;
-        let CpuStorage::F32(data) = storage else {
-            candle_core::bail!("lts-interpolate: only f32 is supported");
-        };
-        let Some((start, end)) = layout.contiguous_offsets() else {
-            candle_core::bail!("lts-interpolate: the input must be contiguous");
-        };
-        let x = &data[start..end];
+        let x = f32_slice(self.name(), storage, layout)?;
         let rows = self.idx.len() / 3;
         let mut out = vec![0f32; rows * d];
         out.par_chunks_mut(d.max(1) * 64)
@@ -133,34 +175,8 @@ impl CustomOp1 for Interpolate {
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
         let (m, d) = arg.dims2()?;
         let grad: Vec<f32> = grad_res.contiguous()?.flatten_all()?.to_vec1()?;
-        let mut out = vec![0f32; m * d];
-        // Channels split between threads: each scatters into its own columns.
-        let cols = d.div_ceil(rayon::current_num_threads().max(1)).max(1);
-        let pieces: Vec<(usize, Vec<f32>)> = (0..d)
-            .step_by(cols)
-            .collect::<Vec<_>>()
-            .into_par_iter()
-            .map(|c0| {
-                let c1 = (c0 + cols).min(d);
-                let w = c1 - c0;
-                let mut acc = vec![0f32; m * w];
-                for (k, (&i, &wt)) in self.idx.iter().zip(&self.w).enumerate() {
-                    let r = k / 3;
-                    let g = &grad[r * d + c0..r * d + c1];
-                    let a = &mut acc[i as usize * w..(i as usize + 1) * w];
-                    for ch in 0..w {
-                        a[ch] += wt * g[ch];
-                    }
-                }
-                (c0, acc)
-            })
-            .collect();
-        for (c0, acc) in pieces {
-            let w = acc.len() / m.max(1);
-            for i in 0..m {
-                out[i * d + c0..i * d + c0 + w].copy_from_slice(&acc[i * w..(i + 1) * w]);
-            }
-        }
+        // Output row r drew on rows idx[3r..3r + 3] with weights w[3r..3r + 3].
+        let out = scatter_rows(&grad, d, &self.idx, |k| k / 3, |k| self.w[k], m);
         Ok(Some(Tensor::from_vec(out, (m, d), arg.device())?))
     }
 }
@@ -226,14 +242,10 @@ impl CustomOp2 for GroupCentre {
                 self.k
             );
         }
-        let (CpuStorage::F32(h), CpuStorage::F32(centre)) = (h, centre) else {
-            candle_core::bail!("lts-group-centre: only f32 is supported");
-        };
-        let (Some((h0, h1)), Some((c0, c1))) = (hl.contiguous_offsets(), cl.contiguous_offsets())
-        else {
-            candle_core::bail!("lts-group-centre: the inputs must be contiguous");
-        };
-        let (h, centre) = (&h[h0..h1], &centre[c0..c1]);
+        let (h, centre) = (
+            f32_slice(self.name(), h, hl)?,
+            f32_slice(self.name(), centre, cl)?,
+        );
         let k = self.k.max(1);
         let mut out = vec![0f32; self.idx.len() * c];
         out.par_chunks_mut(k * c.max(1))
@@ -272,33 +284,8 @@ impl CustomOp2 for GroupCentre {
                 }
             }
         });
-        // The points: every member's gradient scattered back, channels split between threads
-        // so that each scatters into its own columns.
-        let cols = c.div_ceil(rayon::current_num_threads().max(1)).max(1);
-        let starts: Vec<usize> = (0..c).step_by(cols).collect();
-        let pieces: Vec<(usize, Vec<f32>)> = starts
-            .into_par_iter()
-            .map(|c0| {
-                let c1 = (c0 + cols).min(c);
-                let w = c1 - c0;
-                let mut acc = vec![0f32; n * w];
-                for (r, &i) in self.idx.iter().enumerate() {
-                    let g = &grad[r * c + c0..r * c + c1];
-                    let a = &mut acc[i as usize * w..(i as usize + 1) * w];
-                    for ch in 0..w {
-                        a[ch] += g[ch];
-                    }
-                }
-                (c0, acc)
-            })
-            .collect();
-        let mut gh = vec![0f32; n * c];
-        for (c0, acc) in pieces {
-            let w = acc.len() / n.max(1);
-            for i in 0..n {
-                gh[i * c + c0..i * c + c0 + w].copy_from_slice(&acc[i * w..(i + 1) * w]);
-            }
-        }
+        // The points: every member's gradient scattered back.
+        let gh = scatter_rows(&grad, c, &self.idx, |r| r, |_| 1.0, n);
         Ok((
             Some(Tensor::from_vec(gh, (n, c), h.device())?),
             Some(Tensor::from_vec(gc, (groups, c), centre.device())?),
@@ -340,6 +327,29 @@ pub fn group_centre(h: &Tensor, idx: &Tensor, centre: &Tensor) -> Result<Tensor>
 mod tests {
     use super::*;
     use candle_core::Var;
+
+    /// Checks `analytic`, the gradient of `f` at `vals`, against central differences of
+    /// step 0.01, element by element, to `tol`.
+    fn assert_finite_differences(
+        vals: &[f32],
+        analytic: &[f32],
+        tol: f32,
+        f: impl Fn(&[f32]) -> Result<f32>,
+    ) -> Result<()> {
+        let step = 1e-2f32;
+        for i in 0..vals.len() {
+            let (mut up, mut dn) = (vals.to_vec(), vals.to_vec());
+            up[i] += step;
+            dn[i] -= step;
+            let numeric = (f(&up)? - f(&dn)?) / (2.0 * step);
+            assert!(
+                (numeric - analytic[i]).abs() < tol,
+                "element {i}: numeric {numeric} analytic {}",
+                analytic[i]
+            );
+        }
+        Ok(())
+    }
 
     #[test]
     fn forward_equals_candle_max() -> Result<()> {
@@ -442,40 +452,18 @@ mod tests {
                 .sum_all()?
                 .to_scalar::<f32>()
         };
-        let step = 1e-2f32;
         let gh: Vec<f32> = grads
             .get(h.as_tensor())
             .expect("h")
             .flatten_all()?
             .to_vec1()?;
-        for i in 0..hv.len() {
-            let (mut up, mut dn) = (hv.clone(), hv.clone());
-            up[i] += step;
-            dn[i] -= step;
-            let numeric = (f(&up, &cv)? - f(&dn, &cv)?) / (2.0 * step);
-            assert!(
-                (numeric - gh[i]).abs() < 2e-3,
-                "h[{i}]: {numeric} against {}",
-                gh[i]
-            );
-        }
+        assert_finite_differences(&hv, &gh, 2e-3, |v| f(v, &cv))?;
         let gc: Vec<f32> = grads
             .get(cen.as_tensor())
             .expect("c")
             .flatten_all()?
             .to_vec1()?;
-        for i in 0..cv.len() {
-            let (mut up, mut dn) = (cv.clone(), cv.clone());
-            up[i] += step;
-            dn[i] -= step;
-            let numeric = (f(&hv, &up)? - f(&hv, &dn)?) / (2.0 * step);
-            assert!(
-                (numeric - gc[i]).abs() < 2e-3,
-                "c[{i}]: {numeric} against {}",
-                gc[i]
-            );
-        }
-        Ok(())
+        assert_finite_differences(&cv, &gc, 2e-3, |v| f(&hv, v))
     }
 
     /// The analytic gradient of sum(u * interpolate(x)) against central finite differences.
@@ -505,19 +493,7 @@ mod tests {
                 .sum_all()?
                 .to_scalar::<f32>()
         };
-        let h = 1e-2f32;
-        for i in 0..vals.len() {
-            let (mut up, mut dn) = (vals.clone(), vals.clone());
-            up[i] += h;
-            dn[i] -= h;
-            let numeric = (f(&up)? - f(&dn)?) / (2.0 * h);
-            assert!(
-                (numeric - analytic[i]).abs() < 2e-3,
-                "element {i}: numeric {numeric} analytic {}",
-                analytic[i]
-            );
-        }
-        Ok(())
+        assert_finite_differences(&vals, &analytic, 2e-3, f)
     }
 
     /// The analytic gradient of sum(w * group_max(x)) against central finite differences.
@@ -541,18 +517,6 @@ mod tests {
             let t = Tensor::from_vec(v.to_vec(), (g, k, c), &Device::Cpu)?;
             (group_max(&t)? * &w)?.sum_all()?.to_scalar::<f32>()
         };
-        let h = 1e-2f32;
-        for i in 0..vals.len() {
-            let (mut up, mut dn) = (vals.clone(), vals.clone());
-            up[i] += h;
-            dn[i] -= h;
-            let numeric = (f(&up)? - f(&dn)?) / (2.0 * h);
-            assert!(
-                (numeric - analytic[i]).abs() < 1e-3,
-                "element {i}: numeric {numeric} analytic {}",
-                analytic[i]
-            );
-        }
-        Ok(())
+        assert_finite_differences(&vals, &analytic, 1e-3, f)
     }
 }

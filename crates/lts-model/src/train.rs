@@ -243,6 +243,11 @@ pub fn train(
 
     let label_refs: Vec<&[f32]> = train.iter().map(targets).collect::<Result<_>>()?;
     let weight_refs: Vec<&[f32]> = weights.iter().map(Vec::as_slice).collect();
+    // The time left in all, from the batches of this run so far (validation included).
+    let run_start = Instant::now();
+    let batches_per_epoch = pairs.len().div_ceil(t.batch_size.max(1));
+    let batches_to_run = batches_per_epoch * (t.epochs - state.epochs_done.min(t.epochs));
+    let mut batches_run = 0usize;
     for epoch in state.epochs_done + 1..=t.epochs {
         let e_start = Instant::now();
         let lr = t.lr
@@ -333,7 +338,24 @@ pub fn train(
                 let rate = p.batch.submaps.len() as f64 / b_start.elapsed().as_secs_f64().max(1e-9);
                 b_start = Instant::now();
                 progress.position(done as u64 + 1);
-                progress.status(&format!("loss {l:.4}, {rate:.2} submaps/s"));
+                batches_run += 1;
+                let per_batch = run_start.elapsed().as_secs_f64() / batches_run as f64;
+                let left = per_batch * batches_to_run.saturating_sub(batches_run) as f64;
+                if batches_run == 2.min(batches_to_run) {
+                    // Said once, early (the first batch also warms the allocator up).
+                    progress.line(&format!(
+                        "{:.2} s per batch of {} submaps: an epoch of {batches_per_epoch} batches takes about {}, the {} epochs to run about {}",
+                        per_batch,
+                        t.batch_size,
+                        lts_core::progress::duration_words(per_batch * batches_per_epoch as f64),
+                        t.epochs - state.epochs_done.min(t.epochs),
+                        lts_core::progress::duration_words(per_batch * batches_to_run as f64)
+                    ));
+                }
+                progress.status(&format!(
+                    "loss {l:.4}, {rate:.2} submaps/s, about {} left in all",
+                    lts_core::progress::duration_words(left)
+                ));
             }
             Ok(())
         });
