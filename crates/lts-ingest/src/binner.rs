@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use lts_core::SessionMap;
 use lts_core::spatial::morton2;
 use lts_core::voxel::{VoxelAccumulator, VoxelGrid, VoxelRounding};
+use rayon::prelude::*;
 
 /// Side of a spill tile, metres.
 pub const TILE_M: f64 = 16.0;
@@ -250,18 +251,52 @@ fn voxelize(recs: Vec<Rec>, grid: VoxelGrid) -> Vec<Rec> {
         .collect()
 }
 
-/// Sorts a tile's points in Morton order of [`CELL_M`] cells; stable, so ties keep arrival order.
-fn sort_tile(recs: &mut [Rec], key: (i32, i32)) {
+/// Sorts a tile's points in Morton order of [`CELL_M`] cells; ties keep arrival order (as a
+/// stable sort would). Each point's code is computed once, and the (code, arrival) pairs are
+/// sorted in parallel.
+fn sort_tile(recs: &mut Vec<Rec>, key: (i32, i32)) {
     let (x0, y0) = (key.0 as f64 * TILE_M, key.1 as f64 * TILE_M);
     let cells = (TILE_M / CELL_M) as i64;
     let cell =
         |v: f32, o: f64| (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, cells - 1) as u32;
-    recs.sort_by_key(|r| morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)));
+    let mut order: Vec<(u64, u32)> = recs
+        .par_iter()
+        .enumerate()
+        .map(|(i, r)| (morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)), i as u32))
+        .collect();
+    order.par_sort_unstable();
+    let sorted: Vec<Rec> = order.iter().map(|&(_, i)| recs[i as usize]).collect();
+    *recs = sorted;
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_tile_sorts_as_a_stable_sort_by_morton_code() {
+        // Points on a coarse lattice, so that many share a cell: ties must keep arrival order.
+        let key = (3, -2);
+        let (x0, y0) = (key.0 as f64 * TILE_M, key.1 as f64 * TILE_M);
+        let mut recs: Vec<Rec> = (0..5000u32)
+            .map(|i| Rec {
+                xyz: [
+                    (x0 + ((i * 7919) % 97) as f64 * TILE_M / 97.0) as f32,
+                    (y0 + ((i * 104_729) % 89) as f64 * TILE_M / 89.0) as f32,
+                    i as f32,
+                ],
+                intensity: 0.0,
+                scan: i,
+            })
+            .collect();
+        let cells = (TILE_M / CELL_M) as i64;
+        let cell =
+            |v: f32, o: f64| (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, cells - 1) as u32;
+        let mut want = recs.clone();
+        want.sort_by_key(|r| morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)));
+        sort_tile(&mut recs, key);
+        assert_eq!(recs, want);
+    }
 
     fn collect(b: Binner) -> SessionMap {
         let mut all = SessionMap::default();
