@@ -94,3 +94,53 @@ impl Lake {
         self.restore_batches(&PREDICTIONS, &[b], targets)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::writer::Encoding;
+
+    /// A file written before the float columns were encoded plain is rebuilt in the encoding it
+    /// was written with.
+    #[test]
+    fn a_file_of_an_older_encoding_is_restored_in_it() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let lake = Lake::open(dir.path().to_str().expect("utf-8")).expect("lake");
+        let (site, session) = (SiteId::new("s").unwrap(), SessionId::new("a").unwrap());
+        let n = 5000;
+        let map = PreparedMap {
+            xyz: (0..n)
+                .map(|i| [i as f32 * 0.013, (i % 97) as f32 * 0.7, (i % 13) as f32])
+                .collect(),
+            ground: (0..n).map(|i| i % 5 == 0).collect(),
+            outlier: (0..n).map(|i| i % 41 == 0).collect(),
+            normal: (0..n).map(|_| [0.0, 0.0, 1.0]).collect(),
+        };
+        lake.write_prepared(&site, &session, &map).expect("write");
+        let batch = crate::derived::prepared_batch(&site, &session, &map).expect("batch");
+        let (legacy, current) = lake.block_on(async {
+            let table = lake.load(&PREPARED, None).await.expect("table");
+            let w = DataWriter::for_table(&PREPARED, &table);
+            let (_, part) = w.split(&batch).expect("split").remove(0);
+            (
+                w.encode(&part, Encoding::Defaults).expect("legacy"),
+                w.encode(&part, Encoding::CURRENT).expect("current"),
+            )
+        });
+        assert_ne!(legacy.1, current.1, "the encodings give the same bytes");
+        assert!(
+            current.0.len() < legacy.0.len(),
+            "plain floats are smaller here"
+        );
+        let target = format!(
+            "site=s/session=a/{}",
+            crate::checksum::file_name("0000", &legacy.1)
+        );
+        let restored = lake
+            .restore_prepared(&site, &session, &map, std::slice::from_ref(&target))
+            .expect("restore");
+        assert_eq!(restored, vec![target.clone()]);
+        let on_disk = std::fs::read(dir.path().join("prepared").join(&target)).expect("file");
+        assert_eq!(crate::hash::sha256(&on_disk), legacy.1);
+    }
+}

@@ -32,15 +32,46 @@ use crate::schema::TableSpec;
 /// Rows per Parquet row group: small enough that row-group statistics prune area queries.
 pub const ROW_GROUP_ROWS: usize = 64 * 1024;
 
-/// The Parquet settings of every data file: zstd level 3, row groups of [`ROW_GROUP_ROWS`],
-/// chunk statistics, `created_by` naming lts (no time or host: a rebuilt file is the same bytes).
-pub(crate) fn writer_properties() -> WriterProperties {
-    WriterProperties::builder()
+/// The Parquet encodings lts has written data files with. New files use the newest; a damaged
+/// file is restored by whichever one rebuilds its recorded bytes, so that files written before a
+/// change of encoding stay repairable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Encoding {
+    /// Float columns plain (no dictionary: their values are nearly all distinct, and within a
+    /// row group the dictionary never fills up and falls back, so it cost time and space).
+    PlainFloats,
+    /// Parquet's defaults for every column (dictionary pages included): files written before
+    /// `PlainFloats`.
+    Defaults,
+}
+
+impl Encoding {
+    /// What new files are written with.
+    pub(crate) const CURRENT: Encoding = Encoding::PlainFloats;
+    /// Every encoding, newest first.
+    pub(crate) const ALL: [Encoding; 2] = [Encoding::PlainFloats, Encoding::Defaults];
+}
+
+/// The Parquet settings of every data file of `schema` in `encoding`: zstd level 3, row groups of
+/// [`ROW_GROUP_ROWS`], chunk statistics, `created_by` naming lts (no time or host: a rebuilt file
+/// is the same bytes).
+pub(crate) fn writer_properties(schema: &Schema, encoding: Encoding) -> WriterProperties {
+    let mut b = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap_or_default()))
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .set_statistics_enabled(EnabledStatistics::Chunk)
-        .set_created_by(format!("lts {}", env!("CARGO_PKG_VERSION")))
-        .build()
+        .set_created_by(format!("lts {}", env!("CARGO_PKG_VERSION")));
+    if encoding == Encoding::PlainFloats {
+        for f in schema.fields() {
+            if matches!(f.data_type(), DataType::Float32 | DataType::Float64) {
+                b = b.set_column_dictionary_enabled(
+                    parquet::schema::types::ColumnPath::from(f.name().as_str()),
+                    false,
+                );
+            }
+        }
+    }
+    b.build()
 }
 
 /// Writes batches of one table as data files that no commit references yet.
@@ -95,7 +126,7 @@ impl DataWriter {
 
     /// `batch` split by partition: each partition's values and rows (the batch itself when it
     /// holds one partition).
-    fn split(&self, batch: &RecordBatch) -> Result<Vec<(Vec<String>, RecordBatch)>> {
+    pub(crate) fn split(&self, batch: &RecordBatch) -> Result<Vec<(Vec<String>, RecordBatch)>> {
         self.partitions(batch)?
             .into_iter()
             .map(|(values, rows)| {
@@ -161,9 +192,13 @@ impl DataWriter {
             .collect())
     }
 
-    /// Encodes one partition's rows as the bytes of one Parquet file, with their SHA-256 and
-    /// footer.
-    fn encode(&self, batch: &RecordBatch) -> Result<(Vec<u8>, String, ParquetMetaData)> {
+    /// Encodes one partition's rows as the bytes of one Parquet file in `encoding`, with their
+    /// SHA-256 and footer.
+    pub(crate) fn encode(
+        &self,
+        batch: &RecordBatch,
+        encoding: Encoding,
+    ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
         let name = self.spec.name;
         let cols = self
             .file_idx
@@ -180,7 +215,7 @@ impl DataWriter {
         let mut w = ArrowWriter::try_new(
             &mut buf,
             self.file_schema.clone(),
-            Some(writer_properties()),
+            Some(writer_properties(&self.file_schema, encoding)),
         )
         .map_err(parquet_err)?;
         w.write(&file_batch).map_err(parquet_err)?;
@@ -208,9 +243,10 @@ impl DataWriter {
         Ok(())
     }
 
-    /// Encodes `batch` as [`DataWriter::write`] would and, for each file whose bytes hash as
-    /// one of `targets` records, puts them back at that target's path: the file is then what
-    /// was written, and no commit is needed. Returns the paths restored.
+    /// Encodes `batch` as [`DataWriter::write`] would (or as lts wrote files before, see
+    /// [`Encoding`]) and, for each file whose bytes hash as one of `targets` records, puts them
+    /// back at that target's path: the file is then what was written, and no commit is needed.
+    /// Returns the paths restored.
     pub(crate) async fn restore(
         &self,
         batch: &RecordBatch,
@@ -218,13 +254,16 @@ impl DataWriter {
     ) -> Result<Vec<String>> {
         let mut restored = Vec::new();
         for (_, part) in self.split(batch)? {
-            let (bytes, sha, _) = self.encode(&part)?;
-            if let Some(t) = targets
-                .iter()
-                .find(|t| checksum::recorded(t) == Some(sha.as_str()))
-            {
-                self.put(t, bytes).await?;
-                restored.push(t.clone());
+            for encoding in Encoding::ALL {
+                let (bytes, sha, _) = self.encode(&part, encoding)?;
+                if let Some(t) = targets
+                    .iter()
+                    .find(|t| checksum::recorded(t) == Some(sha.as_str()))
+                {
+                    self.put(t, bytes).await?;
+                    restored.push(t.clone());
+                    break;
+                }
             }
         }
         Ok(restored)
@@ -243,7 +282,7 @@ impl DataWriter {
 
     /// Encodes one partition's rows as one Parquet file, puts it and returns its add action.
     async fn write_file(&self, values: &[String], batch: &RecordBatch) -> Result<Add> {
-        let (buf, sha, meta) = self.encode(batch)?;
+        let (buf, sha, meta) = self.encode(batch, Encoding::CURRENT)?;
         let dir: Vec<String> = self
             .spec
             .partition_by
@@ -408,8 +447,8 @@ mod tests {
         )
         .unwrap();
         let mut buf = Vec::new();
-        let mut w =
-            ArrowWriter::try_new(&mut buf, schema.clone(), Some(writer_properties())).unwrap();
+        let props = writer_properties(&schema, Encoding::CURRENT);
+        let mut w = ArrowWriter::try_new(&mut buf, schema.clone(), Some(props)).unwrap();
         w.write(&batch).unwrap();
         let meta = w.close().unwrap();
         assert_eq!(meta.num_row_groups(), 2);
