@@ -612,11 +612,7 @@ pub fn read_recording(
     let poses = acc.poses;
     let mut map = lts_core::SessionMap::default();
     acc.binner.drain::<IngestError>(|chunk| {
-        if let Some(i) = chunk.intensity {
-            map.intensity.get_or_insert_with(Vec::new).extend(i);
-        }
-        map.xyz.extend(chunk.xyz);
-        map.scan.extend(chunk.scan);
+        map.extend(&chunk);
         Ok(())
     })?;
     Ok(Recording { frame, map, poses })

@@ -92,6 +92,17 @@ pub(crate) struct Input {
     pub(crate) sensors: Vec<[f32; 3]>,
 }
 
+/// What the labels table stores of one session: its points with their labels and distances.
+fn label_map(s: &SessionLabels, input: &Input, params: &LabelParams) -> LabelMap {
+    LabelMap {
+        xyz: input.points.clone(),
+        label: s.label(params.lambda),
+        max_d: s.max_d.clone(),
+        argmax: s.argmax.clone(),
+        n_sessions: s.n_sessions.clone(),
+    }
+}
+
 fn fingerprint(r: &SessionRecord, prep: &PrepStage, reg: &RegisterStage) -> String {
     let m: Vec<String> = reg
         .reference_from_session
@@ -342,13 +353,7 @@ pub(crate) fn publish(
     let maps: Vec<LabelMap> = states
         .iter()
         .zip(&run.inputs)
-        .map(|(s, i)| LabelMap {
-            xyz: i.points.clone(),
-            label: s.label(params.lambda),
-            max_d: s.max_d.clone(),
-            argmax: s.argmax.clone(),
-            n_sessions: s.n_sessions.clone(),
-        })
+        .map(|(s, i)| label_map(s, i, params))
         .collect();
     let mut meta: HashMap<String, Value> = HashMap::new();
     meta.insert("lts.site".into(), Value::from(site.as_str()));
@@ -527,13 +532,7 @@ pub fn recompute_stored_labels(
     let maps = states
         .iter()
         .zip(&run.inputs[..n])
-        .map(|(s, i)| LabelMap {
-            xyz: i.points.clone(),
-            label: s.label(params.lambda),
-            max_d: s.max_d.clone(),
-            argmax: s.argmax.clone(),
-            n_sessions: s.n_sessions.clone(),
-        })
+        .map(|(s, i)| label_map(s, i, &params))
         .collect();
     Ok(Some((run.ids[..n].to_vec(), maps)))
 }

@@ -10,6 +10,8 @@ use std::sync::{Arc, Mutex};
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
+use crate::ops::f32_slice;
+
 /// Rows per parallel work item.
 const ROWS: usize = 1024;
 
@@ -30,16 +32,6 @@ struct Stats {
 struct BnRelu {
     eps: f32,
     stats: Arc<Mutex<Option<Stats>>>,
-}
-
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(data) = s else {
-        candle_core::bail!("lts-bn-relu: {what} must be f32");
-    };
-    let Some((start, end)) = l.contiguous_offsets() else {
-        candle_core::bail!("lts-bn-relu: {what} must be contiguous");
-    };
-    Ok(&data[start..end])
 }
 
 /// Per-channel sums of `f(row)` over row blocks, added up.
@@ -83,9 +75,9 @@ impl CustomOp3 for BnRelu {
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
         let (rows, c) = l1.shape().dims2()?;
-        let x = f32_slice(s1, l1, "the input")?;
-        let gamma = f32_slice(s2, l2, "gamma")?;
-        let beta = f32_slice(s3, l3, "beta")?;
+        let x = f32_slice(self.name(), "the input", s1, l1)?;
+        let gamma = f32_slice(self.name(), "gamma", s2, l2)?;
+        let beta = f32_slice(self.name(), "beta", s3, l3)?;
         if gamma.len() != c || beta.len() != c {
             candle_core::bail!("lts-bn-relu: gamma and beta must have {c} channels");
         }

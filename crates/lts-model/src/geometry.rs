@@ -243,9 +243,7 @@ impl BatchPlan {
 /// found as [`three_nn`] finds them for a submap's input points.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct DensePlan {
-    /// Queries of all submaps, submap after submap.
-    pub queries: usize,
-    /// `[queries * 3]` rows of the first level.
+    /// `[queries * 3]` rows of the first level, the queries of all submaps submap after submap.
     pub interp_idx: Vec<u32>,
     /// The matching weights, summing to 1 per query.
     pub interp_w: Vec<f32>,
@@ -257,7 +255,7 @@ const DENSE_CHUNK: usize = 2048;
 impl DensePlan {
     /// Plans `queries[b]`, coordinates in submap `b`'s frame (as its input points), against
     /// `plan`'s first level; in parallel over submaps and pieces of their queries.
-    pub fn new(plan: &BatchPlan, queries: &[Vec<[f32; 3]>]) -> DensePlan {
+    pub fn new(plan: &BatchPlan, queries: &[&[[f32; 3]]]) -> DensePlan {
         let Some(first) = plan.levels.first() else {
             return DensePlan::default();
         };
@@ -277,10 +275,7 @@ impl DensePlan {
                 (idx, w)
             })
             .collect();
-        let mut out = DensePlan {
-            queries: queries.iter().map(Vec::len).sum(),
-            ..Default::default()
-        };
+        let mut out = DensePlan::default();
         for (idx, w) in parts {
             out.interp_idx.extend(idx);
             out.interp_w.extend(w);
@@ -382,10 +377,10 @@ mod tests {
         let layers = crate::config::ModelConfig::tiny().sa;
         let subs = vec![cloud(256, 1), cloud(256, 2)];
         let plan = BatchPlan::new(&subs, &layers);
-        let queries = vec![cloud(5000, 3), cloud(700, 4)];
-        let dense = DensePlan::new(&plan, &queries);
+        let queries = [cloud(5000, 3), cloud(700, 4)];
+        let query_refs: Vec<&[[f32; 3]]> = queries.iter().map(Vec::as_slice).collect();
+        let dense = DensePlan::new(&plan, &query_refs);
         let n = layers[0].centroids;
-        assert_eq!(dense.queries, 5700);
         assert_eq!(dense.interp_idx.len(), 5700 * 3);
         let mut row = 0;
         for (b, q) in queries.iter().enumerate() {
@@ -410,7 +405,8 @@ mod tests {
             }
         }
         // A submap's own points get the interpolation its plan gives them.
-        let own = DensePlan::new(&plan, &subs);
+        let own_refs: Vec<&[[f32; 3]]> = subs.iter().map(Vec::as_slice).collect();
+        let own = DensePlan::new(&plan, &own_refs);
         assert_eq!(own.interp_idx, plan.levels[0].interp_idx);
         assert_eq!(own.interp_w, plan.levels[0].interp_w);
     }

@@ -90,7 +90,6 @@ impl BatchNorm {
         }
         let (scale, shift) = self.inference_affine()?;
         if x.device().is_cpu() {
-            let (scale, shift) = (scale.to_vec1::<f32>()?, shift.to_vec1::<f32>()?);
             return Ok(crate::infer_ops::affine_relu(x, &scale, &shift)?);
         }
         Ok(x.broadcast_mul(&scale)?.broadcast_add(&shift)?.relu()?)

@@ -187,16 +187,11 @@ impl TrainedModel {
         })
     }
 
-    /// The passes a prediction makes: `rotations` where given, else the configuration's.
-    pub fn passes(&self, rotations: Option<usize>) -> usize {
-        rotations.unwrap_or(self.config.infer.rotations)
-    }
-
-    /// How a prediction scores: the configuration's inference settings with `rotations` and
-    /// `scoring` in their place where given.
+    /// How a prediction scores: the configuration's inference settings with `rotations` (the
+    /// passes) and `scoring` in their place where given.
     pub fn infer(&self, rotations: Option<usize>, scoring: Option<Scoring>) -> InferConfig {
         InferConfig {
-            rotations: self.passes(rotations),
+            rotations: rotations.unwrap_or(self.config.infer.rotations),
             scoring: scoring.unwrap_or(self.config.infer.scoring),
         }
     }

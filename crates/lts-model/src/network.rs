@@ -319,13 +319,7 @@ impl PointNet2 {
             let mut x = if !train && h.device().is_cpu() {
                 // Inference: gather, centre, normalise and rectify in one pass.
                 let (scale, shift) = l.first.bn().inference_affine()?;
-                crate::infer_ops::group_affine_relu(
-                    &h,
-                    &t.group[i].to_vec1::<u32>()?,
-                    &hc,
-                    &scale.to_vec1::<f32>()?,
-                    &shift.to_vec1::<f32>()?,
-                )?
+                crate::infer_ops::group_affine_relu(&h, &t.group[i], &hc, &scale, &shift)?
             } else {
                 let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
                 l.first.activate(&g, train)?

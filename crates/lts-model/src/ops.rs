@@ -11,17 +11,19 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Device, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-/// The f32 elements of a contiguous CPU tensor, or an error naming the op.
+/// The f32 elements of `what`, an argument of custom op `op`, as a contiguous CPU tensor, or an
+/// error naming both.
 pub(crate) fn f32_slice<'a>(
     op: &str,
+    what: &str,
     storage: &'a CpuStorage,
     layout: &Layout,
 ) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
-        candle_core::bail!("{op}: only f32 is supported");
+        candle_core::bail!("{op}: {what} must be f32");
     };
     let Some((start, end)) = layout.contiguous_offsets() else {
-        candle_core::bail!("{op}: the input must be contiguous");
+        candle_core::bail!("{op}: {what} must be contiguous");
     };
     Ok(&data[start..end])
 }
@@ -78,7 +80,7 @@ impl CustomOp1 for GroupMax {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (g, k, c) = layout.shape().dims3()?;
-        let data = f32_slice(self.name(), storage, layout)?;
+        let data = f32_slice(self.name(), "the input", storage, layout)?;
         let mut out = vec![0f32; g * c];
         let mut arg = vec![0u32; g * c];
         out.par_chunks_mut(c.max(1))
@@ -151,7 +153,7 @@ impl CustomOp1 for Interpolate {
 
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let (_, d) = layout.shape().dims2()?;
-        let x = f32_slice(self.name(), storage, layout)?;
+        let x = f32_slice(self.name(), "the input", storage, layout)?;
         let rows = self.idx.len() / 3;
         let mut out = vec![0f32; rows * d];
         out.par_chunks_mut(d.max(1) * 64)
@@ -214,6 +216,49 @@ pub fn interpolate(x: &Tensor, idx: &Tensor, w: &Tensor) -> Result<Tensor> {
     }
 }
 
+/// Row `g * k + j` of the result: `f(channel, h[idx[g * k + j]] - centre[g])` per channel, for
+/// the per-point rows `h` `[n, c]` and the centre rows `centre` `[groups, c]` of custom op `op`;
+/// in parallel over groups. The one gather of a set-abstraction layer's first MLP layer, which
+/// [`group_centre`] (training) and [`crate::infer_ops::group_affine_relu`] (inference, with the
+/// batch norm and ReLU in `f`) share.
+pub(crate) fn gather_centred(
+    op: &str,
+    (h, hl): (&CpuStorage, &Layout),
+    (centre, cl): (&CpuStorage, &Layout),
+    idx: &[u32],
+    k: usize,
+    f: impl Fn(usize, f32) -> f32 + Sync,
+) -> Result<(CpuStorage, Shape)> {
+    let (n, c) = hl.shape().dims2()?;
+    let (groups, cc) = cl.shape().dims2()?;
+    if cc != c || idx.len() != groups * k {
+        candle_core::bail!(
+            "{op}: [{n}, {c}] gathered by {} indices into {groups} groups of {k} with [{groups}, {cc}] centres",
+            idx.len()
+        );
+    }
+    if let Some(&bad) = idx.iter().find(|&&i| i as usize >= n) {
+        candle_core::bail!("{op}: index {bad} of {n} rows");
+    }
+    let h = f32_slice(op, "the rows", h, hl)?;
+    let centre = f32_slice(op, "the centres", centre, cl)?;
+    let k = k.max(1);
+    let mut out = vec![0f32; idx.len() * c];
+    out.par_chunks_mut(k * c.max(1))
+        .enumerate()
+        .for_each(|(g, o)| {
+            let cen = &centre[g * c..(g + 1) * c];
+            for (j, orow) in o.chunks_exact_mut(c).enumerate() {
+                let i = idx[g * k + j] as usize;
+                let hrow = &h[i * c..(i + 1) * c];
+                for ch in 0..c {
+                    orow[ch] = f(ch, hrow[ch] - cen[ch]);
+                }
+            }
+        });
+    Ok((CpuStorage::F32(out), Shape::from((idx.len(), c))))
+}
+
 /// `out[g * k + j] = h[idx[g * k + j]] - centre[g]`: the members of every ball gathered from
 /// the per-point rows `h` `[n, c]`, less their ball's centre row of `centre` `[groups, c]`.
 struct GroupCentre {
@@ -233,34 +278,14 @@ impl CustomOp2 for GroupCentre {
         centre: &CpuStorage,
         cl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (n, c) = hl.shape().dims2()?;
-        let (groups, cc) = cl.shape().dims2()?;
-        if cc != c || self.idx.len() != groups * self.k {
-            candle_core::bail!(
-                "lts-group-centre: [{n}, {c}] gathered by {} indices into {groups} groups of {} with [{groups}, {cc}] centres",
-                self.idx.len(),
-                self.k
-            );
-        }
-        let (h, centre) = (
-            f32_slice(self.name(), h, hl)?,
-            f32_slice(self.name(), centre, cl)?,
-        );
-        let k = self.k.max(1);
-        let mut out = vec![0f32; self.idx.len() * c];
-        out.par_chunks_mut(k * c.max(1))
-            .enumerate()
-            .for_each(|(g, o)| {
-                let cen = &centre[g * c..(g + 1) * c];
-                for (j, orow) in o.chunks_exact_mut(c).enumerate() {
-                    let i = self.idx[g * k + j] as usize;
-                    let hrow = &h[i * c..(i + 1) * c];
-                    for ch in 0..c {
-                        orow[ch] = hrow[ch] - cen[ch];
-                    }
-                }
-            });
-        Ok((CpuStorage::F32(out), Shape::from((self.idx.len(), c))))
+        gather_centred(
+            self.name(),
+            (h, hl),
+            (centre, cl),
+            &self.idx,
+            self.k,
+            |_, d| d,
+        )
     }
 
     fn bwd(
@@ -306,15 +331,13 @@ pub fn group_centre(h: &Tensor, idx: &Tensor, centre: &Tensor) -> Result<Tensor>
     }
     let k = rows / groups;
     match h.device() {
-        Device::Cpu => {
-            let idx: Vec<u32> = idx.to_vec1()?;
-            let n = h.dim(0)?;
-            if let Some(&bad) = idx.iter().find(|&&i| i as usize >= n) {
-                candle_core::bail!("lts-group-centre: index {bad} of {n} rows");
-            }
-            h.contiguous()?
-                .apply_op2(&centre.contiguous()?, GroupCentre { idx, k })
-        }
+        Device::Cpu => h.contiguous()?.apply_op2(
+            &centre.contiguous()?,
+            GroupCentre {
+                idx: idx.to_vec1()?,
+                k,
+            },
+        ),
         _ => h
             .index_select(idx, 0)?
             .reshape((groups, k, c))?

@@ -92,14 +92,11 @@ pub fn predict_map(
     device: &Device,
     progress: &dyn lts_core::Progress,
 ) -> Result<(Vec<f32>, Vec<u32>)> {
-    match infer.scoring {
-        Scoring::Dense => {
-            predict_dense(net, cfg, map, batch_size, infer.rotations, device, progress)
-        }
-        Scoring::Cover => {
-            predict_cover(net, cfg, map, batch_size, infer.rotations, device, progress)
-        }
-    }
+    let scorer = match infer.scoring {
+        Scoring::Dense => predict_dense,
+        Scoring::Cover => predict_cover,
+    };
+    scorer(net, cfg, map, batch_size, infer.rotations, device, progress)
 }
 
 /// One batch of tiles planned for dense scoring: the sampled submaps with their plan, and
@@ -129,7 +126,7 @@ fn plan_dense(
     }
     let n = submaps.len();
     let batch = Batch::new(cfg, vec![0; n], submaps);
-    let xyz: Vec<Vec<[f32; 3]>> = queries.iter().map(|q| q.xyz.clone()).collect();
+    let xyz: Vec<&[[f32; 3]]> = queries.iter().map(|q| q.xyz.as_slice()).collect();
     let plan = DensePlan::new(&batch.plan, &xyz);
     let points: Vec<u32> = queries
         .iter()

@@ -246,7 +246,8 @@ pub fn train(
     // The time left in all, from the batches of this run so far (validation included).
     let run_start = Instant::now();
     let batches_per_epoch = pairs.len().div_ceil(t.batch_size.max(1));
-    let batches_to_run = batches_per_epoch * (t.epochs - state.epochs_done.min(t.epochs));
+    let epochs_to_run = t.epochs - state.epochs_done.min(t.epochs);
+    let batches_to_run = batches_per_epoch * epochs_to_run;
     let mut batches_run = 0usize;
     for epoch in state.epochs_done + 1..=t.epochs {
         let e_start = Instant::now();
@@ -348,7 +349,7 @@ pub fn train(
                         per_batch,
                         t.batch_size,
                         lts_core::progress::duration_words(per_batch * batches_per_epoch as f64),
-                        t.epochs - state.epochs_done.min(t.epochs),
+                        epochs_to_run,
                         lts_core::progress::duration_words(per_batch * batches_to_run as f64)
                     ));
                 }

@@ -111,7 +111,7 @@ fn a_small_network_overfits_a_small_submap() -> lts_model::Result<()> {
     assert!(rmse < 0.05, "RMSE after overfitting: {rmse}");
     // Scored as queries of the dense path, the submap's own points get the same scores: the
     // interpolation to them is the one their plan holds, and every later step is per point.
-    let plan = DensePlan::new(&b.plan, &[b.submaps[0].xyz.clone()]);
+    let plan = DensePlan::new(&b.plan, &[b.submaps[0].xyz.as_slice()]);
     let q = DenseQueries::new(&b.features, &plan.interp_idx, &plan.interp_w, &Device::Cpu)?;
     let dense = net.scores_at(&net.encode(&t)?, &q)?;
     let worst = s
