@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 
-use lts_lake::schema::{ALL_TABLES, LABELS, POINTS, POSES, PREDICTIONS, PREPARED, TableSpec};
+use lts_lake::schema::{ALL_TABLES, LABELS, MAPS, POINTS, POSES, PREDICTIONS, PREPARED, TableSpec};
 use lts_lake::{Lake, VerifyDepth, checksum};
 
 use crate::util::{Env, ingest_prepare, s, simulate_tiny, versions};
@@ -36,11 +36,12 @@ fn sizes(lake: &Lake) -> BTreeMap<(String, String), u64> {
 }
 
 /// A small site with every table written: three sessions ingested, prepared, registered and
-/// labelled, a tiny model trained on one and predictions for another.
+/// labelled, its map, a tiny model trained on one and predictions for another.
 pub fn site_with_every_table(env: &Env) {
     let sim = simulate_tiny(env, serde_json::json!({}), 3, 11);
     ingest_prepare(env, &sim, 0..3);
     env.ok(&["label", "--site", "lot"]);
+    env.ok(&["map", "--site", "lot"]);
     let model = env.path("model");
     env.ok(&[
         "train",
@@ -163,12 +164,20 @@ fn damage_is_refused_by_reads_and_repaired_bit_for_bit() {
         (POINTS, pick(&POINTS, "s00")),
         (POSES, pick(&POSES, "s01")),
         (PREDICTIONS, pick(&PREDICTIONS, "s02")),
+        (
+            MAPS,
+            files
+                .iter()
+                .find(|(t, _)| t.name == MAPS.name)
+                .map(|(_, p)| p.clone())
+                .unwrap(),
+        ),
     ];
     for (t, p) in &targets[1..] {
         lts_lake::testing::flip_byte(&lake, t, p, 123, 0x01).unwrap();
     }
     let rep = lake.verify(None, VerifyDepth::Full, false).unwrap();
-    assert_eq!(rep.damaged.len(), 5, "{:?}", rep.problems);
+    assert_eq!(rep.damaged.len(), 6, "{:?}", rep.problems);
 
     // The repair puts back every one, bit for bit, without a commit.
     let text = env.ok(&["verify", "--repair"]);

@@ -40,6 +40,7 @@ const CRATES: &[(&str, Layer)] = &[
     ("lts-sim", Stage),
     ("lts-prep", Stage),
     ("lts-label", Stage),
+    ("lts-map", Stage),
     ("lts-model", Stage),
     ("lts-viz", Stage),
     ("lts-sql", Sql),

@@ -24,6 +24,7 @@ mod kill;
 mod labels_real;
 mod lake_interop;
 mod layers;
+mod map;
 mod model;
 mod pipeline;
 mod protocol;

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use lts_model::ModelKind;
 use lts_pipeline::plans::export::{ExportFrame, ExportWhat};
 use lts_pipeline::plans::history::{HistoryEngine, TableFormat};
+use lts_pipeline::plans::map::MapLayers;
 
 /// A value parser for a type that parses itself from one of `values` (the help lists them).
 fn one_of<T>(values: &'static [&'static str]) -> impl TypedValueParser<Value = T>
@@ -59,7 +60,9 @@ pub enum Command {
     Train(TrainArgs),
     /// Score a session (or a point-cloud file) with a trained model: tiled, overlaps averaged.
     Predict(PredictArgs),
-    /// Write a session's labels to a PLY, PCD or Parquet file.
+    /// Build or update the site's long-term map from its labels: one commit per run.
+    Map(MapArgs),
+    /// Write a session's labels or predictions, or the site's map, to a PLY, PCD or Parquet file.
     Export(ExportArgs),
     /// ROC AUC, G-mean-optimal threshold, mIoU and RMSE of scores against truth.
     Eval(EvalArgs),
@@ -214,6 +217,17 @@ pub enum BenchWhat {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Localisation against the long-term map of a labelled site: every session's map and two
+    /// of its scans registered from perturbed starts against the reference session and against
+    /// the map's stable layer built without the session (the demo's Table 3).
+    Localise {
+        /// The site (labelled).
+        #[arg(long)]
+        site: String,
+        /// Starts of each size per query.
+        #[arg(long, default_value_t = 2)]
+        trials: usize,
+    },
     /// Ground filter, SOR and registration on two simulated 1 M-point sessions, next to the
     /// `cloth-simulation-filter` and `small_gicp` Python packages on the same points.
     Prep {
@@ -348,24 +362,52 @@ pub struct LabelArgs {
     pub full: bool,
 }
 
+/// `lts map`.
+#[derive(Debug, clap::Args)]
+pub struct MapArgs {
+    /// Site id.
+    #[arg(long)]
+    pub site: String,
+    /// Voxel edge of the map, metres.
+    #[arg(long, default_value_t = 0.2)]
+    pub voxel: f64,
+    /// A voxel is long-term stable when the mean label of its points is below this...
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f32,
+    /// ...and at least this many sessions observed it.
+    #[arg(long, default_value_t = 2)]
+    pub min_sessions: u32,
+    /// Take the stability from this model's predictions instead of the labels (every
+    /// registered session predicted by it is fused).
+    #[arg(long)]
+    pub model_id: Option<String>,
+    /// Rebuild even when the labels and parameters did not change.
+    #[arg(long)]
+    pub force: bool,
+}
+
 /// `lts export`.
 #[derive(Debug, clap::Args)]
 pub struct ExportArgs {
     /// Site id.
     #[arg(long)]
     pub site: String,
-    /// Session id.
+    /// Session id (not with --what map).
     #[arg(long)]
-    pub session: String,
+    pub session: Option<String>,
     /// Output file: .ply, .pcd or .parquet.
     #[arg(long)]
     pub out: PathBuf,
     /// Coordinates in the reference frame or the session's own.
     #[arg(long, default_value = "reference", value_parser = one_of::<ExportFrame>(&["reference", "session"]))]
     pub frame: ExportFrame,
-    /// Labels or predictions.
-    #[arg(long, default_value = "labels", value_parser = one_of::<ExportWhat>(&["labels", "prediction"]))]
+    /// A session's labels or predictions, or the site's long-term map (see lts map).
+    #[arg(long, default_value = "labels", value_parser = one_of::<ExportWhat>(&["labels", "prediction", "map"]))]
     pub what: ExportWhat,
+    /// With --what map: the long-term stable layer only, or both layers (the latest state of
+    /// everything else too); the file's `layer` field says which (0 stable, 1 latest).
+    #[arg(long, default_value = "stable", value_parser = one_of::<MapLayers>(&["stable", "all"]))]
+    pub layer: MapLayers,
     /// Keep only points scored below the threshold (a map of the long-term stable points).
     #[arg(long)]
     pub stable_only: bool,

@@ -10,6 +10,7 @@ mod history;
 mod ingest;
 mod jobs;
 mod label;
+mod map;
 mod predict;
 mod prep;
 mod run;
@@ -38,6 +39,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Label(a) => label::run(&ctx, a),
         Command::Train(a) => train::run(&ctx, a),
         Command::Predict(a) => predict::run(&ctx, a),
+        Command::Map(a) => map::run(&ctx, a),
         Command::Export(a) => export::run(&ctx, a),
         Command::Eval(a) => eval::run(&ctx, a),
         Command::History(a) => history::run(&ctx, a),

@@ -28,7 +28,8 @@ pub mod voxel;
 pub use ids::{IdError, JobId, ModelId, SessionId, SiteId};
 pub use kdtree::{KdTree, KdTreeError};
 pub use points::{
-    LabelMap, PointSet, PredictionMap, PreparedMap, ScalarField, ScalarKind, Scan, SessionMap,
+    LabelMap, LongTermMap, MapLayer, PointSet, PredictionMap, PreparedMap, ScalarField, ScalarKind,
+    Scan, SessionMap,
 };
 pub use pose::{Pose, PoseTrack, StampedPose};
 pub use progress::{NoProgress, Progress, Unit};

@@ -238,3 +238,104 @@ impl PredictionMap {
         self.xyz.is_empty()
     }
 }
+
+/// Which layer of a site's long-term map a voxel belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum MapLayer {
+    /// Long-term stable structure: stable on average and seen in enough sessions.
+    Stable,
+    /// The latest state of everything else: what the last session saw there.
+    Latest,
+}
+
+impl MapLayer {
+    /// The layer's name as stored: `stable` or `latest`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            MapLayer::Stable => "stable",
+            MapLayer::Latest => "latest",
+        }
+    }
+
+    /// The layer named `s` (`stable` or `latest`).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "stable" => Some(MapLayer::Stable),
+            "latest" => Some(MapLayer::Latest),
+            _ => None,
+        }
+    }
+}
+
+/// A site's long-term map: one point per occupied voxel of the fused sessions, in the
+/// reference session's local frame, with its stability and the sessions that observed it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LongTermMap {
+    /// The sessions fused, in time order; `seen` indexes this list.
+    pub sessions: Vec<crate::SessionId>,
+    /// The voxel's point: the centroid of the points its stability comes from.
+    pub xyz: Vec<[f32; 3]>,
+    /// Mean stability of those points: 0 long-term stable, 1 dynamic.
+    pub stability: Vec<f32>,
+    /// How many points the centroid and the stability average.
+    pub n_points: Vec<u32>,
+    /// The layer of each voxel.
+    pub layer: Vec<MapLayer>,
+    /// The sessions that observed each voxel: [`LongTermMap::words`] 64-bit words per voxel,
+    /// bit `s` set when session `s` had a point there.
+    pub seen: Vec<u64>,
+}
+
+impl LongTermMap {
+    /// Number of voxels.
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+
+    /// True when there is no voxel.
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+
+    /// The 64-bit words of `seen` per voxel for `sessions` sessions.
+    pub const fn words_for(sessions: usize) -> usize {
+        sessions.div_ceil(64)
+    }
+
+    /// The 64-bit words of `seen` per voxel.
+    pub fn words(&self) -> usize {
+        Self::words_for(self.sessions.len())
+    }
+
+    /// The indices of the sessions that observed voxel `i`, in time order.
+    pub fn sessions_of(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
+        let w = self.words();
+        self.seen[i * w..(i + 1) * w]
+            .iter()
+            .enumerate()
+            .flat_map(|(k, &word)| {
+                (0..64)
+                    .filter(move |b| word >> b & 1 == 1)
+                    .map(move |b| k * 64 + b)
+            })
+    }
+
+    /// How many sessions observed voxel `i`.
+    pub fn n_sessions(&self, i: usize) -> u32 {
+        let w = self.words();
+        self.seen[i * w..(i + 1) * w]
+            .iter()
+            .map(|x| x.count_ones())
+            .sum()
+    }
+
+    /// The first session (in time order) that observed voxel `i`.
+    pub fn first_seen(&self, i: usize) -> Option<usize> {
+        self.sessions_of(i).next()
+    }
+
+    /// The last session (in time order) that observed voxel `i`.
+    pub fn last_seen(&self, i: usize) -> Option<usize> {
+        self.sessions_of(i).last()
+    }
+}

@@ -73,6 +73,16 @@ impl Confusion {
     pub fn associated_accuracy(&self) -> f64 {
         (self.static_accuracy() * self.dynamic_accuracy()).sqrt()
     }
+
+    /// Harmonic accuracy `2 SA DA / (SA + DA)` (the DynamicMap benchmark's HA).
+    pub fn harmonic_accuracy(&self) -> f64 {
+        let (sa, da) = (self.static_accuracy(), self.dynamic_accuracy());
+        if sa + da == 0.0 {
+            0.0
+        } else {
+            2.0 * sa * da / (sa + da)
+        }
+    }
 }
 
 /// Root mean square error of `pred` against `target`.
@@ -119,6 +129,16 @@ mod tests {
         assert!((c.static_accuracy() - 2.0 / 3.0).abs() < 1e-12);
         assert!((c.dynamic_accuracy() - 2.0 / 3.0).abs() < 1e-12);
         assert!((c.associated_accuracy() - 2.0 / 3.0).abs() < 1e-12);
+        assert!((c.harmonic_accuracy() - 2.0 / 3.0).abs() < 1e-12);
+        // SA 3/4, DA 1/2: AA sqrt(3/8), HA 2 * 3/8 / (5/4) = 0.6.
+        let c = Confusion {
+            tp: 1,
+            fn_: 1,
+            tn: 3,
+            fp: 1,
+        };
+        assert!((c.associated_accuracy() - 0.375f64.sqrt()).abs() < 1e-12);
+        assert!((c.harmonic_accuracy() - 0.6).abs() < 1e-12);
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! LAKE/points/site=S/session=ID/part-*.zstd.parquet   raw points, never rewritten
 //! LAKE/poses/site=S/session=ID/part-*.parquet        one pose per scan
 //! LAKE/sessions/site=S/part-*.parquet                 the catalog, one row per session
+//! LAKE/maps/site=S/part-*.parquet                     the long-term map, one row per voxel
 //! ```
 //!
 //! [`Lake`] is the only entry point. Its API is synchronous: the async delta-rs calls run on one
@@ -30,6 +31,7 @@ mod lake;
 mod lease;
 pub mod lock;
 mod log;
+mod maps;
 mod points;
 mod poses;
 mod predictions;
@@ -48,6 +50,7 @@ pub use history::{HistoryQuery, HistoryRow};
 pub use jobs::{JobError, JobFiles, JobKind, JobPlan};
 pub use lake::{CommitReport, Lake, TableVersions};
 pub use log::LogCommit;
+pub use maps::MapCommit;
 pub use points::{PendingPoints, PointsWriter};
 pub use poses::PoseRow;
 pub use sessions::{SessionRecord, SkippedScan, SourceFile};

@@ -47,6 +47,18 @@ impl Lake {
         self.restore_batches(&PREPARED, &[b], targets)
     }
 
+    /// Restores damaged files of a site's map from the map fused again; returns the paths
+    /// restored.
+    pub fn restore_map(
+        &self,
+        site: &SiteId,
+        map: &lts_core::LongTermMap,
+        targets: &[String],
+    ) -> Result<Vec<String>> {
+        let b = crate::maps::map_batch(site, map)?;
+        self.restore_batches(&crate::schema::MAPS, &[b], targets)
+    }
+
     /// Restores damaged labels files of a site from its labels computed again (`ids` and
     /// `maps` as [`Lake::write_labels`] takes them); returns the paths restored.
     pub fn restore_labels(

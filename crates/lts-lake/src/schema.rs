@@ -374,8 +374,59 @@ pub const PREDICTIONS: TableSpec = TableSpec {
     ],
 };
 
+/// Each site's long-term map (derived from the labels, or a model's predictions).
+pub const MAPS: TableSpec = TableSpec {
+    name: "maps",
+    doc: "Each site's long-term map: the labelled points of every session fused on a voxel grid, one row per kept voxel with its stability, layer and the sessions that observed it; one commit per update, whose commit info names the sessions (in time order), the source and the parameters",
+    partition_by: &["site"],
+    columns: &[
+        col("site", Str, false, "site id (partition)"),
+        col(
+            "x",
+            Float,
+            false,
+            "metres, reference session's frame minus the site origin: the centroid of the points the stability comes from",
+        ),
+        col("y", Float, false, "as x"),
+        col("z", Float, false, "as x"),
+        col(
+            "stability",
+            Float,
+            false,
+            "mean label (or predicted score) of those points: 0 long-term stable, 1 dynamic",
+        ),
+        col(
+            "layer",
+            Str,
+            false,
+            "stable (stability below the threshold, seen in enough sessions; all sessions' points) or latest (everything else the last session saw; its points only)",
+        ),
+        col("n_points", Integer, false, "points averaged"),
+        col(
+            "n_sessions",
+            Integer,
+            false,
+            "sessions with a point in the voxel",
+        ),
+        col(
+            "first_session",
+            Str,
+            false,
+            "the earliest of those sessions",
+        ),
+        col("last_session", Str, false, "the latest of those sessions"),
+        col(
+            "sessions",
+            Str,
+            false,
+            "those sessions, comma-separated, in time order",
+        ),
+    ],
+};
+
 /// Every table the lake holds.
-pub const ALL_TABLES: &[TableSpec] = &[POINTS, POSES, SESSIONS, PREPARED, LABELS, PREDICTIONS];
+pub const ALL_TABLES: &[TableSpec] =
+    &[POINTS, POSES, SESSIONS, PREPARED, LABELS, PREDICTIONS, MAPS];
 
 impl TableSpec {
     /// The Delta columns, for table creation.

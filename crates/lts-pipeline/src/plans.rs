@@ -10,6 +10,7 @@ pub mod export;
 pub mod history;
 pub mod ingest;
 pub mod label;
+pub mod map;
 pub mod predict;
 pub mod prep;
 pub mod register;

@@ -5,6 +5,7 @@
 //! table; the report reads labels, predictions and the simulator's truth back from the lake and
 //! writes Table 1 (labels), Table 2 (predictions), figures and JSON.
 
+pub mod localise;
 mod report;
 
 use std::path::{Path, PathBuf};
@@ -169,6 +170,18 @@ pub fn build_area(
         label.mode,
         label.sessions.len(),
         label.seconds
+    ));
+    let map = lts_map::map_site(
+        lake,
+        &site,
+        &lts_map::MapSource::Labels,
+        &lts_map::MapParams::default(),
+        false,
+        progress,
+    )?;
+    progress.line(&format!(
+        "[{name}] {}",
+        crate::plans::map::summary(&site, &map)
     ));
     Ok(Area {
         name: name.into(),

@@ -12,6 +12,7 @@ mod export;
 mod history;
 mod ingest;
 mod label;
+mod map;
 mod predict;
 mod prep;
 mod protocol;
@@ -91,6 +92,9 @@ pub fn stages(p: &Pipeline) -> Vec<Box<dyn Stage>> {
     }
     if f.label.is_some() {
         v.push(Box::new(label::LabelStage));
+    }
+    if f.map.is_some() {
+        v.push(Box::new(map::MapStage));
     }
     if f.train.is_some() {
         v.push(Box::new(train::TrainStage));

@@ -32,6 +32,8 @@ pub struct PipelineFile {
     pub register: Option<RegisterSpec>,
     /// Stability labels.
     pub label: Option<LabelSpec>,
+    /// The site's long-term map.
+    pub map: Option<MapSpec>,
     /// Train a model.
     pub train: Option<TrainSpec>,
     /// Score sessions with a model.
@@ -183,6 +185,30 @@ pub struct LabelSpec {
     pub lambda: Option<f32>,
 }
 
+/// `[map]`: the parameters of `lts map`.
+#[derive(Debug, Default, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapSpec {
+    /// Voxel edge, metres (default 0.2).
+    pub voxel: Option<f64>,
+    /// Stable below this mean label (default 0.5).
+    pub threshold: Option<f32>,
+    /// ...and seen by at least this many sessions (default 2).
+    pub min_sessions: Option<u32>,
+}
+
+impl MapSpec {
+    /// The map parameters, defaults where the file says nothing.
+    pub fn params(&self) -> lts_map::MapParams {
+        let d = lts_map::MapParams::default();
+        lts_map::MapParams {
+            voxel_m: self.voxel.unwrap_or(d.voxel_m),
+            stable_below: self.threshold.unwrap_or(d.stable_below),
+            min_sessions: self.min_sessions.unwrap_or(d.min_sessions),
+        }
+    }
+}
+
 /// `[train]`.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -237,10 +263,12 @@ pub struct PredictSpec {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExportSpec {
-    /// The session.
-    pub session: String,
-    /// `labels` (default) or `prediction`.
+    /// The session (not with `what = "map"`).
+    pub session: Option<String>,
+    /// `labels` (default), `prediction` or `map`.
     pub what: Option<ExportWhat>,
+    /// With `what = "map"`: `stable` (default) or `all`.
+    pub layer: Option<crate::plans::map::MapLayers>,
     /// `reference` (default) or `session`.
     pub frame: Option<ExportFrame>,
     /// Output: .ply, .pcd or .parquet.
@@ -591,6 +619,7 @@ fn resolve_site(
                 ("prep", file.prep.is_some()),
                 ("register", file.register.is_some()),
                 ("label", file.label.is_some()),
+                ("map", file.map.is_some()),
                 ("train", file.train.is_some()),
                 ("predict", file.predict.is_some()),
                 ("export", !file.export.is_empty()),
@@ -882,10 +911,21 @@ fn resolve_predict(
     Ok(())
 }
 
-/// `[[export]]`, `[history]` and `[view]`: output paths resolved, ids and numbers checked.
+/// `[[export]]`, `[history]` and `[view]`: output paths resolved, ids and numbers checked;
+/// `[map]`'s numbers too.
 fn resolve_outputs(path: &Path, dir: &Path, file: &mut PipelineFile) -> anyhow::Result<()> {
+    if let Some(m) = &file.map {
+        m.params().validate().map_err(|e| bad(path, "map", e))?;
+    }
     for (i, e) in file.export.iter_mut().enumerate() {
-        SessionId::new(&e.session).map_err(|x| bad(path, &format!("export[{i}].session"), x))?;
+        let key = format!("export[{i}].session");
+        match (&e.session, e.what) {
+            (Some(s), _) => {
+                SessionId::new(s).map_err(|x| bad(path, &key, x))?;
+            }
+            (None, Some(ExportWhat::Map)) => {}
+            (None, _) => return Err(bad(path, &key, "missing (only what = \"map\" needs none)")),
+        }
         e.out = dir.join(&e.out);
     }
     if let Some(h) = file.history.as_mut() {

@@ -1,7 +1,7 @@
 //! Reading a site from the lake into what the viewer shows.
 
 use chrono::{DateTime, Utc};
-use lts_core::{ModelId, Pose, PredictionMap, SessionId, SiteId};
+use lts_core::{MapLayer, ModelId, Pose, PredictionMap, SessionId, SiteId};
 use lts_lake::stages::{LabelStage, PrepStage, RegisterStage};
 use lts_lake::{HistoryQuery, HistoryRow, Lake, SessionRecord};
 
@@ -55,6 +55,8 @@ pub enum LayerKind {
     Outliers,
     /// A model's predictions.
     Prediction(ModelId),
+    /// The site's long-term map, one of its layers (`lts map`).
+    Map(MapLayer),
 }
 
 impl LayerKind {
@@ -66,6 +68,7 @@ impl LayerKind {
             LayerKind::Ground => "ground".into(),
             LayerKind::Outliers => "outliers".into(),
             LayerKind::Prediction(m) => format!("prediction/{m}"),
+            LayerKind::Map(l) => l.as_str().into(),
         }
     }
 }
@@ -169,6 +172,8 @@ pub struct SiteData {
     pub history: Vec<HistoryRow>,
     /// Tile side of the history, metres.
     pub tile_m: f64,
+    /// The site's long-term map, its stable and latest layers, when `lts map` has run.
+    pub map: Vec<Layer>,
     /// What is missing or doubtful (no labels yet, a failed registration...), one line each.
     pub warnings: Vec<String>,
 }
@@ -532,6 +537,25 @@ pub fn load_site(lake: &Lake, site: &SiteId, opts: &LoadOptions) -> Result<SiteD
             threshold: opts.threshold,
         },
     )?;
+    let mut map = Vec::new();
+    if records.iter().any(|r| r.session.as_str() == "map") {
+        warnings.push(
+            "a session is named map: its entity site/map also holds the long-term map".into(),
+        );
+    }
+    if let Some((_, m)) = lake.read_map(site, None)? {
+        for kind in [MapLayer::Stable, MapLayer::Latest] {
+            let pick = |i: &usize| m.layer[*i] == kind;
+            let idx: Vec<usize> = (0..m.len()).filter(pick).collect();
+            let mut layer = Layer::new(
+                LayerKind::Map(kind),
+                idx.iter().map(|&i| m.xyz[i]).collect(),
+                Some(idx.iter().map(|&i| m.stability[i]).collect()),
+            );
+            layer.decimate(opts.max_points);
+            map.push(layer);
+        }
+    }
     Ok(SiteData {
         site: site.clone(),
         origin: records[0].origin,
@@ -543,6 +567,7 @@ pub fn load_site(lake: &Lake, site: &SiteId, opts: &LoadOptions) -> Result<SiteD
             .collect(),
         history,
         tile_m: opts.tile_m,
+        map,
         warnings,
     })
 }

@@ -150,6 +150,20 @@ pub fn log_site(
             .with_media_type(rerun::MediaType::markdown()),
     )?;
     let radius = opts.point_radius.max(1e-4);
+    // The long-term map is one state of the site, not of a session: static, beside them.
+    for layer in &data.map {
+        let path = format!("site/map/{}", layer.kind.entity_suffix());
+        let mut points = rerun::Points3D::new(layer.xyz.clone()).with_radii([radius]);
+        if let Some(v) = &layer.values {
+            points = points.with_colors(v.iter().map(|&x| color(stability_color(x))));
+        }
+        rec.log_static(path.as_str(), &points)?;
+        report.entities.push(EntityReport {
+            path,
+            sent: layer.xyz.len(),
+            total: layer.total,
+        });
+    }
     let mut previous: Option<String> = None;
     for s in &data.sessions {
         set_session_time(rec, &s.recorded_at, s.index);

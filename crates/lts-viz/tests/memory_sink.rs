@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used)]
 
 use chrono::{DateTime, TimeZone, Utc};
-use lts_core::{ModelId, SessionId, SiteId};
+use lts_core::{MapLayer, ModelId, SessionId, SiteId};
 use lts_lake::HistoryRow;
 use lts_report::colormap::stability_color;
 use lts_viz::inspect::{RrdSummary, read_rrd, summarize};
@@ -93,6 +93,18 @@ fn site() -> SiteData {
             row(10.0, -10.0, "s01", 9, 0.9),
         ],
         tile_m: 10.0,
+        map: vec![
+            Layer::new(
+                LayerKind::Map(MapLayer::Stable),
+                (0..6).map(|i| [i as f32, 1.0, 0.5]).collect(),
+                Some(vec![0.1; 6]),
+            ),
+            Layer::new(
+                LayerKind::Map(MapLayer::Latest),
+                vec![[0.0, 5.0, 0.5], [1.0, 5.0, 0.5]],
+                Some(vec![0.9; 2]),
+            ),
+        ],
         warnings: vec![],
     }
 }
@@ -117,6 +129,14 @@ fn every_entity_with_its_points_colours_and_times() {
     assert!(sum.timelines.contains("session"));
     assert!(sum.timelines.contains("session_index"));
     assert!(!sum.blueprint_entities.is_empty(), "the blueprint was sent");
+
+    // The long-term map: static, both layers, coloured by stability.
+    for (layer, n, value) in [("stable", 6, 0.1), ("latest", 2, 0.9)] {
+        let m = sum.entity(&format!("site/map/{layer}")).unwrap();
+        assert!(m.is_static, "{layer}");
+        assert_eq!(m.points.len(), n);
+        assert!(m.colors.iter().all(|c| *c == stability_color(value)));
+    }
 
     let t = |day| at(day).timestamp_nanos_opt().unwrap();
     for (id, n, day) in [("s00", 40, 1), ("s01", 25, 9)] {

@@ -23,6 +23,7 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
             out,
         } => bench_ingest(points, scan_points, out.as_deref()),
         BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
+        BenchWhat::Localise { site, trials } => bench_localise(ctx, &site, trials),
         BenchWhat::Label { sessions, points } => bench_label(sessions, points),
         BenchWhat::Model {
             config,
@@ -632,4 +633,21 @@ pub(super) fn simulate_into(
         },
         &crate::progress::Bar::new(ctx.quiet),
     )
+}
+
+/// `lts bench localise`: the localisation table of one site, and its time.
+fn bench_localise(ctx: &Context, site: &str, trials: usize) -> anyhow::Result<()> {
+    use lts_pipeline::protocol::localise;
+    let site = lts_core::SiteId::new(site).context("--site")?;
+    let lake = ctx.open_lake()?;
+    let start = std::time::Instant::now();
+    let rows = localise::localisation(&lake, &site, trials.max(1))?;
+    print!("{}", localise::markdown(&rows));
+    println!("{}", localise::headline(site.as_str(), &rows));
+    println!(
+        "{} registrations in {:.1} s",
+        rows.iter().map(|r| r.trials).sum::<usize>(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
 }

@@ -28,8 +28,8 @@ pub fn run(_ctx: &Context, a: EvalArgs) -> anyhow::Result<()> {
     );
     println!("RMSE           {:.4}", r.rmse);
     println!(
-        "SA {:.4}  DA {:.4}  AA {:.4}",
-        r.static_accuracy, r.dynamic_accuracy, r.associated_accuracy
+        "SA {:.4}  DA {:.4}  AA {:.4}  HA {:.4}",
+        r.static_accuracy, r.dynamic_accuracy, r.associated_accuracy, r.harmonic_accuracy
     );
     Ok(())
 }

@@ -2,7 +2,7 @@
 
 use anyhow::Context as _;
 use lts_core::{ModelId, SessionId, SiteId};
-use lts_pipeline::plans::export::{ExportPlan, export};
+use lts_pipeline::plans::export::{ExportPlan, ExportWhat, export};
 
 use crate::cli::ExportArgs;
 use crate::commands::Context;
@@ -10,7 +10,12 @@ use crate::commands::Context;
 pub fn run(ctx: &Context, a: ExportArgs) -> anyhow::Result<()> {
     let plan = ExportPlan {
         site: SiteId::new(&a.site).context("--site")?,
-        session: SessionId::new(&a.session).context("--session")?,
+        session: a
+            .session
+            .as_deref()
+            .map(SessionId::new)
+            .transpose()
+            .context("--session")?,
         out: a.out.clone(),
         frame: a.frame,
         what: a.what,
@@ -22,13 +27,16 @@ pub fn run(ctx: &Context, a: ExportArgs) -> anyhow::Result<()> {
             .map(ModelId::new)
             .transpose()
             .context("--model-id")?,
+        layers: a.layer,
     };
     let rep = export(&ctx.open_lake()?, &plan)?;
+    let of = match &plan.session {
+        Some(s) if plan.what != ExportWhat::Map => format!("{}/{s}", plan.site),
+        _ => format!("the map of {}", plan.site),
+    };
     println!(
-        "wrote {} points of {}/{} to {}",
+        "wrote {} points of {of} to {}",
         rep.points,
-        plan.site,
-        plan.session,
         rep.out.display()
     );
     Ok(())

@@ -49,6 +49,8 @@ pub struct EvalReport {
     pub dynamic_accuracy: f64,
     /// sqrt(SA * DA).
     pub associated_accuracy: f64,
+    /// Harmonic accuracy `2 SA DA / (SA + DA)`.
+    pub harmonic_accuracy: f64,
 }
 
 /// A point-cloud file: PLY, PCD, or (when `kitti`) a KITTI `.bin` scan.
@@ -112,5 +114,6 @@ pub fn evaluate(plan: &EvalPlan) -> anyhow::Result<EvalReport> {
         static_accuracy: c.static_accuracy(),
         dynamic_accuracy: c.dynamic_accuracy(),
         associated_accuracy: c.associated_accuracy(),
+        harmonic_accuracy: c.harmonic_accuracy(),
     })
 }

@@ -1,13 +1,16 @@
-//! Export: a session's labels or predictions to a PLY, PCD or Parquet file.
+//! Export: a session's labels or predictions, or the site's long-term map, to a PLY, PCD or
+//! Parquet file.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::Context as _;
-use lts_core::{ModelId, PointSet, ScalarKind, SessionId, SiteId};
+use lts_core::{MapLayer, ModelId, PointSet, ScalarKind, SessionId, SiteId};
 use lts_lake::Lake;
 use lts_lake::stages::{LabelStage, RegisterStage};
 use serde::{Deserialize, Serialize};
+
+pub use crate::plans::map::MapLayers;
 
 /// What an export writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -18,6 +21,8 @@ pub enum ExportWhat {
     Labels,
     /// A model's predictions.
     Prediction,
+    /// The site's long-term map (`lts map`), one point per voxel.
+    Map,
 }
 
 /// The frame of exported coordinates.
@@ -34,12 +39,13 @@ pub enum ExportFrame {
 impl std::str::FromStr for ExportWhat {
     type Err = String;
 
-    /// `labels` or `prediction`.
+    /// `labels`, `prediction` or `map`.
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "labels" => Ok(ExportWhat::Labels),
             "prediction" => Ok(ExportWhat::Prediction),
-            _ => Err(format!("{s:?}: want labels or prediction")),
+            "map" => Ok(ExportWhat::Map),
+            _ => Err(format!("{s:?}: want labels, prediction or map")),
         }
     }
 }
@@ -57,13 +63,13 @@ impl std::str::FromStr for ExportFrame {
     }
 }
 
-/// One session's scores to a file.
+/// One session's scores, or the site's map, to a file.
 #[derive(Debug, Clone)]
 pub struct ExportPlan {
     /// The site.
     pub site: SiteId,
-    /// The session.
-    pub session: SessionId,
+    /// The session (not for the map).
+    pub session: Option<SessionId>,
     /// Output file: .ply, .pcd or .parquet.
     pub out: PathBuf,
     /// Coordinates in the reference frame or the session's own.
@@ -76,6 +82,8 @@ pub struct ExportPlan {
     pub threshold: Option<f64>,
     /// With predictions: which model's (default: the only one).
     pub model_id: Option<ModelId>,
+    /// With the map: its stable layer only, or both.
+    pub layers: MapLayers,
 }
 
 /// What an export wrote.
@@ -89,7 +97,14 @@ pub struct ExportReport {
 
 /// Writes the plan's file (atomically).
 pub fn export(lake: &Lake, plan: &ExportPlan) -> anyhow::Result<ExportReport> {
-    let (site, session) = (&plan.site, &plan.session);
+    if plan.what == ExportWhat::Map {
+        return export_map(lake, plan);
+    }
+    let site = &plan.site;
+    let session = plan
+        .session
+        .as_ref()
+        .context("export: name the session (--session), or export the map (--what map)")?;
     let rec = lake
         .session(site, session)?
         .with_context(|| format!("session {session}: not a session of site {site}"))?;
@@ -161,8 +176,77 @@ pub fn export(lake: &Lake, plan: &ExportPlan) -> anyhow::Result<ExportReport> {
     })
 }
 
+/// The site's long-term map to a file: each voxel's point in world coordinates with its
+/// stability, layer (0 stable, 1 latest) and the number of sessions that observed it.
+fn export_map(lake: &Lake, plan: &ExportPlan) -> anyhow::Result<ExportReport> {
+    let site = &plan.site;
+    let (_, map) = lake
+        .read_map(site, None)?
+        .with_context(|| format!("site {site}: no map yet (run lts map --site {site} first)"))?;
+    let frame = site_frame(lake, site, &map.sessions)?;
+    let mut set = PointSet::default();
+    let (mut score, mut layer, mut seen) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..map.len() {
+        if !plan.layers.takes(map.layer[i]) {
+            continue;
+        }
+        set.xyz.push(frame.to_world(map.xyz[i]));
+        score.push(map.stability[i] as f64);
+        layer.push(match map.layer[i] {
+            MapLayer::Stable => 0.0,
+            MapLayer::Latest => 1.0,
+        });
+        seen.push(map.n_sessions(i) as f64);
+    }
+    let points = set.len();
+    write_fields(
+        &plan.out,
+        set,
+        score,
+        vec![
+            ("layer", ScalarKind::U8, layer),
+            ("n_sessions", ScalarKind::U16, seen),
+        ],
+    )?;
+    Ok(ExportReport {
+        points,
+        out: plan.out.clone(),
+    })
+}
+
+/// The local frame of a site's reference-frame coordinates: the reference session's.
+pub fn site_frame(
+    lake: &Lake,
+    site: &SiteId,
+    sessions: &[SessionId],
+) -> anyhow::Result<lts_core::LocalFrame> {
+    let records = lake.sessions(Some(site))?;
+    let reference = sessions
+        .iter()
+        .find_map(|s| records.iter().find(|r| &r.session == s))
+        .and_then(|r| r.stage::<RegisterStage>("register"))
+        .map(|g| g.reference)
+        .with_context(|| format!("site {site}: the map's sessions are not registered"))?;
+    let rec = records
+        .iter()
+        .find(|r| r.session.as_str() == reference)
+        .with_context(|| format!("site {site}: reference session {reference} is gone"))?;
+    Ok(rec.local_frame())
+}
+
 /// Writes points with their score: `scalar_stability` in PLY, `stability` in PCD and Parquet.
-pub fn write_scored(out: &Path, mut set: PointSet, score: Vec<f64>) -> anyhow::Result<()> {
+pub fn write_scored(out: &Path, set: PointSet, score: Vec<f64>) -> anyhow::Result<()> {
+    write_fields(out, set, score, Vec::new())
+}
+
+/// [`write_scored`] with more per-point integer fields (`scalar_<name>` in PLY, `<name>` in PCD
+/// and Parquet).
+fn write_fields(
+    out: &Path,
+    mut set: PointSet,
+    score: Vec<f64>,
+    extra: Vec<(&str, ScalarKind, Vec<f64>)>,
+) -> anyhow::Result<()> {
     let ext = out
         .extension()
         .and_then(|e| e.to_str())
@@ -170,13 +254,19 @@ pub fn write_scored(out: &Path, mut set: PointSet, score: Vec<f64>) -> anyhow::R
     match ext.as_deref() {
         Some("ply") => {
             set.set_scalar("scalar_stability", ScalarKind::F32, score);
+            for (name, kind, v) in extra {
+                set.set_scalar(&format!("scalar_{name}"), kind, v);
+            }
             lts_formats::ply::write_ply(out, &set, &Default::default())?;
         }
         Some("pcd") => {
             set.set_scalar("stability", ScalarKind::F32, score);
+            for (name, kind, v) in extra {
+                set.set_scalar(name, kind, v);
+            }
             lts_formats::pcd::write_pcd(out, &set, lts_formats::pcd::PcdEncoding::Binary)?;
         }
-        Some("parquet") => write_parquet(out, &set, &score)?,
+        Some("parquet") => write_parquet(out, &set, &score, &extra)?,
         _ => anyhow::bail!(
             "--out {}: use a .ply, .pcd or .parquet file name",
             out.display()
@@ -185,29 +275,41 @@ pub fn write_scored(out: &Path, mut set: PointSet, score: Vec<f64>) -> anyhow::R
     Ok(())
 }
 
-fn write_parquet(out: &Path, set: &PointSet, score: &[f64]) -> anyhow::Result<()> {
-    use arrow::array::{ArrayRef, Float32Array, Float64Array, RecordBatch};
+fn write_parquet(
+    out: &Path,
+    set: &PointSet,
+    score: &[f64],
+    extra: &[(&str, ScalarKind, Vec<f64>)],
+) -> anyhow::Result<()> {
+    use arrow::array::{ArrayRef, Float32Array, Float64Array, Int32Array, RecordBatch};
     use arrow::datatypes::{DataType, Field, Schema};
-    let schema = Arc::new(Schema::new(vec![
+    let mut fields = vec![
         Field::new("x", DataType::Float64, false),
         Field::new("y", DataType::Float64, false),
         Field::new("z", DataType::Float64, false),
         Field::new("stability", DataType::Float32, false),
-    ]));
+    ];
+    fields.extend(
+        extra
+            .iter()
+            .map(|(name, _, _)| Field::new(*name, DataType::Int32, false)),
+    );
+    let schema = Arc::new(Schema::new(fields));
     let col = |k: usize| -> ArrayRef {
         Arc::new(Float64Array::from_iter_values(set.xyz.iter().map(|p| p[k])))
     };
-    let batch = RecordBatch::try_new(
-        schema.clone(),
-        vec![
-            col(0),
-            col(1),
-            col(2),
-            Arc::new(Float32Array::from_iter_values(
-                score.iter().map(|s| *s as f32),
-            )),
-        ],
-    )?;
+    let mut columns = vec![
+        col(0),
+        col(1),
+        col(2),
+        Arc::new(Float32Array::from_iter_values(
+            score.iter().map(|s| *s as f32),
+        )) as ArrayRef,
+    ];
+    columns.extend(extra.iter().map(|(_, _, v)| {
+        Arc::new(Int32Array::from_iter_values(v.iter().map(|x| *x as i32))) as ArrayRef
+    }));
+    let batch = RecordBatch::try_new(schema.clone(), columns)?;
     lts_core::atomic::write_atomic(out, |w| {
         let mut pw =
             parquet::arrow::ArrowWriter::try_new(w, schema, None).map_err(std::io::Error::other)?;

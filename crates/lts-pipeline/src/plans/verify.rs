@@ -12,6 +12,7 @@
 //!   ingested from and their SHA-256 is the one recorded;
 //! - predictions: the session's prepared points scored again by the model folder and with the
 //!   passes and batch its commit records, when that folder is still there;
+//! - the map: the labels (or predictions) its commit records, fused again with its parameters;
 //! - the catalog cannot be rebuilt (it holds registrations and stage records): the report says
 //!   what to do instead.
 
@@ -104,6 +105,10 @@ pub fn repair(lake: &Lake, damaged: &[DamagedFile], progress: &dyn Progress) -> 
                 .entry((Group::Labels, site, String::new()))
                 .or_default()
                 .push(d),
+            "maps" => groups
+                .entry((Group::Map, site, String::new()))
+                .or_default()
+                .push(d),
             "predictions" => {
                 let model = d.path.split('/').find_map(|seg| seg.strip_prefix("model="));
                 groups
@@ -158,6 +163,14 @@ pub fn repair(lake: &Lake, damaged: &[DamagedFile], progress: &dyn Progress) -> 
                     restore_prepared(lake, &site, &session, &targets("prepared"))
                 }
                 Group::Labels => restore_labels(lake, &site, &targets("labels")),
+                Group::Map => {
+                    let map = lts_map::rebuild_map(lake, &site)?;
+                    let done = lake.restore_map(&site, &map, &targets("maps"))?;
+                    Ok((
+                        done,
+                        "fused again from the labels (or predictions) its commit records".into(),
+                    ))
+                }
                 Group::Predictions(model) => {
                     let session = SessionId::new(&session).context("the file's session")?;
                     let model = ModelId::new(model).context("the file's model partition")?;
@@ -203,6 +216,8 @@ enum Group {
     Labels,
     /// A model's predictions (the model id).
     Predictions(String),
+    /// The site's long-term map (after the labels and predictions it is fused from).
+    Map,
 }
 
 impl Group {
@@ -212,6 +227,7 @@ impl Group {
             Group::Prepared => "the prepared points",
             Group::Labels => "the labels",
             Group::Predictions(_) => "the predictions",
+            Group::Map => "the map",
         }
     }
 }

@@ -68,12 +68,17 @@ pub struct PredictionRow {
     pub lts_net_auc: f64,
 }
 
+/// Perturbed starts of each size per query in the localisation table.
+const LOCALISE_TRIALS: usize = 2;
+
 /// What the report found, for the caller to print.
 pub struct Summary {
     /// Table 1.
     pub labels: Vec<LabelRow>,
     /// Table 2.
     pub predictions: Vec<PredictionRow>,
+    /// The localisation table (every area).
+    pub localisation: Vec<super::localise::LocaliseRow>,
     /// `report.md`.
     pub report: PathBuf,
     /// `report.json`.
@@ -376,6 +381,14 @@ pub fn report(
         .or(areas.first())
         .map(|a| a.name.clone())
         .unwrap_or_default();
+    let mut localisation = Vec::new();
+    for area in areas {
+        localisation.extend(super::localise::localisation(
+            lake,
+            &area.site,
+            LOCALISE_TRIALS,
+        )?);
+    }
     let report = write_report(
         proto,
         areas,
@@ -384,12 +397,14 @@ pub fn report(
         &label_curves,
         &pred_rows,
         &maps,
+        &localisation,
         rrds,
         seconds,
     )?;
     Ok(Summary {
         labels: label_table,
         predictions: pred_rows,
+        localisation,
         json: proto.out.join("report.json"),
         report,
     })
@@ -404,6 +419,7 @@ fn write_report(
     label_curves: &[(String, RocCurve)],
     pred_rows: &[PredictionRow],
     maps: &[MapScores],
+    localisation: &[super::localise::LocaliseRow],
     rrds: &[PathBuf],
     seconds: f64,
 ) -> anyhow::Result<PathBuf> {
@@ -639,6 +655,19 @@ fn write_report(
                 .unwrap_or_default()
         ));
     }
+    md.push_str("## Table 3: localisation against the long-term map\n\n");
+    md.push_str(&format!(
+        "Each session's map (its labelled points) and two single scans of it, registered (ICP, \
+         the registration's defaults) from {LOCALISE_TRIALS} perturbed starts of each size \
+         (small: 0.3 m and 3 degrees of yaw; large: 1.5 m and 15 degrees) against the reference \
+         session's map as it is and against the stable layer of the site's map built without \
+         the session (`lts map`, 0.2 m voxels). A success ends within {} m and {} degree of \
+         the truth. The other sessions' labels were computed with the query session among them.\n\n",
+        super::localise::SUCCESS_M,
+        super::localise::SUCCESS_DEG
+    ));
+    md.push_str(&super::localise::markdown(localisation));
+    md.push('\n');
     md.push_str("## Rerun recordings\n\n");
     for r in rrds {
         md.push_str(&format!(
@@ -654,6 +683,7 @@ fn write_report(
     let body = serde_json::json!({
         "labels": label_rows,
         "predictions": pred_rows,
+        "localisation": localisation,
         "config": cfg,
         "config_name": proto.model_name,
         "seconds": seconds,
@@ -714,6 +744,11 @@ impl Summary {
                 exp.session,
                 parts.join("; ")
             ));
+        }
+        for a in &areas {
+            if self.localisation.iter().any(|r| r.site == *a) {
+                lines.push(super::localise::headline(a, &self.localisation));
+            }
         }
         lines.push(format!(
             "report: {} ({})",

@@ -19,10 +19,17 @@ impl Stage for ExportStage {
     fn fingerprint(&self, r: &Runner<'_>) -> anyhow::Result<Value> {
         let e = &r.p.file.export[self.0];
         let records = r.records()?;
-        let rec = records.iter().find(|s| s.session.as_str() == e.session);
+        let rec = records
+            .iter()
+            .find(|s| Some(s.session.as_str()) == e.session.as_deref());
         let what = e.what.unwrap_or_default();
         let predictions = if what == ExportWhat::Prediction {
             Value::from(r.lake.table_version(&lts_lake::schema::PREDICTIONS)?)
+        } else {
+            Value::Null
+        };
+        let maps = if what == ExportWhat::Map {
+            Value::from(r.lake.table_version(&lts_lake::schema::MAPS)?)
         } else {
             Value::Null
         };
@@ -34,6 +41,7 @@ impl Stage for ExportStage {
                 "stable_only": e.stable_only,
                 "threshold": e.threshold,
                 "model_id": e.model_id,
+                "layer": e.layer,
             },
             "session": rec.map(|s| json!({
                 "label": stage_of(s, "label"),
@@ -41,6 +49,7 @@ impl Stage for ExportStage {
                 "points_version": s.points_version,
             })),
             "predictions": predictions,
+            "maps": maps,
             "out": stat(&e.out),
         }))
     }
@@ -52,13 +61,14 @@ impl Stage for ExportStage {
             create_parent(&e.out)?;
             let plan = ExportPlan {
                 site: r.p.site.clone(),
-                session: SessionId::new(&e.session)?,
+                session: e.session.as_deref().map(SessionId::new).transpose()?,
                 out: e.out.clone(),
                 frame: e.frame.unwrap_or_default(),
                 what: e.what.unwrap_or_default(),
                 stable_only: e.stable_only,
                 threshold: e.threshold,
                 model_id: e.model_id.as_deref().map(ModelId::new).transpose()?,
+                layers: e.layer.unwrap_or_default(),
             };
             export(&r.lake, &plan)
                 .map_err(|x| x.context(format!("{}: [[export]] {i}", r.p.path.display())))?;
