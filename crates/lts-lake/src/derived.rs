@@ -330,6 +330,17 @@ impl Lake {
         Ok(m)
     }
 
+    /// The site's last labelling commit: its labels table version and the sessions it used, in
+    /// their index order; `None` before the site's first labelling run.
+    pub fn last_label_run(&self, site: &SiteId) -> Result<Option<(i64, Vec<SessionId>)>> {
+        Ok(self
+            .label_commits()?
+            .into_iter()
+            .rev()
+            .find(|(_, m)| m.get("lts.site").and_then(Value::as_str) == Some(site.as_str()))
+            .map(|(v, m)| (v, crate::log::listed_sessions(&m))))
+    }
+
     /// The commit infos of the labels table, oldest first: (version, lts metadata).
     pub fn label_commits(&self) -> Result<Vec<(i64, serde_json::Map<String, Value>)>> {
         Ok(self

@@ -49,7 +49,7 @@ pub use files::TableFiles;
 pub use history::{HistoryQuery, HistoryRow};
 pub use jobs::{JobError, JobFiles, JobKind, JobPlan};
 pub use lake::{CommitReport, Lake, TableVersions};
-pub use log::LogCommit;
+pub use log::{LogCommit, listed_sessions};
 pub use maps::MapCommit;
 pub use points::{PendingPoints, PointsWriter};
 pub use poses::PoseRow;

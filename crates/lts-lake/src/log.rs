@@ -96,3 +96,16 @@ fn percent_decode(s: &str) -> String {
         .map(|(_, v)| v.into_owned())
         .unwrap_or_else(|| s.to_owned())
 }
+
+/// The session ids a commit info lists under `lts.sessions`, in its order (ids that do not
+/// validate are left out).
+pub fn listed_sessions(info: &serde_json::Map<String, Value>) -> Vec<lts_core::SessionId> {
+    info.get("lts.sessions")
+        .and_then(Value::as_array)
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| s.as_str().and_then(|s| lts_core::SessionId::new(s).ok()))
+                .collect()
+        })
+        .unwrap_or_default()
+}

@@ -117,15 +117,7 @@ impl Lake {
             if info.get("lts.site").and_then(Value::as_str) != Some(site.as_str()) {
                 continue;
             }
-            let sessions = info
-                .get("lts.sessions")
-                .and_then(Value::as_array)
-                .map(|a| {
-                    a.iter()
-                        .filter_map(|s| s.as_str().and_then(|s| SessionId::new(s).ok()))
-                        .collect()
-                })
-                .unwrap_or_default();
+            let sessions = crate::log::listed_sessions(&info);
             out.push(MapCommit {
                 version: c.version,
                 sessions,

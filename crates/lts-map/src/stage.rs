@@ -87,26 +87,12 @@ struct Inputs {
 }
 
 fn label_inputs(lake: &Lake, site: &SiteId) -> Result<Inputs, MapStageError> {
-    let Some((version, info)) = lake
-        .label_commits()?
-        .into_iter()
-        .rev()
-        .find(|(_, m)| m.get("lts.site").and_then(Value::as_str) == Some(site.as_str()))
-    else {
+    let Some((version, label_ids)) = lake.last_label_run(site)? else {
         return Err(MapStageError::NotReady {
             site: site.clone(),
             message: format!("no labels yet (run lts label --site {site} first)"),
         });
     };
-    let label_ids: Vec<SessionId> = info
-        .get("lts.sessions")
-        .and_then(Value::as_array)
-        .map(|a| {
-            a.iter()
-                .filter_map(|s| s.as_str().and_then(|s| SessionId::new(s).ok()))
-                .collect()
-        })
-        .unwrap_or_default();
     let sessions = in_time_order(lake, site, &label_ids)?;
     Ok(Inputs {
         fingerprint: json!({ "labels_version": version, "sessions": ids(&sessions) }),
@@ -284,13 +270,7 @@ pub fn rebuild_map(lake: &Lake, site: &SiteId) -> Result<LongTermMap, MapStageEr
                 .label_commits()?
                 .into_iter()
                 .find(|(v, _)| *v == version)
-                .and_then(|(_, m)| {
-                    m.get("lts.sessions").and_then(Value::as_array).map(|a| {
-                        a.iter()
-                            .filter_map(|s| s.as_str().and_then(|s| SessionId::new(s).ok()))
-                            .collect()
-                    })
-                })
+                .map(|(_, m)| lts_lake::listed_sessions(&m))
                 .ok_or_else(|| not(format!("labels version {version} is gone from the log")))?;
             for s in &commit.sessions {
                 let l = lake.read_labels(site, s, &ids, Some(version))?;

@@ -75,21 +75,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// The localisation table of one site: `trials` starts of each kind per query.
 pub fn localisation(lake: &Lake, site: &SiteId, trials: usize) -> anyhow::Result<Vec<LocaliseRow>> {
-    let (version, info) = lake
-        .label_commits()?
-        .into_iter()
-        .rev()
-        .find(|(_, m)| m.get("lts.site").and_then(|v| v.as_str()) == Some(site.as_str()))
+    let (version, ids) = lake
+        .last_label_run(site)?
         .with_context(|| format!("site {site}: no labels"))?;
-    let ids: Vec<SessionId> = info
-        .get("lts.sessions")
-        .and_then(|v| v.as_array())
-        .map(|a| {
-            a.iter()
-                .filter_map(|s| s.as_str().and_then(|s| SessionId::new(s).ok()))
-                .collect()
-        })
-        .unwrap_or_default();
     let mut records = lake.sessions(Some(site))?;
     records.retain(|r| ids.contains(&r.session));
     records.sort_by_key(|r| (r.recorded_at, r.session.clone()));
