@@ -5,6 +5,7 @@
 //! table; the report reads labels, predictions and the simulator's truth back from the lake and
 //! writes Table 1 (labels), Table 2 (predictions), figures and JSON.
 
+pub mod dufomap;
 pub mod localise;
 mod report;
 

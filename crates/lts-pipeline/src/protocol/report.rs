@@ -79,6 +79,10 @@ pub struct Summary {
     pub predictions: Vec<PredictionRow>,
     /// The localisation table (every area).
     pub localisation: Vec<super::localise::LocaliseRow>,
+    /// The DUFOMap comparison (every area).
+    pub peers: Vec<PeerRow>,
+    /// Why DUFOMap did not run, when it did not.
+    pub peer_missing: Option<String>,
     /// `report.md`.
     pub report: PathBuf,
     /// `report.json`.
@@ -259,6 +263,137 @@ fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<Ro
     Ok((rows, curves))
 }
 
+/// One row of Table 4: a way of telling dynamic points, pooled over an area's sessions, with the
+/// DynamicMap benchmark's metrics.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct PeerRow {
+    /// Area.
+    pub site: String,
+    /// What decides: the labels at a threshold, the map's stable layer, DUFOMap.
+    pub method: String,
+    /// `dynamic` (the simulator's movable classes) or `moved` (without the cars that never
+    /// move: what a ray or a distance can see).
+    pub truth: &'static str,
+    /// Points with a truth.
+    pub points: usize,
+    /// Static accuracy: stable points called stable.
+    pub sa: f64,
+    /// Dynamic accuracy: dynamic points called dynamic.
+    pub da: f64,
+    /// sqrt(SA * DA).
+    pub aa: f64,
+    /// 2 SA DA / (SA + DA).
+    pub ha: f64,
+}
+
+/// Table 4 for one area: the labels at 0.5 and at `gmean` (the training map's G-mean
+/// threshold), the map's stable layer as a filter (a point is stable when its voxel is in the
+/// layer), and DUFOMap's labels where it ran; each against both truths.
+fn peer_rows(
+    lake: &Lake,
+    area: &Area,
+    gmean: f64,
+    peer: Option<&super::dufomap::PeerLabels>,
+) -> anyhow::Result<Vec<PeerRow>> {
+    let Some((version, ids)) = lake.last_label_run(&area.site)? else {
+        return Ok(Vec::new());
+    };
+    let stable_voxels = match lake.read_map(&area.site, None)? {
+        Some((commit, map)) => {
+            let params: lts_map::MapParams = commit
+                .info
+                .get("lts.params")
+                .and_then(|v| serde_json::from_value(v.clone()).ok())
+                .context("the map commit records no parameters")?;
+            let grid = lts_core::voxel::VoxelGrid::new(
+                params.voxel_m,
+                lts_core::voxel::VoxelRounding::Divided,
+            );
+            let keys: std::collections::HashSet<[i64; 3]> = (0..map.len())
+                .filter(|&i| map.layer[i] == lts_core::MapLayer::Stable)
+                .map(|i| grid.key(map.xyz[i]))
+                .collect();
+            Some((grid, keys))
+        }
+        None => None,
+    };
+    // (method, truth) -> pooled (scores, truth per point).
+    let mut pooled: Vec<(String, &'static str, Vec<f32>, Vec<f32>)> = Vec::new();
+    let mut add = |method: String, truth: &'static str, scores: &[f32], t: &[f32]| match pooled
+        .iter_mut()
+        .find(|p| p.0 == method && p.1 == truth)
+    {
+        Some(p) => {
+            p.2.extend_from_slice(scores);
+            p.3.extend_from_slice(t);
+        }
+        None => pooled.push((method, truth, scores.to_vec(), t.to_vec())),
+    };
+    for s in &area.manifest.sessions {
+        let session = SessionId::new(&s.id)?;
+        if !ids.contains(&session) {
+            continue;
+        }
+        let labels = lake.read_labels(&area.site, &session, &ids, Some(version))?;
+        let truth = truth_of_points(lake, area, &s.id, &labels.xyz)?;
+        let moved = truth.without(&s.permanent_car_instances)?;
+        let binary =
+            |v: Vec<bool>| -> Vec<f32> { v.into_iter().map(|d| f32::from(u8::from(d))).collect() };
+        let mut methods: Vec<(String, Vec<f32>)> = vec![
+            (
+                "labels >= 0.5".into(),
+                binary(labels.label.iter().map(|&l| f64::from(l) >= 0.5).collect()),
+            ),
+            (
+                format!("labels >= {gmean:.3} (G-mean threshold of the training map)"),
+                binary(
+                    labels
+                        .label
+                        .iter()
+                        .map(|&l| f64::from(l) >= gmean)
+                        .collect(),
+                ),
+            ),
+        ];
+        if let Some((grid, keys)) = &stable_voxels {
+            methods.push((
+                "outside the map's stable layer (lts map)".into(),
+                binary(
+                    labels
+                        .xyz
+                        .iter()
+                        .map(|p| !keys.contains(&grid.key(*p)))
+                        .collect(),
+                ),
+            ));
+        }
+        if let Some(d) = peer.and_then(|p| p.dynamic.get(&s.id)) {
+            methods.push(("DUFOMap".into(), binary(d.clone())));
+        }
+        for (name, scores) in methods {
+            add(name.clone(), "dynamic", &scores, &truth.dynamic);
+            add(name, "moved", &scores, &moved);
+        }
+    }
+    pooled
+        .into_iter()
+        .map(|(method, truth, scores, t)| {
+            let m = Matched::new(t, &scores);
+            let c = Confusion::new(&m.scores, &m.truth, 0.5)?;
+            Ok(PeerRow {
+                site: area.name.clone(),
+                method,
+                truth,
+                points: m.scores.len(),
+                sa: c.static_accuracy(),
+                da: c.dynamic_accuracy(),
+                aa: c.associated_accuracy(),
+                ha: c.harmonic_accuracy(),
+            })
+        })
+        .collect()
+}
+
 /// Both networks' scores of one map, read back from the lake and matched onto the truth.
 fn scores_of(
     lake: &Lake,
@@ -389,6 +524,38 @@ pub fn report(
             LOCALISE_TRIALS,
         )?);
     }
+    // The labels' G-mean threshold on the training map of the first experiment.
+    let gmean = proto
+        .experiments
+        .first()
+        .and_then(|e| {
+            label_table
+                .iter()
+                .find(|r| r.site == e.area && r.session == e.session)
+        })
+        .map_or(0.5, |r| r.gmean_threshold);
+    // The peer is optional: a Python without it, or a failed run, is said in the report.
+    let mut peer_missing = super::dufomap::unavailable();
+    let mut peers = Vec::new();
+    for area in areas {
+        let peer = match &peer_missing {
+            None => {
+                let work = proto.out.join("dufomap").join(&area.name);
+                match super::dufomap::run_dufomap(lake, &area.site, &work) {
+                    Ok(p) => Some(p),
+                    Err(e) => {
+                        peer_missing = Some(format!("on {}: {e:#}", area.name));
+                        None
+                    }
+                }
+            }
+            Some(_) => None,
+        };
+        peers.extend(peer_rows(lake, area, gmean, peer.as_ref())?);
+    }
+    if peer_missing.is_some() {
+        peers.retain(|r| r.method != "DUFOMap");
+    }
     let report = write_report(
         proto,
         areas,
@@ -398,6 +565,7 @@ pub fn report(
         &pred_rows,
         &maps,
         &localisation,
+        (&peers, peer_missing.as_deref()),
         rrds,
         seconds,
     )?;
@@ -405,6 +573,8 @@ pub fn report(
         labels: label_table,
         predictions: pred_rows,
         localisation,
+        peers,
+        peer_missing,
         json: proto.out.join("report.json"),
         report,
     })
@@ -420,6 +590,7 @@ fn write_report(
     pred_rows: &[PredictionRow],
     maps: &[MapScores],
     localisation: &[super::localise::LocaliseRow],
+    (peers, peer_missing): (&[PeerRow], Option<&str>),
     rrds: &[PathBuf],
     seconds: f64,
 ) -> anyhow::Result<PathBuf> {
@@ -668,6 +839,30 @@ fn write_report(
     ));
     md.push_str(&super::localise::markdown(localisation));
     md.push('\n');
+    md.push_str("## Table 4: DUFOMap beside the labels (SA / DA / AA / HA)\n\n");
+    md.push_str(&format!(
+        "Every labelled point of every session, pooled per area, called dynamic or not by the labels \
+         at 0.5 and at the training map's G-mean threshold, by the long-term map (outside its \
+         stable layer), and by DUFOMap (`pip install dufomap`; {} m voxels, d_s {} m, d_p {}) run \
+         on every session's scans and sensor poses in time order. Truth `dynamic` is the \
+         simulator's movable classes; `moved` leaves out the cars that never move, which neither \
+         a ray nor a distance can see. DUFOMap knows free space from rays; lts needs only points, \
+         so it also works on maps without viewpoints.\n\n",
+        super::dufomap::RESOLUTION_M,
+        super::dufomap::D_S_M,
+        super::dufomap::D_P
+    ));
+    if let Some(why) = peer_missing {
+        md.push_str(&format!("DUFOMap did not run: {why}.\n\n"));
+    }
+    md.push_str("| area | method | truth | points | SA | DA | AA | HA |\n| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |\n");
+    for r in peers {
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
+            r.site, r.method, r.truth, r.points, r.sa, r.da, r.aa, r.ha
+        ));
+    }
+    md.push('\n');
     md.push_str("## Rerun recordings\n\n");
     for r in rrds {
         md.push_str(&format!(
@@ -684,6 +879,7 @@ fn write_report(
         "labels": label_rows,
         "predictions": pred_rows,
         "localisation": localisation,
+        "peers": peers,
         "config": cfg,
         "config_name": proto.model_name,
         "seconds": seconds,
@@ -748,6 +944,34 @@ impl Summary {
         for a in &areas {
             if self.localisation.iter().any(|r| r.site == *a) {
                 lines.push(super::localise::headline(a, &self.localisation));
+            }
+        }
+        match &self.peer_missing {
+            Some(why) => lines.push(format!("DUFOMap: not run ({why})")),
+            None => {
+                let aa = |method: &str, site: &str| {
+                    self.peers
+                        .iter()
+                        .find(|r| {
+                            r.site == site && r.method.starts_with(method) && r.truth == "moved"
+                        })
+                        .map_or(f64::NAN, |r| r.aa)
+                };
+                let parts: Vec<String> = areas
+                    .iter()
+                    .map(|a| {
+                        format!(
+                            "{a} DUFOMap {:.3}, labels at 0.5 {:.3}, stable layer {:.3}",
+                            aa("DUFOMap", a),
+                            aa("labels >= 0.5", a),
+                            aa("outside", a)
+                        )
+                    })
+                    .collect();
+                lines.push(format!(
+                    "DUFOMap beside the labels, AA against the points that moved: {}",
+                    parts.join("; ")
+                ));
             }
         }
         lines.push(format!(
