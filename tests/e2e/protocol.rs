@@ -72,11 +72,50 @@ fn a_protocol_pipeline_reports_and_reruns_only_what_changed() {
             assert!((0.0..=1.0).contains(&v), "{k}: {r}");
         }
     }
+    // Table 3: every area's localisation rows, both targets, with successes no more than trials.
+    let loc = report["localisation"].as_array().unwrap();
+    for area in ["a1", "a2"] {
+        for target in ["reference session", "stable layer"] {
+            let rows: Vec<_> = loc
+                .iter()
+                .filter(|r| r["site"] == area && r["target"] == target)
+                .collect();
+            assert!(!rows.is_empty(), "{area} {target}: {loc:?}");
+            for r in rows {
+                assert!(r["successes"].as_u64() <= r["trials"].as_u64(), "{r}");
+                assert!(r["trials"].as_u64().unwrap() > 0, "{r}");
+            }
+        }
+    }
+    // Table 4: the labels' and the map's rows always; DUFOMap's where the Python has it.
+    let peers = report["peers"].as_array().unwrap();
+    let has = |m: &str| {
+        peers
+            .iter()
+            .any(|r| r["method"].as_str().unwrap().starts_with(m))
+    };
+    assert!(
+        has("labels >= 0.5") && has("outside the map's stable layer"),
+        "{peers:?}"
+    );
+    for r in peers {
+        for k in ["sa", "da"] {
+            let v = r[k].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{k}: {r}");
+        }
+    }
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert_eq!(
+        has("DUFOMap"),
+        lts_pipeline::protocol::dufomap::unavailable().is_none(),
+        "DUFOMap rows exactly when it can run:\n{md}"
+    );
     assert!(
         md.contains("## Table 1")
             && md.contains("cars that never move left out")
-            && md.contains("## Table 2"),
+            && md.contains("## Table 2")
+            && md.contains("## Table 3")
+            && md.contains("## Table 4"),
         "{md}"
     );
     for f in [
