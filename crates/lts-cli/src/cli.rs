@@ -360,11 +360,6 @@ pub struct LabelArgs {
     /// Recompute every label instead of only the new work (same result, bit for bit).
     #[arg(long)]
     pub full: bool,
-    /// Where scans have sensor poses, compare a point with a session only where that session's
-    /// rays crossed or ended in the point's voxel of this edge (metres), as DUFOMap reasons,
-    /// instead of the 2-D cells its points landed in (experimental; see the README).
-    #[arg(long)]
-    pub ray_voxel: Option<f32>,
 }
 
 /// `lts map`.

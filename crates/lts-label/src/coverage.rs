@@ -13,8 +13,7 @@ const CHUNK: usize = 1 << 16;
 /// Largest grid (64-cell words) marked in parallel: each task keeps its own copy.
 const MAX_PAR_WORDS: usize = 1 << 17;
 
-/// A session's observed area on the ground plane (x, y), as a bitset over its bounding box;
-/// or, where its rays are known and asked for, the 3-D voxels its rays crossed or ended in.
+/// A session's observed area on the ground plane (x, y), as a bitset over its bounding box.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Coverage {
     origin: [f32; 2],
@@ -23,96 +22,6 @@ pub struct Coverage {
     nx: usize,
     ny: usize,
     bits: Vec<u64>,
-    /// When set, [`Coverage::covers`] asks these instead of the 2-D cells.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    rays: Option<RayVoxels>,
-}
-
-/// Voxel indices are kept in 21 bits each, centred on the origin.
-const RAY_OFFSET: i64 = 1 << 20;
-
-/// The voxels (sorted Morton codes) that a session's rays, sensor to point, crossed or ended in.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct RayVoxels {
-    voxel: f32,
-    codes: Vec<u64>,
-}
-
-impl RayVoxels {
-    fn code(voxel: f32, p: [f32; 3]) -> Option<u64> {
-        let mut u = [0u32; 3];
-        for (a, c) in p.iter().enumerate() {
-            if !c.is_finite() {
-                return None;
-            }
-            let i = (f64::from(*c) / f64::from(voxel)).floor() as i64 + RAY_OFFSET;
-            if !(0..2 * RAY_OFFSET).contains(&i) {
-                return None;
-            }
-            u[a] = i as u32;
-        }
-        Some(lts_core::spatial::morton3(u[0], u[1], u[2]))
-    }
-
-    /// The voxels (edge `voxel` metres) on the segments from `sensors[sensor_of[i]]` to
-    /// `points[i]`, sampled every half voxel, the end point's included.
-    pub fn from_rays(
-        points: &[[f32; 3]],
-        sensor_of: &[u32],
-        sensors: &[[f32; 3]],
-        voxel: f32,
-    ) -> Self {
-        let step = voxel * 0.5;
-        let mut codes: Vec<u64> = points
-            .par_chunks(CHUNK)
-            .zip(sensor_of.par_chunks(CHUNK))
-            .flat_map_iter(|(pts, who)| {
-                let mut out: Vec<u64> = Vec::new();
-                for (p, &k) in pts.iter().zip(who) {
-                    let Some(s) = sensors.get(k as usize) else {
-                        continue;
-                    };
-                    let d = [p[0] - s[0], p[1] - s[1], p[2] - s[2]];
-                    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                    if !len.is_finite() {
-                        continue;
-                    }
-                    let n = (len / step).ceil().max(1.0) as usize;
-                    let mut last = None;
-                    for t in 0..=n {
-                        let f = t as f32 / n as f32;
-                        let q = [s[0] + d[0] * f, s[1] + d[1] * f, s[2] + d[2] * f];
-                        let c = Self::code(voxel, q);
-                        if c.is_some() && c != last {
-                            out.extend(c);
-                            last = c;
-                        }
-                    }
-                }
-                out.sort_unstable();
-                out.dedup();
-                out.into_iter()
-            })
-            .collect();
-        codes.par_sort_unstable();
-        codes.dedup();
-        Self { voxel, codes }
-    }
-
-    /// Whether some ray crossed or ended in the voxel of `p`.
-    pub fn contains(&self, p: [f32; 3]) -> bool {
-        Self::code(self.voxel, p).is_some_and(|c| self.codes.binary_search(&c).is_ok())
-    }
-
-    /// Number of voxels.
-    pub fn len(&self) -> usize {
-        self.codes.len()
-    }
-
-    /// True when no ray was given.
-    pub fn is_empty(&self) -> bool {
-        self.codes.is_empty()
-    }
 }
 
 impl Coverage {
@@ -151,7 +60,6 @@ impl Coverage {
                 nx: 0,
                 ny: 0,
                 bits: Vec::new(),
-                rays: None,
             };
         }
         let d = dilate as f32;
@@ -171,7 +79,6 @@ impl Coverage {
             nx,
             ny,
             bits: vec![0u64; (nx * ny).div_ceil(64)],
-            rays: None,
         };
         // Observed cells; on grids of up to MAX_PAR_WORDS words, marked per chunk of points in
         // parallel and merged.
@@ -279,17 +186,8 @@ impl Coverage {
     /// True when the session observed the ground cell under `p`.
     #[inline]
     pub fn covers(&self, p: [f32; 3]) -> bool {
-        if let Some(r) = &self.rays {
-            return r.contains(p);
-        }
         self.index(p[0], p[1])
             .is_some_and(|i| self.bits[i / 64] & (1 << (i % 64)) != 0)
-    }
-
-    /// This coverage answered by the voxels of `rays` instead of its cells.
-    pub fn with_rays(mut self, rays: RayVoxels) -> Self {
-        self.rays = Some(rays);
-        self
     }
 
     /// Number of covered cells.

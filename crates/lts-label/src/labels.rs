@@ -69,11 +69,6 @@ pub struct LabelParams {
     pub sensor_range_m: f32,
     /// Nearest-neighbour grid cell edge (metres); `None` picks it from the point density.
     pub nn_cell_m: Option<f32>,
-    /// Where a session's scans have sensor poses: a point is compared with that session only
-    /// where its rays crossed or ended in the point's voxel of this edge (metres), instead of
-    /// the 2-D cells. `None` (the default): the 2-D cells.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ray_voxel_m: Option<f32>,
 }
 
 impl Default for LabelParams {
@@ -85,7 +80,6 @@ impl Default for LabelParams {
             coverage_dilate_cells: 1,
             sensor_range_m: 80.0,
             nn_cell_m: None,
-            ray_voxel_m: None,
         }
     }
 }
@@ -108,9 +102,6 @@ impl LabelParams {
         pos(self.sensor_range_m, "sensor_range_m")?;
         if let Some(c) = self.nn_cell_m {
             pos(c, "nn_cell_m")?;
-        }
-        if let Some(v) = self.ray_voxel_m {
-            pos(v, "ray_voxel_m")?;
         }
         Ok(())
     }

@@ -90,19 +90,6 @@ pub(crate) struct Input {
     /// building stands where the other sessions saw only ground; those sessions covered the place.
     pub(crate) observed: Vec<[f32; 3]>,
     pub(crate) sensors: Vec<[f32; 3]>,
-    /// With `ray_voxel_m`: the voxels the session's rays crossed or ended in.
-    pub(crate) rays: Option<crate::coverage::RayVoxels>,
-}
-
-impl Input {
-    /// Its search structures, the coverage answered by its rays where they were traced.
-    pub(crate) fn prepared(&self, s: &SessionInput<'_>, params: &LabelParams) -> PreparedSession {
-        let mut p = PreparedSession::with_observed(s, &self.observed, params);
-        if let Some(r) = &self.rays {
-            p.coverage = p.coverage.with_rays(r.clone());
-        }
-        p
-    }
 }
 
 /// What the labels table stores of one session: its points with their labels and distances.
@@ -137,7 +124,6 @@ fn load_input(
     prep: &PrepStage,
     reg: &RegisterStage,
     sensor_range_m: f32,
-    ray_voxel_m: Option<f32>,
 ) -> Result<Input, LabelStageError> {
     let t = reg.pose();
     let m = lake.read_prepared(&r.site, &r.session)?;
@@ -170,72 +156,13 @@ fn load_input(
         })
         .collect();
     let sensors = viewpoints(sensors, &points, sensor_range_m);
-    let rays = match ray_voxel_m {
-        Some(v) => rays_of(lake, r, &m, &t, v, &no_viewpoint)?,
-        None => None,
-    };
     Ok(Input {
         id: r.session.clone(),
         fingerprint: fingerprint(r, prep, reg),
         points,
         observed,
         sensors,
-        rays,
     })
-}
-
-/// The voxels the rays of a session's scans crossed or ended in (every non-outlier point from
-/// its scan's sensor, in the reference frame); `None`, with a warning, where the scans have no
-/// viewpoints.
-fn rays_of(
-    lake: &Lake,
-    r: &SessionRecord,
-    m: &lts_core::PreparedMap,
-    t: &lts_core::Pose,
-    voxel: f32,
-    no_viewpoint: &dyn Fn(&lts_core::Pose) -> bool,
-) -> Result<Option<crate::coverage::RayVoxels>, LabelStageError> {
-    let raw = lake.read_points(&r.site, &r.session, None)?;
-    let poses = lake.read_poses(&r.site, &r.session, None)?;
-    if raw.len() != m.len() || poses.iter().any(|p| no_viewpoint(&p.local_from_sensor)) {
-        tracing::warn!(
-            "session {}: no viewpoints (or prepared points that do not match the raw ones); \
-             its coverage stays the 2-D cells",
-            r.session
-        );
-        return Ok(None);
-    }
-    let slot: HashMap<u32, u32> = poses
-        .iter()
-        .enumerate()
-        .map(|(k, p)| (p.scan, k as u32))
-        .collect();
-    let sensors: Vec<[f32; 3]> = poses
-        .iter()
-        .map(|p| {
-            let v = (t * p.local_from_sensor).translation.vector;
-            [v.x as f32, v.y as f32, v.z as f32]
-        })
-        .collect();
-    let (mut pts, mut who) = (Vec::new(), Vec::new());
-    for i in 0..m.len() {
-        if m.outlier[i] {
-            continue;
-        }
-        let Some(&k) = slot.get(&raw.scan[i]) else {
-            continue;
-        };
-        let q = t * nalgebra::Point3::new(
-            f64::from(m.xyz[i][0]),
-            f64::from(m.xyz[i][1]),
-            f64::from(m.xyz[i][2]),
-        );
-        pts.push([q.x as f32, q.y as f32, q.z as f32]);
-        who.push(k);
-    }
-    Ok(Some(crate::coverage::RayVoxels::from_rays(
-        &pts, &who, &sensors, voxel,
-    )))
 }
 
 /// The previous run for `site`: its sessions (in index order), fingerprints and parameters.
@@ -399,7 +326,6 @@ pub(crate) fn run_inputs(
                 &ready[k].1,
                 &ready[k].2,
                 params.sensor_range_m,
-                params.ray_voxel_m,
             )
         })
         .collect::<Result<_, _>>()?;
@@ -482,7 +408,7 @@ pub fn label_site(
     let prepared: Vec<PreparedSession> = as_inputs
         .iter()
         .zip(inputs)
-        .map(|(s, i)| i.prepared(s, params))
+        .map(|(s, i)| PreparedSession::with_observed(s, &i.observed, params))
         .collect();
 
     // Incremental when the previous run's sessions are the first ones here, unchanged.
@@ -600,7 +526,7 @@ pub fn recompute_stored_labels(
     let prepared: Vec<PreparedSession> = as_inputs[..n]
         .iter()
         .zip(&run.inputs[..n])
-        .map(|(s, i)| i.prepared(s, &params))
+        .map(|(s, i)| PreparedSession::with_observed(s, &i.observed, &params))
         .collect();
     let states = label_all_prepared(&as_inputs[..n], &prepared);
     let maps = states

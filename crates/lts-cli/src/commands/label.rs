@@ -8,11 +8,9 @@ use crate::cli::LabelArgs;
 use crate::commands::Context;
 
 pub fn run(ctx: &Context, a: LabelArgs) -> anyhow::Result<()> {
-    let mut params = label_params(a.lambda);
-    params.ray_voxel_m = a.ray_voxel;
     let plan = LabelPlan {
         site: SiteId::new(&a.site).context("--site")?,
-        params,
+        params: label_params(a.lambda),
         full: a.full,
     };
     plan.params.validate().context("--lambda")?;
