@@ -50,6 +50,23 @@ fn map_updated_session_by_session_equals_the_map_built_at_once() {
     assert_eq!(then, m3);
     assert_eq!(then.sessions.len(), 3);
 
+    // The map's history: every tile at both versions, their voxels adding up to each map.
+    let csv = one_by_one.ok(&[
+        "history", "--site", "lot", "--what", "map", "--format", "csv",
+    ]);
+    let mut per_version: std::collections::BTreeMap<i64, (usize, usize)> = Default::default();
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let e = per_version.entry(f[2].parse().unwrap()).or_default();
+        e.0 = f[4].parse().unwrap();
+        e.1 += f[5].parse::<usize>().unwrap();
+    }
+    assert_eq!(
+        per_version.into_iter().collect::<Vec<_>>(),
+        vec![(v3, (3, m3.len())), (v4, (4, m4.len()))],
+        "{csv}"
+    );
+
     // The same four sessions in a lake that got them at once, through a pipeline file.
     let at_once = Env::new();
     let file = at_once.path("site.toml");

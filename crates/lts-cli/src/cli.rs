@@ -536,6 +536,10 @@ pub struct HistoryArgs {
     /// Labels at or above this are counted as unstable.
     #[arg(long, default_value_t = 0.5)]
     pub threshold: f64,
+    /// `labels`: each tile for every labelled session; `map`: each tile for every version of
+    /// the site's long-term map (every `lts map` update), with its stable and latest voxels.
+    #[arg(long, default_value = "labels", value_parser = ["labels", "map"])]
+    pub what: String,
     /// Output format.
     #[arg(long, default_value = "table", value_parser = one_of::<TableFormat>(&["table", "csv", "json"]))]
     pub format: TableFormat,

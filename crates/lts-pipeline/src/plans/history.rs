@@ -187,6 +187,158 @@ pub fn write_rows(
     Ok(())
 }
 
+/// One tile of the site's long-term map as one version of the maps table held it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MapHistoryRow {
+    /// Tile corner x, world metres (as the label history's).
+    pub tile_x: f64,
+    /// Tile corner y.
+    pub tile_y: f64,
+    /// The maps table version.
+    pub version: i64,
+    /// The latest session fused into that version.
+    pub last_session: String,
+    /// Sessions fused.
+    pub sessions: usize,
+    /// Voxels of the tile.
+    pub voxels: usize,
+    /// Of which long-term stable.
+    pub stable: usize,
+    /// Of which the latest state of the rest.
+    pub latest: usize,
+    /// Mean stability of the tile's voxels.
+    pub mean_stability: f64,
+}
+
+/// How the site's long-term map evolved: every tile of every version of its map (each
+/// `lts map` update), oldest first, read by time travel; an error when the site has no map.
+pub fn map_history(
+    lake: &Lake,
+    site: &SiteId,
+    q: &HistoryQuery,
+) -> anyhow::Result<Vec<MapHistoryRow>> {
+    check_query(q)?;
+    let commits = lake.map_commits(site)?;
+    if commits.is_empty() {
+        anyhow::bail!("--site {site}: no map yet (run lts map --site {site})");
+    }
+    let mut out = Vec::new();
+    for c in commits {
+        let Some((commit, map)) = lake.read_map(site, Some(c.version))? else {
+            continue;
+        };
+        let frame = crate::plans::export::site_frame(lake, site, &map.sessions)?;
+        let mut tiles: std::collections::BTreeMap<(i64, i64), (usize, usize, f64)> =
+            Default::default();
+        for i in 0..map.len() {
+            let w = frame.to_world(map.xyz[i]);
+            if let Some(b) = q.bbox
+                && (w[0] < b[0] || w[1] < b[1] || w[0] > b[2] || w[1] > b[3])
+            {
+                continue;
+            }
+            let t = (
+                (w[0] / q.tile_m).floor() as i64,
+                (w[1] / q.tile_m).floor() as i64,
+            );
+            let e = tiles.entry(t).or_default();
+            e.0 += 1;
+            e.1 += usize::from(map.layer[i] == lts_core::MapLayer::Stable);
+            e.2 += f64::from(map.stability[i]);
+        }
+        let last = map
+            .sessions
+            .last()
+            .map(|s| s.to_string())
+            .unwrap_or_default();
+        for ((tx, ty), (n, stable, sum)) in tiles {
+            out.push(MapHistoryRow {
+                tile_x: tx as f64 * q.tile_m,
+                tile_y: ty as f64 * q.tile_m,
+                version: commit.version,
+                last_session: last.clone(),
+                sessions: map.sessions.len(),
+                voxels: n,
+                stable,
+                latest: n - stable,
+                mean_stability: sum / n as f64,
+            });
+        }
+    }
+    out.sort_by(|a, b| {
+        (a.tile_x, a.tile_y, a.version)
+            .partial_cmp(&(b.tile_x, b.tile_y, b.version))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    if out.is_empty() {
+        anyhow::bail!("--site {site}: nothing of the map inside --bbox");
+    }
+    Ok(out)
+}
+
+/// Writes map history rows in `format` to `out`.
+pub fn write_map_rows(
+    rows: &[MapHistoryRow],
+    format: TableFormat,
+    out: &mut dyn std::io::Write,
+) -> anyhow::Result<()> {
+    match format {
+        TableFormat::Json => writeln!(out, "{}", serde_json::to_string_pretty(&rows)?)?,
+        TableFormat::Csv => {
+            writeln!(
+                out,
+                "tile_x,tile_y,version,last_session,sessions,voxels,stable,latest,mean_stability"
+            )?;
+            for r in rows {
+                writeln!(
+                    out,
+                    "{},{},{},{},{},{},{},{},{:.6}",
+                    r.tile_x,
+                    r.tile_y,
+                    r.version,
+                    r.last_session,
+                    r.sessions,
+                    r.voxels,
+                    r.stable,
+                    r.latest,
+                    r.mean_stability
+                )?;
+            }
+        }
+        TableFormat::Table => {
+            writeln!(
+                out,
+                "{:>10} {:>10} {:>7} {:<12} {:>8} {:>8} {:>8} {:>8} {:>9}",
+                "tile_x",
+                "tile_y",
+                "version",
+                "last",
+                "sessions",
+                "voxels",
+                "stable",
+                "latest",
+                "stability"
+            )?;
+            for r in rows {
+                writeln!(
+                    out,
+                    "{:>10.1} {:>10.1} {:>7} {:<12} {:>8} {:>8} {:>8} {:>8} {:>9.4}",
+                    r.tile_x,
+                    r.tile_y,
+                    r.version,
+                    r.last_session,
+                    r.sessions,
+                    r.voxels,
+                    r.stable,
+                    r.latest,
+                    r.mean_stability
+                )?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The history computed as SQL, in process or on the Ballista scheduler at `ballista`.
 #[cfg(feature = "sql")]
 fn sql_history(
