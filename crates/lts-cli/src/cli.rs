@@ -217,6 +217,17 @@ pub enum BenchWhat {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Map updates of a synthetic 210 x 180 m site as its archive grows: for each size, the
+    /// labels of that many sessions committed, then `lts map`'s update timed, with its peak
+    /// memory.
+    Map {
+        /// Archive sizes (sessions), ascending, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![4, 8, 16, 24])]
+        sessions: Vec<usize>,
+        /// Labelled points per session.
+        #[arg(long, default_value_t = 1_000_000)]
+        points: usize,
+    },
     /// Localisation against the long-term map of a labelled site: every session's map and two
     /// of its scans registered from perturbed starts against the reference session and against
     /// the map's stable layer built without the session (the demo's Table 3).

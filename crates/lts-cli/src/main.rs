@@ -46,7 +46,15 @@ fn main() -> ExitCode {
     ) {
         memory::keep_freed_blocks();
     }
-    match commands::run(args) {
+    let result = commands::run(args);
+    // For benchmarks that run lts as a child: its own peak memory, which the parent cannot
+    // read once it has exited.
+    if std::env::var_os("LTS_REPORT_PEAK_MEMORY").is_some()
+        && let Some(kib) = memory::peak_resident_kib()
+    {
+        eprintln!("lts: peak resident memory {kib} KiB");
+    }
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             if is_broken_pipe(&e) {

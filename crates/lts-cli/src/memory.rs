@@ -1,4 +1,4 @@
-//! How the process's allocator keeps freed memory.
+//! How the process's allocator keeps freed memory, and its peak.
 //!
 //! Candle's CPU backend allocates a fresh buffer for every tensor of every step, many of them
 //! several MiB. glibc serves such blocks with `mmap` (and gives them back with `munmap`) or
@@ -26,4 +26,11 @@ pub fn keep_freed_blocks() {
             tracing::debug!("glibc refused the allocator thresholds; left as they were");
         }
     }
+}
+
+/// The process's peak resident memory so far (`VmHWM`), KiB; Linux only.
+pub fn peak_resident_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
 }

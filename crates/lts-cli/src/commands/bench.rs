@@ -24,6 +24,9 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
         } => bench_ingest(points, scan_points, out.as_deref()),
         BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
         BenchWhat::Localise { site, trials } => bench_localise(ctx, &site, trials),
+        BenchWhat::Map { sessions, points } => {
+            crate::commands::bench_map::bench_map(&sessions, points)
+        }
         BenchWhat::Label { sessions, points } => bench_label(sessions, points),
         BenchWhat::Model {
             config,
