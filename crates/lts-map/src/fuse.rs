@@ -3,7 +3,9 @@
 //! Each session's points are binned into voxels (a code per point, sorted in parallel; the
 //! points of a voxel summed in their stored order) and merged into the map's voxels, sessions in
 //! time order. Sums are f64 and added in that order whatever the batching, so fusing the same
-//! sessions always gives the same map, bit for bit. Memory holds the map and one session.
+//! sessions always gives the same map, bit for bit. Memory holds every voxel seen so far (a
+//! transient one is dropped only at the end: until then it may still turn out stable) and one
+//! session.
 
 use lts_core::voxel::{VoxelGrid, VoxelRounding};
 use lts_core::{LongTermMap, MapLayer, SessionId};

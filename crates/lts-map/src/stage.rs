@@ -3,7 +3,7 @@
 //!
 //! A new session changes the labels of the old ones too (a car that has left is dynamic in
 //! every session that saw it), so an update fuses every session's labels as the labels table
-//! now has them: one read per session, the map and one session in memory.
+//! now has them: one read per session, the voxels seen so far and one session in memory.
 
 use std::collections::HashMap;
 use std::time::Instant;
