@@ -110,6 +110,21 @@ pub struct Area {
     pub manifest: Manifest,
 }
 
+/// The site's last labelling run: its labels version, the sessions in its index order, and
+/// their catalog records in time order.
+pub(crate) fn labelled_sessions(
+    lake: &Lake,
+    site: &SiteId,
+) -> anyhow::Result<(i64, Vec<SessionId>, Vec<lts_lake::SessionRecord>)> {
+    let (version, ids) = lake
+        .last_label_run(site)?
+        .with_context(|| format!("site {site}: no labels"))?;
+    let mut records = lake.sessions(Some(site))?;
+    records.retain(|r| ids.contains(&r.session));
+    records.sort_by_key(|r| (r.recorded_at, r.session.clone()));
+    Ok((version, ids, records))
+}
+
 /// Simulates an area into `dir`, ingests every session (5 cm voxels; a session already there is
 /// replaced), prepares, registers and labels the site.
 pub fn build_area(

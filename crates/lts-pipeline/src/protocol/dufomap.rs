@@ -76,12 +76,7 @@ fn write_f32(path: &Path, xyz: impl Iterator<Item = [f32; 3]>) -> anyhow::Result
 
 /// Runs DUFOMap on every labelled session of `site` (scans in time order), in `work`.
 pub fn run_dufomap(lake: &Lake, site: &SiteId, work: &Path) -> anyhow::Result<PeerLabels> {
-    let (version, ids) = lake
-        .last_label_run(site)?
-        .with_context(|| format!("site {site}: no labels"))?;
-    let mut records = lake.sessions(Some(site))?;
-    records.retain(|r| ids.contains(&r.session));
-    records.sort_by_key(|r| (r.recorded_at, r.session.clone()));
+    let (version, ids, records) = super::labelled_sessions(lake, site)?;
     let input = work.join("in");
     let output = work.join("out");
     for d in [&input, &output] {

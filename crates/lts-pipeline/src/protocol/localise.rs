@@ -75,12 +75,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 /// The localisation table of one site: `trials` starts of each kind per query.
 pub fn localisation(lake: &Lake, site: &SiteId, trials: usize) -> anyhow::Result<Vec<LocaliseRow>> {
-    let (version, ids) = lake
-        .last_label_run(site)?
-        .with_context(|| format!("site {site}: no labels"))?;
-    let mut records = lake.sessions(Some(site))?;
-    records.retain(|r| ids.contains(&r.session));
-    records.sort_by_key(|r| (r.recorded_at, r.session.clone()));
+    let (version, ids, records) = super::labelled_sessions(lake, site)?;
     let regs: Vec<RegisterStage> = records
         .iter()
         .map(|r| {
