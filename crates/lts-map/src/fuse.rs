@@ -7,6 +7,8 @@
 //! transient one is dropped only at the end: until then it may still turn out stable) and one
 //! session.
 
+use std::cmp::Ordering;
+
 use lts_core::voxel::{VoxelGrid, VoxelRounding};
 use lts_core::{LongTermMap, MapLayer, SessionId};
 use rayon::prelude::*;
@@ -230,34 +232,42 @@ impl Fuser {
         let mut cells = Vec::with_capacity(self.cells.len() + new.len());
         let mut seen = Vec::with_capacity((self.cells.len() + new.len()) * w);
         let (mut a, mut b) = (0, 0);
-        while a < self.cells.len() || b < new.len() {
-            let take_old =
-                b == new.len() || (a < self.cells.len() && self.cells[a].code < new[b].code);
-            let take_new =
-                a == self.cells.len() || (b < new.len() && new[b].code < self.cells[a].code);
-            if take_old {
-                cells.push(self.cells[a]);
-                seen.extend_from_slice(&self.seen[a * w..(a + 1) * w]);
-                a += 1;
-            } else if take_new {
-                cells.push(new[b]);
-                let at = seen.len();
-                seen.resize(at + w, 0);
-                bit(&mut seen[at..]);
-                b += 1;
-            } else {
-                let mut c = self.cells[a];
-                for (sum, v) in c.sum.iter_mut().zip(new[b].sum) {
-                    *sum += v;
+        loop {
+            let order = match (self.cells.get(a), new.get(b)) {
+                (None, None) => break,
+                (Some(_), None) => Ordering::Less,
+                (None, Some(_)) => Ordering::Greater,
+                (Some(x), Some(y)) => x.code.cmp(&y.code),
+            };
+            let at = seen.len();
+            match order {
+                // A voxel only the map had.
+                Ordering::Less => {
+                    cells.push(self.cells[a]);
+                    seen.extend_from_slice(&self.seen[a * w..(a + 1) * w]);
+                    a += 1;
                 }
-                c.score += new[b].score;
-                c.n += new[b].n;
-                cells.push(c);
-                let at = seen.len();
-                seen.extend_from_slice(&self.seen[a * w..(a + 1) * w]);
-                bit(&mut seen[at..]);
-                a += 1;
-                b += 1;
+                // A voxel only this session has.
+                Ordering::Greater => {
+                    cells.push(new[b]);
+                    seen.resize(at + w, 0);
+                    bit(&mut seen[at..]);
+                    b += 1;
+                }
+                // Both: the session's sums added to the map's.
+                Ordering::Equal => {
+                    let mut c = self.cells[a];
+                    for (sum, v) in c.sum.iter_mut().zip(new[b].sum) {
+                        *sum += v;
+                    }
+                    c.score += new[b].score;
+                    c.n += new[b].n;
+                    cells.push(c);
+                    seen.extend_from_slice(&self.seen[a * w..(a + 1) * w]);
+                    bit(&mut seen[at..]);
+                    a += 1;
+                    b += 1;
+                }
             }
         }
         self.cells = cells;

@@ -12,4 +12,4 @@ pub mod fuse;
 pub mod stage;
 
 pub use fuse::{Fuser, MapError, MapParams};
-pub use stage::{MapReport, MapSource, MapStageError, map_site, rebuild_map};
+pub use stage::{MapReport, MapSource, MapStageError, commit_params, map_site, rebuild_map};

@@ -186,44 +186,34 @@ pub fn map_site(
         "params": serde_json::to_value(params).unwrap_or(Value::Null),
     });
     if !force
-        && let Some(last) = lake.map_commits(site)?.last()
+        && let Some(last) = lake.map_commits(site)?.pop()
         && last.info.get("lts.fingerprint") == Some(&fingerprint)
-        && let Some((commit, map)) = lake.read_map(site, Some(last.version))?
     {
-        let mut rep = report(&map, source, commit.version, 0, start);
-        rep.points = last
-            .info
-            .get("lts.points")
-            .and_then(Value::as_u64)
-            .unwrap_or(0);
-        rep.up_to_date = true;
-        return Ok(rep);
+        // Up to date: what the last commit recorded is the report.
+        let count = |k: &str| last.info.get(k).and_then(Value::as_u64).unwrap_or(0);
+        let (stable, latest) = (count("lts.stable") as usize, count("lts.latest") as usize);
+        return Ok(MapReport {
+            sessions: last.sessions,
+            source: source.describe(),
+            points: count("lts.points"),
+            voxels: stable + latest,
+            stable,
+            latest,
+            maps_version: last.version,
+            up_to_date: true,
+            seconds: start.elapsed().as_secs_f64(),
+        });
     }
-    let mut fuser = Fuser::new(*params, inputs.sessions.len())?;
-    let mut points = 0u64;
-    progress.phase(
-        "fusing sessions",
-        Some(inputs.sessions.len() as u64),
-        Unit::Items,
-    );
-    for s in &inputs.sessions {
-        progress.status(s.as_str());
-        let (xyz, score) = match source {
-            MapSource::Labels => {
-                let l = lake.read_labels(site, s, &inputs.label_ids, inputs.labels_version)?;
-                (l.xyz, l.label)
-            }
-            MapSource::Predictions(m) => {
-                let p = lake.read_predictions(site, s, m)?;
-                (p.xyz, p.score)
-            }
-        };
-        points += xyz.len() as u64;
-        fuser.add(s, &xyz, &score)?;
-        progress.inc(1);
-    }
-    progress.finish();
-    let map = fuser.finish();
+    let (map, points) = fuse_sessions(
+        lake,
+        site,
+        source,
+        &inputs.sessions,
+        &inputs.label_ids,
+        inputs.labels_version,
+        params,
+        progress,
+    )?;
     let (stable, latest) = layer_counts(&map);
     let mut meta: HashMap<String, Value> = HashMap::new();
     meta.insert("lts.fingerprint".into(), fingerprint);
@@ -251,15 +241,18 @@ pub fn rebuild_map(lake: &Lake, site: &SiteId) -> Result<LongTermMap, MapStageEr
         .map_commits(site)?
         .pop()
         .ok_or_else(|| not("no map commit".into()))?;
-    let params: MapParams = commit
-        .info
-        .get("lts.params")
-        .and_then(|v| serde_json::from_value(v.clone()).ok())
-        .ok_or_else(|| not("the map commit records no parameters".into()))?;
-    let source = commit.info.get("lts.source").and_then(Value::as_str);
-    let mut fuser = Fuser::new(params, commit.sessions.len())?;
-    match source {
-        Some("labels") => {
+    let params =
+        commit_params(&commit).ok_or_else(|| not("the map commit records no parameters".into()))?;
+    let source = match commit.info.get("lts.source").and_then(Value::as_str) {
+        Some("labels") => MapSource::Labels,
+        Some(p) if p.starts_with("predictions:") => MapSource::Predictions(
+            ModelId::new(&p["predictions:".len()..])
+                .map_err(|e| not(format!("the map commit's model: {e}")))?,
+        ),
+        other => return Err(not(format!("the map commit's source {other:?} is unknown"))),
+    };
+    let (ids, version) = match source {
+        MapSource::Labels => {
             let version = commit
                 .info
                 .get("lts.fingerprint")
@@ -272,22 +265,66 @@ pub fn rebuild_map(lake: &Lake, site: &SiteId) -> Result<LongTermMap, MapStageEr
                 .find(|(v, _)| *v == version)
                 .map(|(_, m)| lts_lake::listed_sessions(&m))
                 .ok_or_else(|| not(format!("labels version {version} is gone from the log")))?;
-            for s in &commit.sessions {
-                let l = lake.read_labels(site, s, &ids, Some(version))?;
-                fuser.add(s, &l.xyz, &l.label)?;
-            }
+            (ids, Some(version))
         }
-        Some(p) if p.starts_with("predictions:") => {
-            let model = ModelId::new(&p["predictions:".len()..])
-                .map_err(|e| not(format!("the map commit's model: {e}")))?;
-            for s in &commit.sessions {
-                let m = lake.read_predictions(site, s, &model)?;
-                fuser.add(s, &m.xyz, &m.score)?;
+        MapSource::Predictions(_) => (Vec::new(), None),
+    };
+    let (map, _) = fuse_sessions(
+        lake,
+        site,
+        &source,
+        &commit.sessions,
+        &ids,
+        version,
+        &params,
+        &lts_core::NoProgress,
+    )?;
+    Ok(map)
+}
+
+/// The parameters a map commit records.
+pub fn commit_params(commit: &lts_lake::MapCommit) -> Option<MapParams> {
+    commit
+        .info
+        .get("lts.params")
+        .and_then(|v| serde_json::from_value(v.clone()).ok())
+}
+
+/// Fuses `sessions` (in time order) from `source`: labels read at `labels_version` with the
+/// labelling run's index list `label_ids`, or a model's predictions. Returns the map and the
+/// points read.
+#[allow(clippy::too_many_arguments)] // where the scores come from, and how they are fused
+fn fuse_sessions(
+    lake: &Lake,
+    site: &SiteId,
+    source: &MapSource,
+    sessions: &[SessionId],
+    label_ids: &[SessionId],
+    labels_version: Option<i64>,
+    params: &MapParams,
+    progress: &dyn Progress,
+) -> Result<(LongTermMap, u64), MapStageError> {
+    let mut fuser = Fuser::new(*params, sessions.len())?;
+    let mut points = 0u64;
+    progress.phase("fusing sessions", Some(sessions.len() as u64), Unit::Items);
+    for s in sessions {
+        progress.status(s.as_str());
+        let (xyz, score) = match source {
+            MapSource::Labels => {
+                let l = lake.read_labels(site, s, label_ids, labels_version)?;
+                (l.xyz, l.label)
             }
-        }
-        other => return Err(not(format!("the map commit's source {other:?} is unknown"))),
+            MapSource::Predictions(m) => {
+                let p = lake.read_predictions(site, s, m)?;
+                (p.xyz, p.score)
+            }
+        };
+        points += xyz.len() as u64;
+        fuser.add(s, &xyz, &score)?;
+        progress.inc(1);
     }
-    Ok(fuser.finish())
+    progress.finish();
+    Ok((fuser.finish(), points))
 }
 
 fn layer_counts(m: &LongTermMap) -> (usize, usize) {

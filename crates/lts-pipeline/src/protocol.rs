@@ -125,6 +125,49 @@ pub(crate) fn labelled_sessions(
     Ok((version, ids, records))
 }
 
+/// A session's prepared points in the reference frame, with each one's scan and flags.
+pub(crate) struct ReferencePoints {
+    /// x, y, z in the reference session's local frame.
+    pub xyz: Vec<[f32; 3]>,
+    /// The scan each point came from.
+    pub scan: Vec<u32>,
+    /// Ground points.
+    pub ground: Vec<bool>,
+    /// Statistical outliers.
+    pub outlier: Vec<bool>,
+}
+
+/// Reads a session's raw points (for their scans) and prepared points (for their flags) and
+/// moves the points into the reference frame by the session's registration; `None` when the
+/// two tables disagree on the points.
+pub(crate) fn reference_points(
+    lake: &Lake,
+    site: &SiteId,
+    session: &SessionId,
+    reg: &lts_lake::stages::RegisterStage,
+) -> anyhow::Result<Option<ReferencePoints>> {
+    let raw = lake.read_points(site, session, None)?;
+    let prep = lake.read_prepared(site, session)?;
+    if raw.len() != prep.len() {
+        return Ok(None);
+    }
+    let pose = reg.pose();
+    let xyz = prep
+        .xyz
+        .iter()
+        .map(|p| {
+            let q = pose * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect();
+    Ok(Some(ReferencePoints {
+        xyz,
+        scan: raw.scan,
+        ground: prep.ground,
+        outlier: prep.outlier,
+    }))
+}
+
 /// Simulates an area into `dir`, ingests every session (5 cm voxels; a session already there is
 /// replaced), prepares, registers and labels the site.
 pub fn build_area(

@@ -91,17 +91,16 @@ pub fn run_dufomap(lake: &Lake, site: &SiteId, work: &Path) -> anyhow::Result<Pe
             .stage("register")
             .with_context(|| format!("session {}: not registered", r.session))?;
         let to_ref = reg.pose();
-        let raw = lake.read_points(site, &r.session, None)?;
-        let prep = lake.read_prepared(site, &r.session)?;
-        anyhow::ensure!(
-            raw.len() == prep.len(),
-            "session {}: prepared points do not match the raw points",
-            r.session
-        );
+        let p = super::reference_points(lake, site, &r.session, &reg)?.with_context(|| {
+            format!(
+                "session {}: prepared points do not match the raw points",
+                r.session
+            )
+        })?;
         let mut by_scan: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
-        for i in 0..raw.len() {
-            if !prep.outlier[i] {
-                by_scan.entry(raw.scan[i]).or_default().push(i);
+        for i in 0..p.xyz.len() {
+            if !p.outlier[i] {
+                by_scan.entry(p.scan[i]).or_default().push(i);
             }
         }
         for pose in lake.read_poses(site, &r.session, None)? {
@@ -109,15 +108,7 @@ pub fn run_dufomap(lake: &Lake, site: &SiteId, work: &Path) -> anyhow::Result<Pe
                 continue;
             };
             let offset = all.len();
-            all.extend(idx.iter().map(|&i| {
-                let p = to_ref
-                    * nalgebra::Point3::new(
-                        f64::from(prep.xyz[i][0]),
-                        f64::from(prep.xyz[i][1]),
-                        f64::from(prep.xyz[i][2]),
-                    );
-                [p.x as f32, p.y as f32, p.z as f32]
-            }));
+            all.extend(idx.iter().map(|&i| p.xyz[i]));
             let m = (to_ref * pose.local_from_sensor).to_homogeneous();
             let rows: Vec<f64> = (0..4)
                 .flat_map(|a| (0..4).map(move |b| (a, b)))

@@ -206,28 +206,17 @@ fn scans_of(
     session: &SessionId,
     reg: &RegisterStage,
 ) -> anyhow::Result<Vec<Vec<[f32; 3]>>> {
-    let raw = lake.read_points(site, session, None)?;
-    let prep = lake.read_prepared(site, session)?;
-    if raw.len() != prep.len() {
+    let Some(p) = super::reference_points(lake, site, session, reg)? else {
         return Ok(Vec::new());
-    }
-    let n_scans = raw.scan.iter().copied().max().map_or(0, |m| m as usize + 1);
-    let pose = reg.pose();
+    };
+    let n_scans = p.scan.iter().copied().max().map_or(0, |m| m as usize + 1);
     Ok([n_scans / 3, 2 * n_scans / 3]
         .into_iter()
         .filter(|&s| s < n_scans)
         .map(|s| {
-            (0..raw.len())
-                .filter(|&i| raw.scan[i] as usize == s && !prep.ground[i] && !prep.outlier[i])
-                .map(|i| {
-                    let p = pose
-                        * nalgebra::Point3::new(
-                            prep.xyz[i][0] as f64,
-                            prep.xyz[i][1] as f64,
-                            prep.xyz[i][2] as f64,
-                        );
-                    [p.x as f32, p.y as f32, p.z as f32]
-                })
+            (0..p.xyz.len())
+                .filter(|&i| p.scan[i] as usize == s && !p.ground[i] && !p.outlier[i])
+                .map(|i| p.xyz[i])
                 .collect::<Vec<_>>()
         })
         .filter(|s| s.len() >= 100)

@@ -300,11 +300,8 @@ fn peer_rows(
     };
     let stable_voxels = match lake.read_map(&area.site, None)? {
         Some((commit, map)) => {
-            let params: lts_map::MapParams = commit
-                .info
-                .get("lts.params")
-                .and_then(|v| serde_json::from_value(v.clone()).ok())
-                .context("the map commit records no parameters")?;
+            let params =
+                lts_map::commit_params(&commit).context("the map commit records no parameters")?;
             let grid = lts_core::voxel::VoxelGrid::new(
                 params.voxel_m,
                 lts_core::voxel::VoxelRounding::Divided,
