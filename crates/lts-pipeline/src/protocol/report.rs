@@ -211,9 +211,24 @@ fn truth_of_points(
     })
 }
 
-fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<RocCurve>)> {
+/// One labelled session matched onto its truth, kept for Table 4 after Table 1 is done.
+struct SessionTruth {
+    session: String,
+    labels: lts_core::LabelMap,
+    /// Per labelled point, as [`PointTruth::dynamic`].
+    dynamic: Vec<f32>,
+    /// The same without the cars that never move.
+    moved: Vec<f32>,
+}
+
+/// Table 1's rows and ROC curves of an area, with every session's labels and truth.
+fn label_rows(
+    lake: &Lake,
+    area: &Area,
+) -> anyhow::Result<(Vec<LabelRow>, Vec<RocCurve>, Vec<SessionTruth>)> {
     let mut rows = Vec::new();
     let mut curves = Vec::new();
+    let mut truths = Vec::new();
     let w0 = nalgebra::Matrix4::from_row_slice(&area.manifest.sessions[0].world_from_site.concat());
     for s in &area.manifest.sessions {
         let session = SessionId::new(&s.id)?;
@@ -229,8 +244,9 @@ fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<Ro
             .collect();
         let labels = lake.read_labels(&area.site, &session, &ids, None)?;
         let truth = truth_of_points(lake, area, &s.id, &labels.xyz)?;
-        let moved = Matched::new(truth.without(&s.permanent_car_instances)?, &labels.label);
-        let m = Matched::new(truth.dynamic, &labels.label);
+        let moved_truth = truth.without(&s.permanent_car_instances)?;
+        let moved = Matched::new(moved_truth.clone(), &labels.label);
+        let m = Matched::new(truth.dynamic.clone(), &labels.label);
         let roc = RocCurve::new(&m.scores, &m.truth)?;
         let roc_auc_moved =
             RocCurve::new(&moved.scores, &moved.truth).map_or(f64::NAN, |r| r.auc());
@@ -259,8 +275,14 @@ fn label_rows(lake: &Lake, area: &Area) -> anyhow::Result<(Vec<LabelRow>, Vec<Ro
             registration_error_deg: deg,
         });
         curves.push(roc);
+        truths.push(SessionTruth {
+            session: s.id.clone(),
+            labels,
+            dynamic: truth.dynamic,
+            moved: moved_truth,
+        });
     }
-    Ok((rows, curves))
+    Ok((rows, curves, truths))
 }
 
 /// One row of Table 4: a way of telling dynamic points, pooled over an area's sessions, with the
@@ -292,12 +314,10 @@ pub struct PeerRow {
 fn peer_rows(
     lake: &Lake,
     area: &Area,
+    truths: &[SessionTruth],
     gmean: f64,
     peer: Option<&super::dufomap::PeerLabels>,
 ) -> anyhow::Result<Vec<PeerRow>> {
-    let Some((version, ids)) = lake.last_label_run(&area.site)? else {
-        return Ok(Vec::new());
-    };
     let stable_voxels = match lake.read_map(&area.site, None)? {
         Some((commit, map)) => {
             let params =
@@ -326,14 +346,8 @@ fn peer_rows(
         }
         None => pooled.push((method, truth, scores.to_vec(), t.to_vec())),
     };
-    for s in &area.manifest.sessions {
-        let session = SessionId::new(&s.id)?;
-        if !ids.contains(&session) {
-            continue;
-        }
-        let labels = lake.read_labels(&area.site, &session, &ids, Some(version))?;
-        let truth = truth_of_points(lake, area, &s.id, &labels.xyz)?;
-        let moved = truth.without(&s.permanent_car_instances)?;
+    for t in truths {
+        let labels = &t.labels;
         let binary =
             |v: Vec<bool>| -> Vec<f32> { v.into_iter().map(|d| f32::from(u8::from(d))).collect() };
         let mut methods: Vec<(String, Vec<f32>)> = vec![
@@ -364,12 +378,12 @@ fn peer_rows(
                 ),
             ));
         }
-        if let Some(d) = peer.and_then(|p| p.dynamic.get(&s.id)) {
+        if let Some(d) = peer.and_then(|p| p.dynamic.get(&t.session)) {
             methods.push(("DUFOMap".into(), binary(d.clone())));
         }
         for (name, scores) in methods {
-            add(name.clone(), "dynamic", &scores, &truth.dynamic);
-            add(name, "moved", &scores, &moved);
+            add(name.clone(), "dynamic", &scores, &t.dynamic);
+            add(name, "moved", &scores, &t.moved);
         }
     }
     pooled
@@ -483,8 +497,10 @@ pub fn report(
 ) -> anyhow::Result<Summary> {
     let mut label_table = Vec::new();
     let mut label_curves = Vec::new();
+    let mut area_truths = Vec::new();
     for area in areas {
-        let (rows, curves) = label_rows(lake, area)?;
+        let (rows, curves, truths) = label_rows(lake, area)?;
+        area_truths.push(truths);
         for (r, c) in rows.iter().zip(curves) {
             label_curves.push((format!("{}/{}", r.site, r.session), c));
         }
@@ -534,7 +550,7 @@ pub fn report(
     // The peer is optional: a Python without it, or a failed run, is said in the report.
     let mut peer_missing = super::dufomap::unavailable();
     let mut peers = Vec::new();
-    for area in areas {
+    for (area, truths) in areas.iter().zip(&area_truths) {
         let peer = match &peer_missing {
             None => {
                 let work = proto.out.join("dufomap").join(&area.name);
@@ -548,7 +564,7 @@ pub fn report(
             }
             Some(_) => None,
         };
-        peers.extend(peer_rows(lake, area, gmean, peer.as_ref())?);
+        peers.extend(peer_rows(lake, area, truths, gmean, peer.as_ref())?);
     }
     if peer_missing.is_some() {
         peers.retain(|r| r.method != "DUFOMap");
