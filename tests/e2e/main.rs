@@ -14,6 +14,7 @@ mod util;
 
 #[cfg(all(feature = "ballista", feature = "s3"))]
 mod ballista;
+mod bench;
 mod check;
 mod history;
 mod ingest_errors;

@@ -239,6 +239,26 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 2)]
         trials: usize,
     },
+    /// An archive grown month by month on a simulated lot scaled to the session size: every
+    /// stage run as `lts` commands in processes of their own (ingest, prep, register, label,
+    /// map; history, SQL, view, verify and vacuum at the checkpoints), with the time and peak
+    /// memory of each and, at the end, each stage's cost against its points.
+    Archive {
+        /// Sessions (months) in the archive at the end.
+        #[arg(long, default_value_t = 16)]
+        sessions: usize,
+        /// Points a session should hold, about (the lot's area is scaled to it).
+        #[arg(long, default_value_t = 3_600_000)]
+        points: usize,
+        /// Archive sizes (months) after which the archive is also queried, reviewed and
+        /// verified; the last month always is.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![4, 8, 16, 24])]
+        checkpoints: Vec<usize>,
+        /// Where to keep the recordings, the lake and archive.csv (default: a temporary
+        /// folder, removed at the end).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Ground filter, SOR and registration on two simulated 1 M-point sessions, next to the
     /// `cloth-simulation-filter` and `small_gicp` Python packages on the same points.
     Prep {
@@ -371,6 +391,10 @@ pub struct LabelArgs {
     /// Recompute every label instead of only the new work (same result, bit for bit).
     #[arg(long)]
     pub full: bool,
+    /// The site is labelled tile by tile, each tile's neighbourhood in memory at once: tile
+    /// edge, metres (the labels do not depend on it; the memory does).
+    #[arg(long, default_value_t = 50.0)]
+    pub tile_size: f32,
 }
 
 /// `lts map`.

@@ -1,6 +1,7 @@
 //! One module per subcommand; [`run`] dispatches.
 
 mod bench;
+mod bench_archive;
 mod bench_map;
 mod bench_shards;
 mod check;

@@ -11,6 +11,8 @@
 //!   range of its trajectory.
 //! - [`labels`]: [`label_all`], and the incremental [`add_session`], [`remove_session`],
 //!   [`replace_session`], all equal to a full recompute bit for bit.
+//! - [`stage`]: the stage on the lake, run tile by tile ([`tiled`]) in bounded memory;
+//!   [`shard`]: the same tiles as a sharded job.
 //! - [`bench`]: synthetic sites, Morton sorting, NPY export and the SciPy `cKDTree` comparison.
 
 pub mod bench;
@@ -19,6 +21,7 @@ pub mod labels;
 pub mod nn;
 pub mod shard;
 pub mod stage;
+pub mod tiled;
 
 #[cfg(test)]
 mod testutil;

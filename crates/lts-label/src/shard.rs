@@ -507,6 +507,7 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
         points,
         labels_version: version,
         seconds: start.elapsed().as_secs_f64(),
+        tiles: None,
     })
 }
 
@@ -514,87 +515,12 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
 mod tests {
     use super::*;
     use crate::stage::label_site;
-    use crate::testutil::surface_cloud;
-    use lts_core::{Pose, PreparedMap};
+    use crate::testutil::bits;
     use lts_lake::jobs::{COMMITTED_FILE, PLAN_FILE};
-    use lts_lake::stages::{LabelStage, PrepStage, RegisterStage};
+    use lts_lake::stages::LabelStage;
 
-    /// Adds session `k` of site `lot`: a few facades, a roof and a pole, and a car that moves
-    /// from session to session; prepared (ground below 5 cm) and registered (identity).
     fn add_session(lake: &Lake, site: &SiteId, k: usize) -> SessionId {
-        let session = SessionId::new(format!("s{k:02}")).expect("session id");
-        let mut xyz = surface_cloud(3000, 100 + k as u64, 0.01);
-        let car_x = 2.0 + 1.5 * k as f32;
-        xyz.extend((0..300).map(|i| {
-            let (u, v) = ((i % 20) as f32 / 20.0, (i / 20) as f32 / 15.0);
-            [car_x + 1.8 * u, 3.0 + 0.05 * v, 0.2 + 1.3 * v]
-        }));
-        xyz.extend((0..400).map(|i| [(i % 20) as f32 * 0.5, (i / 20) as f32 * 0.5, 0.0]));
-        let n = xyz.len();
-        lts_lake::testing::commit_points_session(
-            lake,
-            site,
-            &session,
-            xyz.clone(),
-            k as i64,
-            [5.0, 3.0, 1.8],
-            false,
-        )
-        .expect("session");
-        let prepared = PreparedMap {
-            ground: xyz.iter().map(|p| p[2] < 0.05).collect(),
-            outlier: vec![false; n],
-            normal: vec![[0.0, 0.0, 1.0]; n],
-            xyz,
-        };
-        let version = lake
-            .write_prepared(site, &session, &prepared)
-            .expect("prepared");
-        lake.update_sessions(site, std::slice::from_ref(&session), |r| {
-            r.set_stage(
-                "prep",
-                &PrepStage {
-                    done_at: String::new(),
-                    points_version: r.points_version,
-                    prepared_version: version,
-                    ground_points: 0,
-                    outliers: 0,
-                    params: serde_json::Value::Null,
-                },
-            );
-            r.set_stage(
-                "register",
-                &RegisterStage {
-                    done_at: String::new(),
-                    reference: "s00".into(),
-                    reference_from_session: RegisterStage::matrix_of(&Pose::identity()),
-                    inlier_ratio: 1.0,
-                    rmse_m: 0.0,
-                    converged: true,
-                    prepared_version: version,
-                    method: "reference".into(),
-                    reason: None,
-                },
-            );
-        })
-        .expect("stages");
-        session
-    }
-
-    /// Every session's labels at `version`, as bits.
-    fn bits(lake: &Lake, site: &SiteId, ids: &[SessionId], version: i64) -> Vec<Vec<u32>> {
-        ids.iter()
-            .map(|id| {
-                let m = lake
-                    .read_labels(site, id, ids, Some(version))
-                    .expect("labels");
-                let mut b: Vec<u32> = m.xyz.iter().flatten().map(|v| v.to_bits()).collect();
-                b.extend(m.label.iter().chain(&m.max_d).map(|v| v.to_bits()));
-                b.extend(m.argmax.iter().map(|v| *v as u32));
-                b.extend(m.n_sessions.iter().map(|v| *v as u32));
-                b
-            })
-            .collect()
+        crate::testutil::add_session(lake, site, k, &[[0.0, 0.0]])
     }
 
     fn job(name: &str) -> JobId {

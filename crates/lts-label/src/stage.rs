@@ -10,9 +10,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::labels::{
-    LabelParams, PreparedSession, SessionInput, SessionLabels, add_session_prepared,
-    label_all_prepared,
+    LabelParams, PreparedSession, SessionInput, SessionLabels, label_all_prepared,
 };
+use crate::tiled::{TileOptions, TileStats, label_tiled};
 
 /// Why labelling could not run.
 #[derive(Debug, thiserror::Error)]
@@ -23,6 +23,9 @@ pub enum LabelStageError {
     /// The algorithm refused.
     #[error(transparent)]
     Label(#[from] crate::labels::LabelError),
+    /// A temporary file of the tiled run could not be written or read back.
+    #[error("labelling's temporary files: {0}")]
+    Spill(String),
     /// The site is not ready.
     #[error("site {site}: {message}")]
     NotReady {
@@ -78,6 +81,8 @@ pub struct LabelReport {
     pub labels_version: i64,
     /// Seconds.
     pub seconds: f64,
+    /// The tiles the run went through (absent for a sharded job's commit).
+    pub tiles: Option<TileStats>,
 }
 
 /// One session's inputs in the reference frame.
@@ -231,11 +236,76 @@ fn previous_run(lake: &Lake, site: &SiteId) -> Result<Option<Previous>, LabelSta
 }
 
 /// The sessions a labelling run of a site uses, in index order (the previous run's order,
-/// then new sessions by recording time), with their inputs in the reference frame.
+/// then new sessions by recording time), not yet read.
+pub(crate) struct RunSessions {
+    ready: Vec<(SessionRecord, PrepStage, RegisterStage)>,
+    prev: Option<Previous>,
+    params_json: Value,
+}
+
+impl RunSessions {
+    /// The session ids, in index order.
+    pub(crate) fn ids(&self) -> Vec<SessionId> {
+        self.ready
+            .iter()
+            .map(|(r, _, _)| r.session.clone())
+            .collect()
+    }
+
+    /// Every session's fingerprint, in index order.
+    pub(crate) fn fingerprints(&self) -> Vec<String> {
+        self.ready
+            .iter()
+            .map(|(r, p, g)| fingerprint(r, p, g))
+            .collect()
+    }
+
+    /// Reads session `k`'s inputs in the reference frame.
+    pub(crate) fn load(
+        &self,
+        lake: &Lake,
+        k: usize,
+        params: &LabelParams,
+    ) -> Result<Input, LabelStageError> {
+        let (r, p, g) = &self.ready[k];
+        load_input(lake, r, p, g, params.sensor_range_m)
+    }
+
+    /// How many leading sessions keep their stored labels: the previous run's sessions, when
+    /// they come first here with the same inputs and parameters and sessions were added after
+    /// them. `None`: everything is computed.
+    pub(crate) fn reusable(&self) -> Option<usize> {
+        let p = self.prev.as_ref()?;
+        let fingerprints = self.fingerprints();
+        let same = p.params == self.params_json
+            && !p.sessions.is_empty()
+            && p.sessions.len() < self.ready.len()
+            && p.fingerprints.len() == p.sessions.len()
+            && p.sessions
+                .iter()
+                .zip(&p.fingerprints)
+                .zip(self.ready.iter().zip(&fingerprints))
+                .all(|((s, f), ((r, _, _), g))| s == r.session.as_str() && f == g);
+        same.then_some(p.sessions.len())
+    }
+
+    /// Reads every session's inputs at once (the sharded job and the repair's recompute).
+    fn load_all(self, lake: &Lake, params: &LabelParams) -> Result<RunInputs, LabelStageError> {
+        let inputs: Vec<Input> = (0..self.ready.len())
+            .map(|k| self.load(lake, k, params))
+            .collect::<Result<_, _>>()?;
+        Ok(RunInputs {
+            ids: self.ids(),
+            inputs,
+            params_json: self.params_json,
+        })
+    }
+}
+
+/// The sessions of a labelling run with their inputs in the reference frame, all in memory.
 pub(crate) struct RunInputs {
     pub(crate) ids: Vec<SessionId>,
     pub(crate) inputs: Vec<Input>,
-    prev: Option<Previous>,
     pub(crate) params_json: Value,
 }
 
@@ -259,14 +329,14 @@ impl RunInputs {
     }
 }
 
-/// Reads what a labelling run of `site` needs (the caller holds the site lock): at least two
-/// prepared, registered sessions.
-pub(crate) fn run_inputs(
+/// Finds the sessions a labelling run of `site` uses (the caller holds the site lock): at least
+/// two prepared, registered sessions, in index order.
+pub(crate) fn run_sessions(
     lake: &Lake,
     site: &SiteId,
     params: &LabelParams,
     force_full: bool,
-) -> Result<RunInputs, LabelStageError> {
+) -> Result<RunSessions, LabelStageError> {
     let records = lake.sessions(Some(site))?;
     let mut ready: Vec<(SessionRecord, PrepStage, RegisterStage)> = Vec::new();
     for r in &records {
@@ -317,61 +387,65 @@ pub(crate) fn run_inputs(
     let mut rest: Vec<usize> = (0..ready.len()).filter(|k| !order.contains(k)).collect();
     rest.sort_by_key(|&k| (ready[k].0.recorded_at, ready[k].0.session.clone()));
     order.extend(rest);
-    let inputs: Vec<Input> = order
-        .iter()
-        .map(|&k| {
-            load_input(
-                lake,
-                &ready[k].0,
-                &ready[k].1,
-                &ready[k].2,
-                params.sensor_range_m,
-            )
-        })
-        .collect::<Result<_, _>>()?;
-    let ids: Vec<SessionId> = inputs.iter().map(|i| i.id.clone()).collect();
-    Ok(RunInputs {
-        ids,
-        inputs,
+    let ready = order.into_iter().map(|k| ready[k].clone()).collect();
+    Ok(RunSessions {
+        ready,
         prev,
         params_json,
     })
 }
 
-/// Writes the labels of a run (`states[k]` of session `run.ids[k]`) in one commit of the
-/// labels table, then records the label stage in the sessions table; returns the labels version.
-pub(crate) fn publish(
+/// Reads what a labelling run of `site` needs, every session at once (the caller holds the
+/// site lock).
+pub(crate) fn run_inputs(
     lake: &Lake,
     site: &SiteId,
-    run: &RunInputs,
-    states: &[SessionLabels],
+    params: &LabelParams,
+    force_full: bool,
+) -> Result<RunInputs, LabelStageError> {
+    run_sessions(lake, site, params, force_full)?.load_all(lake, params)
+}
+
+/// The commit info of a labelling run.
+fn commit_meta(
+    site: &SiteId,
+    ids: &[SessionId],
+    fingerprints: Vec<String>,
+    params_json: &Value,
     params: &LabelParams,
     mode: LabelMode,
     added: &[SessionId],
-) -> Result<(i64, Vec<u64>), LabelStageError> {
-    let ids = &run.ids;
-    let maps: Vec<LabelMap> = states
-        .iter()
-        .zip(&run.inputs)
-        .map(|(s, i)| label_map(s, i, params))
-        .collect();
+) -> HashMap<String, Value> {
     let mut meta: HashMap<String, Value> = HashMap::new();
     meta.insert("lts.site".into(), Value::from(site.as_str()));
     meta.insert(
         "lts.sessions".into(),
         Value::from(ids.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
     );
-    meta.insert("lts.fingerprints".into(), Value::from(run.fingerprints()));
+    meta.insert("lts.fingerprints".into(), Value::from(fingerprints));
     meta.insert("lts.lambda".into(), Value::from(params.lambda as f64));
-    meta.insert("lts.params".into(), run.params_json.clone());
+    meta.insert("lts.params".into(), params_json.clone());
     meta.insert("lts.mode".into(), Value::from(mode.as_str()));
     meta.insert(
         "lts.added".into(),
         Value::from(added.iter().map(|s| s.to_string()).collect::<Vec<_>>()),
     );
-    let version = lake.write_labels(site, ids, &maps, &meta)?;
+    meta
+}
+
+/// Commits the labels files `writer` wrote (one commit of the labels table), then records the
+/// label stage of every session in the sessions table; returns the labels version.
+fn commit_run(
+    lake: &Lake,
+    site: &SiteId,
+    ids: &[SessionId],
+    writer: lts_lake::LabelsWriter<'_>,
+    meta: &HashMap<String, Value>,
+    params: &LabelParams,
+    points: &[u64],
+) -> Result<i64, LabelStageError> {
+    let version = writer.commit(meta)?;
     let done_at = chrono::Utc::now().to_rfc3339();
-    let points: Vec<u64> = maps.iter().map(|m| m.len() as u64).collect();
     lake.update_sessions(site, ids, |r| {
         if let Some(k) = ids.iter().position(|s| s == &r.session) {
             r.set_stage(
@@ -386,6 +460,38 @@ pub(crate) fn publish(
             );
         }
     })?;
+    Ok(version)
+}
+
+/// Writes the labels of a run (`states[k]` of session `run.ids[k]`) in one commit of the
+/// labels table, then records the label stage in the sessions table; returns the labels version.
+pub(crate) fn publish(
+    lake: &Lake,
+    site: &SiteId,
+    run: &RunInputs,
+    states: &[SessionLabels],
+    params: &LabelParams,
+    mode: LabelMode,
+    added: &[SessionId],
+) -> Result<(i64, Vec<u64>), LabelStageError> {
+    let ids = &run.ids;
+    let mut writer = lake.labels_writer(site, ids)?;
+    let mut points = Vec::with_capacity(ids.len());
+    for (k, (s, i)) in states.iter().zip(&run.inputs).enumerate() {
+        let map = label_map(s, i, params);
+        points.push(map.len() as u64);
+        writer.write(k, &map)?;
+    }
+    let meta = commit_meta(
+        site,
+        ids,
+        run.fingerprints(),
+        &run.params_json,
+        params,
+        mode,
+        added,
+    );
+    let version = commit_run(lake, site, ids, writer, &meta, params, &points)?;
     Ok((version, points))
 }
 
@@ -398,89 +504,57 @@ pub fn label_site(
     params: &LabelParams,
     force_full: bool,
 ) -> Result<LabelReport, LabelStageError> {
+    label_site_tiled(
+        lake,
+        site,
+        params,
+        force_full,
+        &TileOptions::default(),
+        &lts_core::NoProgress,
+    )
+}
+
+/// [`label_site`] with the tiles of `options`, reporting to `progress`. The site is labelled
+/// tile by tile ([`crate::tiled`]): memory follows the largest session and one tile's
+/// neighbourhood across the sessions, not the archive; the labels are those of the whole-site
+/// computation, bit for bit.
+pub fn label_site_tiled(
+    lake: &Lake,
+    site: &SiteId,
+    params: &LabelParams,
+    force_full: bool,
+    options: &TileOptions,
+    progress: &dyn lts_core::Progress,
+) -> Result<LabelReport, LabelStageError> {
     let start = std::time::Instant::now();
-    let _lock = lake.lock_site(site)?;
-    let run = run_inputs(lake, site, params, force_full)?;
-    let (ids, inputs, prev, params_json) = (&run.ids, &run.inputs, &run.prev, &run.params_json);
-    let as_inputs = run.as_inputs();
-
     params.validate()?;
-    let prepared: Vec<PreparedSession> = as_inputs
-        .iter()
-        .zip(inputs)
-        .map(|(s, i)| PreparedSession::with_observed(s, &i.observed, params))
-        .collect();
-
-    // Incremental when the previous run's sessions are the first ones here, unchanged.
-    let reusable = prev.as_ref().filter(|p| {
-        p.params == *params_json
-            && !p.sessions.is_empty()
-            && p.sessions.len() < inputs.len()
-            && p.sessions
-                .iter()
-                .zip(&p.fingerprints)
-                .zip(inputs)
-                .all(|((s, f), i)| s == i.id.as_str() && *f == i.fingerprint)
-            && p.fingerprints.len() == p.sessions.len()
-    });
-    let (states, mode, added) = match reusable {
-        Some(p) => {
-            let n_old = p.sessions.len();
-            let old_ids = &ids[..n_old];
-            let mut states = Vec::with_capacity(inputs.len());
-            for id in old_ids {
-                let m = lake.read_labels(site, id, old_ids, None)?;
-                states.push(SessionLabels {
-                    max_d: m.max_d,
-                    argmax: m.argmax,
-                    n_sessions: m.n_sessions,
-                });
-            }
-            let mut ok = states
-                .iter()
-                .zip(inputs)
-                .all(|(s, i)| s.len() == i.points.len());
-            if ok {
-                for k in n_old..inputs.len() {
-                    if add_session_prepared(
-                        &mut states,
-                        &as_inputs[..k],
-                        &prepared[..k],
-                        &as_inputs[k],
-                        &prepared[k],
-                    )
-                    .is_err()
-                    {
-                        ok = false;
-                        break;
-                    }
-                }
-            }
-            if ok {
-                (states, LabelMode::Incremental, ids[n_old..].to_vec())
-            } else {
-                tracing::warn!("stored labels do not match their inputs; recomputing everything");
-                (
-                    label_all_prepared(&as_inputs, &prepared),
-                    LabelMode::Full,
-                    Vec::new(),
-                )
-            }
-        }
-        None => (
-            label_all_prepared(&as_inputs, &prepared),
-            LabelMode::Full,
-            Vec::new(),
-        ),
+    let _lock = lake.lock_site(site)?;
+    let run = run_sessions(lake, site, params, force_full)?;
+    let ids = run.ids();
+    let mut writer = lake.labels_writer(site, &ids)?;
+    let done = label_tiled(lake, site, &run, params, options, &mut writer, progress)?;
+    let added = match done.mode {
+        LabelMode::Incremental => ids[done.kept..].to_vec(),
+        _ => Vec::new(),
     };
-    let (version, points) = publish(lake, site, &run, &states, params, mode, &added)?;
+    let meta = commit_meta(
+        site,
+        &ids,
+        run.fingerprints(),
+        &run.params_json,
+        params,
+        done.mode,
+        &added,
+    );
+    let version = commit_run(lake, site, &ids, writer, &meta, params, &done.points)?;
     Ok(LabelReport {
-        sessions: ids.clone(),
-        mode,
+        sessions: ids,
+        mode: done.mode,
         added,
-        points,
+        points: done.points,
         labels_version: version,
         seconds: start.elapsed().as_secs_f64(),
+        tiles: Some(done.stats),
     })
 }
 

@@ -105,6 +105,52 @@ pub(crate) fn column<'b, T: 'static>(
         })
 }
 
+/// Writes the labels of a site's sessions as data files, one session at a time, and publishes
+/// them in one commit that replaces the site's earlier labels: only one session's labels need be
+/// in memory at once. Files written and not committed (an error, a crash) belong to no table
+/// version; `lts vacuum` removes them.
+pub struct LabelsWriter<'a> {
+    lake: &'a Lake,
+    site: SiteId,
+    ids: Vec<SessionId>,
+    writer: crate::writer::DataWriter,
+    adds: Vec<Add>,
+}
+
+impl LabelsWriter<'_> {
+    /// Writes the labels of session index `k` (one data file, as [`Lake::write_labels`] writes
+    /// it: [`Lake::restore_labels`] rebuilds the same bytes).
+    pub fn write(&mut self, k: usize, m: &LabelMap) -> Result<()> {
+        let session = self.ids.get(k).ok_or_else(|| {
+            LakeError::corrupt(
+                LABELS.name,
+                format!("session index {k} of {} sessions", self.ids.len()),
+            )
+        })?;
+        let batch = labels_batch(&self.site, session, m, &self.ids)?;
+        let adds = self.lake.block_on(self.writer.write(&batch))?;
+        self.adds.extend(adds);
+        Ok(())
+    }
+
+    /// Publishes every file written in one commit of the labels table that removes the site's
+    /// earlier labels; `meta` goes into the commit info. Returns the table version.
+    pub fn commit(mut self, meta: &HashMap<String, Value>) -> Result<i64> {
+        files::in_write_order(&mut self.adds);
+        let site = self.site.clone();
+        let doomed =
+            |f: &DataFile| f.partition.get("site").map(String::as_str) == Some(site.as_str());
+        self.lake.block_on(self.lake.commit_replacing(
+            &LABELS,
+            doomed,
+            format!("site = '{}'", self.site),
+            &self.adds,
+            "label",
+            meta,
+        ))
+    }
+}
+
 impl Lake {
     pub(crate) async fn write_files(
         &self,
@@ -121,25 +167,22 @@ impl Lake {
         Ok(adds)
     }
 
-    /// Replaces, in one commit, the files of `spec` for the given sessions of `site` (all of the
-    /// site's sessions when `whole_site`) by the files of `batches`.
-    #[allow(clippy::too_many_arguments)] // one commit's full description; a struct would only rename them
+    /// Replaces, in one commit, the files of `spec` for the given sessions of `site` by the
+    /// files of `batches`.
     fn replace_sessions(
         &self,
         spec: &TableSpec,
         site: &SiteId,
         sessions: &[SessionId],
-        whole_site: bool,
         batches: Vec<RecordBatch>,
         operation: &str,
         meta: &HashMap<String, Value>,
     ) -> Result<i64> {
         let doomed = |f: &DataFile| {
             f.partition.get("site").map(String::as_str) == Some(site.as_str())
-                && (whole_site
-                    || f.partition
-                        .get("session")
-                        .is_some_and(|s| sessions.iter().any(|x| x.as_str() == s)))
+                && f.partition
+                    .get("session")
+                    .is_some_and(|s| sessions.iter().any(|x| x.as_str() == s))
         };
         self.replace_files(
             spec,
@@ -165,22 +208,37 @@ impl Lake {
     ) -> Result<i64> {
         self.block_on(async {
             let adds = self.write_files(spec, batches).await?;
-            self.commit(spec, operation, meta, |current| {
-                let mut actions: Vec<Action> = current
-                    .iter()
-                    .filter(|f| doomed(f))
-                    .map(|f| Action::Remove(f.remove.clone()))
-                    .collect();
-                let mode = if actions.is_empty() {
-                    SaveMode::Append
-                } else {
-                    SaveMode::Overwrite
-                };
-                actions.extend(adds.iter().cloned().map(Action::Add));
-                Ok((actions, mode, Some(predicate.clone())))
-            })
-            .await
+            self.commit_replacing(spec, doomed, predicate, &adds, operation, meta)
+                .await
         })
+    }
+
+    /// Commits `adds` (files already written) to `spec`, removing the files that `doomed`
+    /// selects (an append when none is selected), in one commit.
+    pub(crate) async fn commit_replacing(
+        &self,
+        spec: &TableSpec,
+        doomed: impl Fn(&DataFile) -> bool,
+        predicate: String,
+        adds: &[Add],
+        operation: &str,
+        meta: &HashMap<String, Value>,
+    ) -> Result<i64> {
+        self.commit(spec, operation, meta, |current| {
+            let mut actions: Vec<Action> = current
+                .iter()
+                .filter(|f| doomed(f))
+                .map(|f| Action::Remove(f.remove.clone()))
+                .collect();
+            let mode = if actions.is_empty() {
+                SaveMode::Append
+            } else {
+                SaveMode::Overwrite
+            };
+            actions.extend(adds.iter().cloned().map(Action::Add));
+            Ok((actions, mode, Some(predicate.clone())))
+        })
+        .await
     }
 
     /// The decoded data files of one session's partition of `spec`, in write order.
@@ -251,7 +309,7 @@ impl Lake {
                     .join(","),
             ),
         );
-        self.replace_sessions(&PREPARED, site, &sessions, false, batches, "prep", &meta)
+        self.replace_sessions(&PREPARED, site, &sessions, batches, "prep", &meta)
     }
 
     /// Reads the prepared points of a session (empty when it was not prepared).
@@ -286,12 +344,24 @@ impl Lake {
         maps: &[LabelMap],
         meta: &HashMap<String, Value>,
     ) -> Result<i64> {
-        let batches = ids
-            .iter()
-            .zip(maps)
-            .map(|(s, m)| labels_batch(site, s, m, ids))
-            .collect::<Result<Vec<_>>>()?;
-        self.replace_sessions(&LABELS, site, ids, true, batches, "label", meta)
+        let mut w = self.labels_writer(site, ids)?;
+        for (k, m) in maps.iter().enumerate() {
+            w.write(k, m)?;
+        }
+        w.commit(meta)
+    }
+
+    /// Starts writing the labels of every session of `site` one session at a time (see
+    /// [`LabelsWriter`]); `ids[j]` names session index `j` of the maps' `argmax`.
+    pub fn labels_writer(&self, site: &SiteId, ids: &[SessionId]) -> Result<LabelsWriter<'_>> {
+        let table = self.block_on(self.load(&LABELS, None))?;
+        Ok(LabelsWriter {
+            lake: self,
+            site: site.clone(),
+            ids: ids.to_vec(),
+            writer: crate::writer::DataWriter::for_table(&LABELS, &table),
+            adds: Vec::new(),
+        })
     }
 
     /// Reads the labels of a session at the latest labels version or at `version`.

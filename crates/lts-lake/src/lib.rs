@@ -44,6 +44,7 @@ mod vacuum;
 mod verify;
 mod writer;
 
+pub use derived::LabelsWriter;
 pub use error::{LakeError, Result};
 pub use files::TableFiles;
 pub use history::{HistoryQuery, HistoryRow};

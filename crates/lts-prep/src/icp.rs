@@ -83,6 +83,12 @@ pub struct IcpParams {
     pub inlier_distance_m: f64,
     /// The registration succeeds only with at least this inlier ratio.
     pub min_inlier_ratio: f64,
+    /// Levels of twice the coarsest voxel are put in front of the pyramid while the coarsest
+    /// level's reach (`max_correspondence_voxels` voxels) is shorter than the distance a turn
+    /// of this many degrees moves the reference's farthest points (half its plan diagonal): on
+    /// a large site a few degrees between two sessions move its edges beyond a 1 m level's
+    /// reach, and ICP creeps (0 keeps the pyramid as given).
+    pub coarse_reach_deg: f64,
 }
 
 impl Default for IcpParams {
@@ -98,6 +104,7 @@ impl Default for IcpParams {
             rotation_eps_rad: 1e-5,
             inlier_distance_m: 0.3,
             min_inlier_ratio: 0.3,
+            coarse_reach_deg: 2.5,
         }
     }
 }
@@ -135,7 +142,62 @@ fn validate(p: &IcpParams) -> Result<()> {
     if p.normal_k < 3 {
         return bad("normal_k must be at least 3".into());
     }
+    if !(0.0..45.0).contains(&p.coarse_reach_deg) {
+        return bad(format!(
+            "coarse_reach_deg {}: want 0 to 45 degrees",
+            p.coarse_reach_deg
+        ));
+    }
     Ok(())
+}
+
+/// Most levels [`pyramid_for`] puts in front.
+const MAX_ADDED_LEVELS: usize = 6;
+
+/// The pyramid of `p` for `reference`: with levels of twice the coarsest voxel in front while
+/// the coarsest level's reach is shorter than a turn of `p.coarse_reach_deg` moves the
+/// reference's farthest points (half its plan diagonal).
+fn pyramid_for(reference: &[[f32; 3]], p: &IcpParams) -> Vec<f64> {
+    let mut levels = p.voxel_pyramid_m.clone();
+    if p.coarse_reach_deg <= 0.0 || reference.is_empty() {
+        return levels;
+    }
+    let (lo, hi) = reference
+        .par_iter()
+        .fold(
+            || ([f32::MAX; 2], [f32::MIN; 2]),
+            |(lo, hi), q| {
+                (
+                    [lo[0].min(q[0]), lo[1].min(q[1])],
+                    [hi[0].max(q[0]), hi[1].max(q[1])],
+                )
+            },
+        )
+        .reduce(
+            || ([f32::MAX; 2], [f32::MIN; 2]),
+            |a, b| {
+                (
+                    [a.0[0].min(b.0[0]), a.0[1].min(b.0[1])],
+                    [a.1[0].max(b.1[0]), a.1[1].max(b.1[1])],
+                )
+            },
+        );
+    let half_diagonal = 0.5 * f64::from(hi[0] - lo[0]).hypot(f64::from(hi[1] - lo[1]));
+    let needed = half_diagonal * p.coarse_reach_deg.to_radians().tan();
+    let mut added = 0;
+    while levels[0] * p.max_correspondence_voxels < needed && added < MAX_ADDED_LEVELS {
+        levels.insert(0, 2.0 * levels[0]);
+        added += 1;
+    }
+    if added > 0 {
+        tracing::info!(
+            "a {:.0} m wide reference: ICP starts at {} m voxels (pyramid {:?})",
+            2.0 * half_diagonal,
+            levels[0],
+            levels
+        );
+    }
+    levels
 }
 
 /// One level's reference: points, tree, normals (point-to-plane) or covariances (GICP), and
@@ -448,8 +510,9 @@ fn register_near_origin(
     let mut iterations = 0usize;
     let mut last_converged = false;
     let mut finest: Option<(RefLevel, Vec<[f32; 3]>, f64)> = None;
-    let levels = p.voxel_pyramid_m.len();
-    for (li, &voxel) in p.voxel_pyramid_m.iter().enumerate() {
+    let pyramid = pyramid_for(reference, p);
+    let levels = pyramid.len();
+    for (li, &voxel) in pyramid.iter().enumerate() {
         let src = downsample(session, voxel);
         let rpts = downsample(reference, voxel);
         if (src.len() < 6 || rpts.len() < p.normal_k) && li + 1 < levels {
@@ -484,6 +547,7 @@ fn register_near_origin(
             t = exp_update(&delta) * t;
             let dr = Vector3::new(delta[0], delta[1], delta[2]).norm();
             let dt = Vector3::new(delta[3], delta[4], delta[5]).norm();
+            tracing::trace!(voxel, dr, dt, n, "ICP iteration");
             if dr < p.rotation_eps_rad && dt < p.translation_eps_m {
                 last_converged = true;
                 break;
@@ -914,6 +978,42 @@ pub fn register_with_fallback(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn large_references_start_at_coarser_levels() {
+        let p = IcpParams::default();
+        let square = |side: f32| -> Vec<[f32; 3]> {
+            (0..=10)
+                .flat_map(|i| {
+                    (0..=10).map(move |j| [side * i as f32 / 10.0, side * j as f32 / 10.0, 0.0])
+                })
+                .collect()
+        };
+        // The demo's lots keep the pyramid as given.
+        assert_eq!(pyramid_for(&square(70.0), &p), p.voxel_pyramid_m);
+        // 129 x 166 m: a 2.5 degree turn moves the corners 4.6 m, beyond a 1 m level's 3 m.
+        let lot: Vec<[f32; 3]> = square(1.0)
+            .iter()
+            .map(|q| [q[0] * 129.0, q[1] * 166.0, 0.0])
+            .collect();
+        assert_eq!(pyramid_for(&lot, &p), [2.0, 1.0, 0.5, 0.25, 0.1]);
+        // 2 km: the coarsest level reaches what the turn moves.
+        let big = pyramid_for(&square(2000.0), &p);
+        let needed = 0.5 * 2000.0 * std::f64::consts::SQRT_2 * 2.5f64.to_radians().tan();
+        assert!(big[0] * p.max_correspondence_voxels >= needed, "{big:?}");
+        assert!(big[1] * p.max_correspondence_voxels < needed, "{big:?}");
+        assert!(big.ends_with(&p.voxel_pyramid_m));
+        let off = IcpParams {
+            coarse_reach_deg: 0.0,
+            ..IcpParams::default()
+        };
+        assert_eq!(pyramid_for(&square(2000.0), &off), off.voxel_pyramid_m);
+        let bad = IcpParams {
+            coarse_reach_deg: 60.0,
+            ..IcpParams::default()
+        };
+        assert!(validate(&bad).is_err());
+    }
 
     #[test]
     fn empty_neighbour_cells_mean_no_point_within_reach() {

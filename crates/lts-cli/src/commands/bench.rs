@@ -22,6 +22,20 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
             scan_points,
             out,
         } => bench_ingest(points, scan_points, out.as_deref()),
+        BenchWhat::Archive {
+            sessions,
+            points,
+            checkpoints,
+            out,
+        } => crate::commands::bench_archive::bench_archive(
+            ctx,
+            &crate::commands::bench_archive::ArchiveBench {
+                sessions,
+                points,
+                checkpoints,
+                out,
+            },
+        ),
         BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
         BenchWhat::Localise { site, trials } => bench_localise(ctx, &site, trials),
         BenchWhat::Map { sessions, points } => {

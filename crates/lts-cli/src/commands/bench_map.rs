@@ -15,7 +15,7 @@ use lts_core::{LabelMap, SessionId, SiteId};
 
 /// The peak memory a child `lts` reported on its standard error (`LTS_REPORT_PEAK_MEMORY`),
 /// bytes.
-fn reported_peak(stderr: &[u8]) -> Option<u64> {
+pub(super) fn reported_peak(stderr: &[u8]) -> Option<u64> {
     String::from_utf8_lossy(stderr).lines().find_map(|l| {
         l.strip_prefix("lts: peak resident memory ")?
             .strip_suffix(" KiB")?

@@ -2,7 +2,8 @@
 
 use lts_core::SiteId;
 use lts_label::labels::LabelParams;
-use lts_label::stage::{LabelReport, label_site};
+use lts_label::stage::{LabelReport, label_site_tiled};
+use lts_label::tiled::TileOptions;
 use lts_lake::Lake;
 
 /// How to label a site.
@@ -14,6 +15,8 @@ pub struct LabelPlan {
     pub params: LabelParams,
     /// Recompute every label instead of only the new work (same result, bit for bit).
     pub full: bool,
+    /// The tiles the site is labelled in (the result does not depend on them; memory does).
+    pub tiles: TileOptions,
 }
 
 /// The label parameters for a decay `lambda` (per metre), else the defaults: the distance cap
@@ -27,17 +30,28 @@ pub fn label_params(lambda: Option<f32>) -> LabelParams {
     params
 }
 
-/// Labels the site (one commit).
-pub fn label(lake: &Lake, plan: &LabelPlan) -> anyhow::Result<LabelReport> {
+/// Labels the site (one commit), tile by tile, reporting to `progress`.
+pub fn label(
+    lake: &Lake,
+    plan: &LabelPlan,
+    progress: &dyn lts_core::Progress,
+) -> anyhow::Result<LabelReport> {
     plan.params.validate()?;
-    Ok(label_site(lake, &plan.site, &plan.params, plan.full)?)
+    Ok(label_site_tiled(
+        lake,
+        &plan.site,
+        &plan.params,
+        plan.full,
+        &plan.tiles,
+        progress,
+    )?)
 }
 
 /// One line on a labelling run: mode, sessions, lambda, the time when given, the sessions it
-/// added, the labels table version.
+/// added, the tiles, the labels table version.
 pub fn summary(rep: &LabelReport, lambda: f32, seconds: Option<f64>) -> String {
     format!(
-        "{} labelling of {} sessions (lambda {}){}{}; labels table version {}",
+        "{} labelling of {} sessions (lambda {}){}{}{}; labels table version {}",
         rep.mode,
         rep.sessions.len(),
         lambda,
@@ -54,6 +68,10 @@ pub fn summary(rep: &LabelReport, lambda: f32, seconds: Option<f64>) -> String {
                     .join(", ")
             )
         },
+        rep.tiles.map_or(String::new(), |t| format!(
+            ", {} tiles of {} m (at most {} points at once)",
+            t.tiles, t.tile_size_m, t.most_tile_points
+        )),
         rep.labels_version
     )
 }

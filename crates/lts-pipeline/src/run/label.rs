@@ -39,8 +39,9 @@ impl Stage for LabelStage {
                 site: r.p.site.clone(),
                 params: label_params(lambda(r)),
                 full: false,
+                tiles: Default::default(),
             };
-            let rep = label(&r.lake, &plan)?;
+            let rep = label(&r.lake, &plan, &lts_core::NoProgress)?;
             for (s, n) in rep.sessions.iter().zip(&rep.points) {
                 say!(r, "  labelled {}/{s}: {n} points", plan.site)?;
             }
