@@ -27,6 +27,7 @@ use crate::coverage::Coverage;
 use crate::labels::{LabelParams, SessionLabels, merge_distances, observed_coverage};
 use crate::nn::GridIndex;
 use crate::stage::{LabelMode, LabelReport, LabelStageError, RunInputs, publish, run_inputs};
+use crate::tiled::{in_grown, margin_for, tile_of};
 
 const MAGIC: &[u8; 8] = b"LTSTASK1";
 /// Bytes of one labelled point in a task's output.
@@ -151,10 +152,6 @@ fn list(ids: &[SessionId]) -> String {
         .join(", ")
 }
 
-fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
-    [(p[0] / size).floor() as i64, (p[1] / size).floor() as i64]
-}
-
 fn coverage_file(k: usize) -> String {
     format!("coverage/{k:04}.json")
 }
@@ -205,10 +202,10 @@ pub fn plan_labels(
         job: job.clone(),
         site: site.clone(),
         sessions: run.ids.clone(),
-        fingerprints: run.fingerprints(),
+        fingerprints: run.fingerprints.clone(),
         params: *params,
         tile_size_m,
-        margin_m: params.max_distance_m + 0.01,
+        margin_m: margin_for(params),
         tasks,
         created_at: chrono::Utc::now().to_rfc3339(),
         plan_hash: 0,
@@ -226,7 +223,7 @@ pub fn read_plan(lake: &Lake, job: &JobId) -> Result<LabelPlan, ShardError> {
 /// The site's inputs, checked against the plan: the same sessions with the same fingerprints.
 fn checked_inputs(lake: &Lake, plan: &LabelPlan) -> Result<RunInputs, ShardError> {
     let run = run_inputs(lake, &plan.site, &plan.params, false)?;
-    if run.ids != plan.sessions || run.fingerprints() != plan.fingerprints {
+    if run.ids != plan.sessions || run.fingerprints != plan.fingerprints {
         return Err(ShardError::SiteChanged {
             job: plan.job.clone(),
             site: plan.site.clone(),
@@ -350,7 +347,7 @@ fn run_task(
             let near: Vec<[f32; 3]> = cand
                 .into_iter()
                 .map(|i| input.points[i as usize])
-                .filter(|p| p[0] >= lo[0] && p[0] <= hi[0] && p[1] >= lo[1] && p[1] <= hi[1])
+                .filter(|p| in_grown(*p, task.tile, size, m))
                 .collect();
             GridIndex::build(&near, plan.params.max_distance_m, plan.params.nn_cell_m)
         });

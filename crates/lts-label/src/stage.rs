@@ -88,7 +88,6 @@ pub struct LabelReport {
 /// One session's inputs in the reference frame.
 pub(crate) struct Input {
     pub(crate) id: SessionId,
-    pub(crate) fingerprint: String,
     /// Off-ground, non-outlier points: what is labelled, and the nearest-neighbour targets.
     pub(crate) points: Vec<[f32; 3]>,
     /// Every non-outlier point, ground included: where the session saw something. A new
@@ -126,7 +125,6 @@ fn fingerprint(r: &SessionRecord, prep: &PrepStage, reg: &RegisterStage) -> Stri
 fn load_input(
     lake: &Lake,
     r: &SessionRecord,
-    prep: &PrepStage,
     reg: &RegisterStage,
     sensor_range_m: f32,
 ) -> Result<Input, LabelStageError> {
@@ -163,7 +161,6 @@ fn load_input(
     let sensors = viewpoints(sensors, &points, sensor_range_m);
     Ok(Input {
         id: r.session.clone(),
-        fingerprint: fingerprint(r, prep, reg),
         points,
         observed,
         sensors,
@@ -267,8 +264,8 @@ impl RunSessions {
         k: usize,
         params: &LabelParams,
     ) -> Result<Input, LabelStageError> {
-        let (r, p, g) = &self.ready[k];
-        load_input(lake, r, p, g, params.sensor_range_m)
+        let (r, _, g) = &self.ready[k];
+        load_input(lake, r, g, params.sensor_range_m)
     }
 
     /// How many leading sessions keep their stored labels: the previous run's sessions, when
@@ -296,6 +293,7 @@ impl RunSessions {
             .collect::<Result<_, _>>()?;
         Ok(RunInputs {
             ids: self.ids(),
+            fingerprints: self.fingerprints(),
             inputs,
             params_json: self.params_json,
         })
@@ -305,6 +303,8 @@ impl RunSessions {
 /// The sessions of a labelling run with their inputs in the reference frame, all in memory.
 pub(crate) struct RunInputs {
     pub(crate) ids: Vec<SessionId>,
+    /// Every session's fingerprint, in index order.
+    pub(crate) fingerprints: Vec<String>,
     pub(crate) inputs: Vec<Input>,
     pub(crate) params_json: Value,
 }
@@ -321,11 +321,6 @@ impl RunInputs {
                 sensor_positions: &i.sensors,
             })
             .collect()
-    }
-
-    /// Every session's fingerprint, in index order.
-    pub(crate) fn fingerprints(&self) -> Vec<String> {
-        self.inputs.iter().map(|i| i.fingerprint.clone()).collect()
     }
 }
 
@@ -485,7 +480,7 @@ pub(crate) fn publish(
     let meta = commit_meta(
         site,
         ids,
-        run.fingerprints(),
+        run.fingerprints.clone(),
         &run.params_json,
         params,
         mode,

@@ -106,13 +106,20 @@ fn spill_error(e: std::io::Error) -> LabelStageError {
     LabelStageError::Spill(e.to_string())
 }
 
-/// The tile of a point (the sharded job's rule).
-fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
+/// The tile of a point, `size` metres a side (this run's and the sharded job's rule).
+pub(crate) fn tile_of(p: [f32; 3], size: f32) -> [i64; 2] {
     [(p[0] / size).floor() as i64, (p[1] / size).floor() as i64]
 }
 
-/// Whether `p` lies in tile `t` grown by `m` (the sharded job's box test, in f32).
-fn in_grown(p: [f32; 3], t: [i64; 2], size: f32, m: f32) -> bool {
+/// How far around its tile a tile's targets are read: the distance cap plus 1 cm, so that every
+/// nearest neighbour within the cap of a point of the tile lies inside.
+pub(crate) fn margin_for(params: &LabelParams) -> f32 {
+    params.max_distance_m + 0.01
+}
+
+/// Whether `p` lies in tile `t` grown by `m` (in f32, the same test for this run and the
+/// sharded job).
+pub(crate) fn in_grown(p: [f32; 3], t: [i64; 2], size: f32, m: f32) -> bool {
     let (x0, y0) = (t[0] as f32 * size, t[1] as f32 * size);
     p[0] >= x0 - m && p[0] <= x0 + size + m && p[1] >= y0 - m && p[1] <= y0 + size + m
 }
@@ -315,7 +322,7 @@ pub(crate) fn label_tiled(
     progress: &dyn lts_core::Progress,
 ) -> Result<Tiled, LabelStageError> {
     let size = options.tile_size_m;
-    let margin = params.max_distance_m + 0.01;
+    let margin = margin_for(params);
     if !(size.is_finite() && size > margin) {
         return Err(LabelStageError::NotReady {
             site: site.clone(),

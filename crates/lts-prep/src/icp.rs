@@ -162,27 +162,14 @@ fn pyramid_for(reference: &[[f32; 3]], p: &IcpParams) -> Vec<f64> {
     if p.coarse_reach_deg <= 0.0 || reference.is_empty() {
         return levels;
     }
-    let (lo, hi) = reference
+    let b = reference
         .par_iter()
-        .fold(
-            || ([f32::MAX; 2], [f32::MIN; 2]),
-            |(lo, hi), q| {
-                (
-                    [lo[0].min(q[0]), lo[1].min(q[1])],
-                    [hi[0].max(q[0]), hi[1].max(q[1])],
-                )
-            },
-        )
-        .reduce(
-            || ([f32::MAX; 2], [f32::MIN; 2]),
-            |a, b| {
-                (
-                    [a.0[0].min(b.0[0]), a.0[1].min(b.0[1])],
-                    [a.1[0].max(b.1[0]), a.1[1].max(b.1[1])],
-                )
-            },
-        );
-    let half_diagonal = 0.5 * f64::from(hi[0] - lo[0]).hypot(f64::from(hi[1] - lo[1]));
+        .fold(lts_core::Aabb32::empty, |mut b, q| {
+            b.grow(*q);
+            b
+        })
+        .reduce(lts_core::Aabb32::empty, lts_core::Aabb32::union);
+    let half_diagonal = 0.5 * f64::from(b.max[0] - b.min[0]).hypot(f64::from(b.max[1] - b.min[1]));
     let needed = half_diagonal * p.coarse_reach_deg.to_radians().tan();
     let mut added = 0;
     while levels[0] * p.max_correspondence_voxels < needed && added < MAX_ADDED_LEVELS {

@@ -13,13 +13,13 @@
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::time::Instant;
 
 use anyhow::Context as _;
 
 use crate::commands::Context;
 use crate::commands::bench_map::reported_peak;
+use crate::commands::bench_shards::command;
 
 const SITE: &str = "archive";
 
@@ -54,16 +54,10 @@ struct Step {
 
 /// Runs `lts --quiet --lake LAKE args` as a child with its peak memory reported; its time
 /// (process start to exit) and peak MiB, or its error output.
-fn timed(lake: &Path, args: &[&str]) -> anyhow::Result<(f64, f64, String)> {
-    let exe = std::env::current_exe().context("this executable")?;
+fn timed(lake: &Path, args: &[&str]) -> anyhow::Result<(f64, f64)> {
     let t = Instant::now();
-    let out = Command::new(exe)
-        .arg("--quiet")
-        .arg("--lake")
-        .arg(lake)
-        .args(args)
+    let out = command(lake, args)?
         .env("LTS_REPORT_PEAK_MEMORY", "1")
-        .stdin(Stdio::null())
         .output()
         .with_context(|| format!("lts {}", args.join(" ")))?;
     let seconds = t.elapsed().as_secs_f64();
@@ -74,11 +68,7 @@ fn timed(lake: &Path, args: &[&str]) -> anyhow::Result<(f64, f64, String)> {
         String::from_utf8_lossy(&out.stderr).trim()
     );
     let peak = reported_peak(&out.stderr).map_or(f64::NAN, |b| b as f64 / (1 << 20) as f64);
-    Ok((
-        seconds,
-        peak,
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-    ))
+    Ok((seconds, peak))
 }
 
 /// A lot whose sessions hold about `points` points: the default lot with its area (sides and
@@ -239,7 +229,7 @@ pub fn bench_archive(ctx: &Context, b: &ArchiveBench) -> anyhow::Result<()> {
         let session_points = s.points as u64;
         archive_points += session_points;
         let mut step = |stage: &'static str, args: &[&str], points: u64| -> anyhow::Result<()> {
-            let (seconds, peak_mib, _) = timed(&lake, args)?;
+            let (seconds, peak_mib) = timed(&lake, args)?;
             rec.push(Step {
                 month,
                 stage,

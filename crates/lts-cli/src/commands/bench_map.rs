@@ -129,13 +129,11 @@ pub fn bench_map(sizes: &[usize], points: usize) -> anyhow::Result<()> {
         // The update runs as `lts map` in a process of its own, so that its peak memory is its
         // own and not what this one keeps of the generated labels.
         let t = Instant::now();
-        let out = std::process::Command::new(std::env::current_exe()?)
-            .args(["--quiet", "--lake"])
-            .arg(&lake_dir)
-            .args(["map", "--site", site.as_str()])
-            .env("LTS_REPORT_PEAK_MEMORY", "1")
-            .output()
-            .context("running lts map")?;
+        let out =
+            crate::commands::bench_shards::command(&lake_dir, &["map", "--site", site.as_str()])?
+                .env("LTS_REPORT_PEAK_MEMORY", "1")
+                .output()
+                .context("running lts map")?;
         let seconds = t.elapsed().as_secs_f64();
         anyhow::ensure!(
             out.status.success(),

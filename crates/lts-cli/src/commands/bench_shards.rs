@@ -13,7 +13,7 @@ use crate::commands::Context;
 const SITE: &str = "bench";
 
 /// This executable with `--quiet --lake LAKE args`, its output dropped and its errors piped.
-fn command(lake: &Path, args: &[&str]) -> anyhow::Result<Command> {
+pub(super) fn command(lake: &Path, args: &[&str]) -> anyhow::Result<Command> {
     let exe = std::env::current_exe().context("this executable")?;
     let mut c = Command::new(exe);
     c.arg("--quiet")
