@@ -157,6 +157,71 @@ fn train_predict_export_on_a_tiny_site() {
     assert!(msg.contains("off-ground points"), "{msg}");
     assert!(lts_formats::ply::read_ply(&scored).unwrap().len() > 100);
 
+    // An ensemble: each point's score is the mean of the models' own scores of it.
+    let other = env.path("model-b");
+    env.ok(&[
+        "train",
+        "--site",
+        "lot",
+        "--sessions",
+        "s01",
+        "--config",
+        "tiny",
+        "--epochs",
+        "1",
+        "--out",
+        s(&other),
+    ]);
+    let scored_b = env.path("truth-scored-b.ply");
+    let input = out.join("s01.truth.ply");
+    env.ok(&[
+        "predict",
+        "--model",
+        s(&other),
+        "--input",
+        s(&input),
+        "--out",
+        s(&scored_b),
+    ]);
+    let both = env.path("truth-scored-ensemble.ply");
+    let pair = format!("{},{}", s(&model), s(&other));
+    let msg = env.ok(&[
+        "predict",
+        "--model",
+        &pair,
+        "--input",
+        s(&input),
+        "--out",
+        s(&both),
+    ]);
+    assert!(msg.contains("ensemble of 2 models"), "{msg}");
+    let read = |p: &std::path::Path| {
+        let set = lts_formats::ply::read_ply(p).unwrap();
+        set.scalar("scalar_stability").unwrap().values.clone()
+    };
+    let (a, b, mean) = (read(&scored), read(&scored_b), read(&both));
+    assert_eq!(mean.len(), a.len());
+    assert!(
+        a.iter().zip(&b).any(|(x, y)| (x - y).abs() > 1e-3),
+        "two models, one function"
+    );
+    for ((x, y), m) in a.iter().zip(&b).zip(&mean) {
+        assert!(
+            (m - (x + y) / 2.0).abs() < 1e-6,
+            "{m} is not the mean of {x} and {y}"
+        );
+    }
+    let err = env.fails(&[
+        "predict",
+        "--model",
+        &pair,
+        "--site",
+        "lot",
+        "--session",
+        "s02",
+    ]);
+    assert!(err.contains("--out"), "{err}");
+
     // Errors name what is wrong.
     let err = env.fails(&[
         "predict",

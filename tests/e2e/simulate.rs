@@ -173,3 +173,44 @@ fn the_official_rerun_tool_decodes_the_simulated_mcap() {
         "no decoded points: {text}"
     );
 }
+
+#[test]
+fn the_street_generator_and_the_sensor_presets_are_reachable_from_the_command_line() {
+    let env = Env::new();
+    let out = env.path("street");
+    let cfg = env.path("street.json");
+    std::fs::write(
+        &cfg,
+        r#"{"generator": "street", "width_m": 40.0, "scan_spacing_m": 8.0}"#,
+    )
+    .unwrap();
+    env.ok(&[
+        "simulate",
+        "--out",
+        s(&out),
+        "--sessions",
+        "1",
+        "--format",
+        "ply",
+        "--no-images",
+        "--sensor",
+        "vlp16",
+        "--config",
+        s(&cfg),
+    ]);
+    let m = manifest(&out);
+    assert_eq!(m["generator"], "lts-sim/street");
+    assert_eq!(m["config"]["lidar"]["beams"], 16);
+    assert_eq!(m["width_m"], 40.0);
+    let counts = &m["sessions"][0]["points_per_class"];
+    assert!(counts["furniture"].as_u64().unwrap() > 0, "{counts}");
+    assert!(counts["car"].as_u64().unwrap() > 0, "{counts}");
+    // A street and a small lot at once is refused (by the argument parser, with its usage).
+    let refused = env.lts(&["simulate", "--out", s(&out), "--street", "--small"]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success());
+    assert!(
+        err.contains("'--street' cannot be used with '--small'"),
+        "{err}"
+    );
+}

@@ -268,6 +268,17 @@ pub enum BenchWhat {
     },
 }
 
+/// Sensors of `simulate --sensor`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SimSensor {
+    /// 32 beams, -30.67 to +10.67 degrees, 0.4 degree steps, at 1.8 m (a Velodyne HDL-32E).
+    Hdl32,
+    /// 64 beams, +-22.5 degrees, 0.35 degree steps, at 2 m (an Ouster OS1-64).
+    Os64,
+    /// 16 beams, +-15 degrees, 0.2 degree steps, at 1.6 m (a Velodyne VLP-16).
+    Vlp16,
+}
+
 /// Output formats of `simulate`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum SimFormat {
@@ -295,8 +306,17 @@ pub struct SimulateArgs {
     #[arg(long, value_enum, default_value_t = SimFormat::Mcap)]
     pub format: SimFormat,
     /// Use the small area (40 x 30 m) instead of the large one (70 x 90 m).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "street")]
     pub small: bool,
+    /// Simulate a city street (120 x 44 m, a 64-beam sensor) with the second, independent
+    /// scene generator instead of a parking lot: a place to test a network trained on lots.
+    #[arg(long)]
+    pub street: bool,
+    /// The sensor: `hdl32` (32 beams, -30.7 to +10.7 degrees: the lot's default), `os64` (64
+    /// beams, +-22.5 degrees: the street's default) or `vlp16` (16 beams, +-15 degrees), with
+    /// its own mounting height; default: the site's own.
+    #[arg(long, value_enum)]
+    pub sensor: Option<SimSensor>,
     /// A JSON file with a full simulator configuration (overrides --small; --seed and
     /// --sessions still apply).
     #[arg(long)]
@@ -490,9 +510,11 @@ pub struct TrainArgs {
 /// `lts predict`.
 #[derive(Debug, clap::Args)]
 pub struct PredictArgs {
-    /// A model folder written by `lts train`.
-    #[arg(long)]
-    pub model: PathBuf,
+    /// A model folder written by `lts train`; several, comma-separated, score as an ensemble
+    /// (each point the mean of the models' scores; written to --out only), e.g. the same
+    /// training run from three seeds: steadier on places none of them saw.
+    #[arg(long, value_delimiter = ',', num_args = 1, required = true)]
+    pub model: Vec<PathBuf>,
     /// Site of the session to score.
     #[arg(long, requires = "session", conflicts_with = "input")]
     pub site: Option<String>,

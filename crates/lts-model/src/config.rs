@@ -82,10 +82,24 @@ pub struct TrainConfig {
     pub jitter_clip_m: f32,
     /// Random rotation about z during training.
     pub rotate: bool,
+    /// Random scaling of each training submap by a factor in `[1 - s, 1 + s]` (0: none).
+    #[serde(default)]
+    pub scale_jitter: f32,
+    /// Random tilt of each training submap, up to this many degrees about x and y (0: none).
+    #[serde(default)]
+    pub tilt_deg: f32,
+    /// Each training submap keeps a random fraction in `[density_min, 1]` of its tile's points
+    /// before sampling: sparser sensors and coarser voxels (1: none).
+    #[serde(default = "one")]
+    pub density_min: f32,
     /// Batches prepared ahead of the training loop.
     pub prefetch: usize,
     /// Seed of the shuffling, sampling and augmentation.
     pub seed: u64,
+}
+
+const fn one() -> f32 {
+    1.0
 }
 
 /// How the points of a tile reach the network at inference.
@@ -240,6 +254,9 @@ impl ModelConfig {
                 jitter_m: 0.01,
                 jitter_clip_m: 0.05,
                 rotate: true,
+                scale_jitter: 0.0,
+                tilt_deg: 0.0,
+                density_min: 1.0,
                 prefetch: 4,
                 seed: 1,
             },
@@ -399,6 +416,16 @@ impl ModelConfig {
         if !(0.0..=1.0).contains(&t.label_threshold) {
             return Err("train: label_threshold must lie in [0, 1]".into());
         }
+        let augment_ok = (0.0..=0.5).contains(&t.scale_jitter)
+            && (0.0..=30.0).contains(&t.tilt_deg)
+            && t.density_min > 0.0
+            && t.density_min <= 1.0;
+        if !augment_ok {
+            return Err(
+                "train: scale_jitter in [0, 0.5], tilt_deg in [0, 30], density_min in (0, 1]"
+                    .into(),
+            );
+        }
         if !(1..=64).contains(&self.infer.rotations) {
             return Err("infer: rotations must lie in 1..=64".into());
         }
@@ -414,6 +441,30 @@ impl ModelConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn augmentations_out_of_range_are_refused_and_default_to_none() {
+        let mut c = ModelConfig::demo();
+        assert_eq!(
+            (c.train.scale_jitter, c.train.tilt_deg, c.train.density_min),
+            (0.0, 0.0, 1.0)
+        );
+        c.train.density_min = 0.0;
+        assert!(c.validate().unwrap_err().contains("density_min"));
+        c.train.density_min = 0.4;
+        c.train.tilt_deg = 45.0;
+        assert!(c.validate().is_err());
+        c.train.tilt_deg = 3.0;
+        c.train.scale_jitter = 0.15;
+        c.validate().unwrap();
+        // A configuration saved before the fields existed still loads, without them.
+        let mut old = serde_json::to_value(ModelConfig::demo()).unwrap();
+        for k in ["scale_jitter", "tilt_deg", "density_min"] {
+            old["train"].as_object_mut().unwrap().remove(k);
+        }
+        let back: ModelConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(back, ModelConfig::demo());
+    }
 
     #[test]
     fn built_in_configs_are_valid_and_paper_matches_the_paper() {

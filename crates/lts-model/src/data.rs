@@ -138,6 +138,11 @@ pub struct Augment {
     pub yaw: f32,
     /// Jitter standard deviation and clip, metres (0 for none).
     pub jitter: (f32, f32),
+    /// Scale of the coordinates about the submap's centre and ground (1 for none).
+    pub scale: f32,
+    /// Tilt: rotations about x and then y, radians, applied after the yaw (0 for none): a
+    /// sensor mounted a little askew, or a map whose up is not quite z.
+    pub tilt: [f32; 2],
 }
 
 impl Augment {
@@ -145,7 +150,51 @@ impl Augment {
     pub const NONE: Augment = Augment {
         yaw: 0.0,
         jitter: (0.0, 0.0),
+        scale: 1.0,
+        tilt: [0.0, 0.0],
     };
+
+    /// The rotation of this augmentation (tilt after yaw), row-major.
+    fn rotation(&self) -> [[f32; 3]; 3] {
+        let (sz, cz) = self.yaw.sin_cos();
+        let (sx, cx) = self.tilt[0].sin_cos();
+        let (sy, cy) = self.tilt[1].sin_cos();
+        let rz = [[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]];
+        let rx = [[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]];
+        let ry = [[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]];
+        mat_mul(&ry, &mat_mul(&rx, &rz))
+    }
+}
+
+fn mat_mul(a: &[[f32; 3]; 3], b: &[[f32; 3]; 3]) -> [[f32; 3]; 3] {
+    let mut m = [[0.0; 3]; 3];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    m
+}
+
+fn apply(m: &[[f32; 3]; 3], v: [f32; 3]) -> [f32; 3] {
+    [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
+}
+
+/// A random subset of `members` keeping each with probability `keep` (at least one): a
+/// sparser sensor or a coarser voxel grid, for training.
+pub fn thin_members(members: &[u32], keep: f32, rng: &mut Rng) -> Vec<u32> {
+    if keep >= 1.0 {
+        return members.to_vec();
+    }
+    let mut out: Vec<u32> = members
+        .iter()
+        .copied()
+        .filter(|_| rng.uniform() < keep as f64)
+        .collect();
+    if out.is_empty() && !members.is_empty() {
+        out.push(members[rng.below(members.len())]);
+    }
+    out
 }
 
 /// Picks `n` of the tile's members: a random subset when it has more, all of them plus random
@@ -177,7 +226,7 @@ pub fn make_submap(
     aug: Augment,
     rng: &mut Rng,
 ) -> Submap {
-    let (s, c) = aug.yaw.sin_cos();
+    let rot = aug.rotation();
     let mut xyz = Vec::with_capacity(points.len());
     let mut features = Vec::with_capacity(points.len());
     for &i in &points {
@@ -188,13 +237,13 @@ pub fn make_submap(
             p[1] - tile.centre[1],
             p[2] - tile.ground_z,
         );
-        let mut r = [c * dx - s * dy, s * dx + c * dy, dz];
+        let mut r = apply(&rot, [dx * aug.scale, dy * aug.scale, dz * aug.scale]);
         if aug.jitter.0 > 0.0 {
             for v in &mut r {
                 *v += ((rng.normal() as f32) * aug.jitter.0).clamp(-aug.jitter.1, aug.jitter.1);
             }
         }
-        let n = [c * nrm[0] - s * nrm[1], s * nrm[0] + c * nrm[1], nrm[2]];
+        let n = apply(&rot, nrm);
         xyz.push(r);
         features.push([r[0], r[1], r[2], n[0], n[1], n[2]]);
     }
@@ -370,7 +419,7 @@ mod tests {
         let mut rng = Rng::new(1);
         let aug = Augment {
             yaw: std::f32::consts::FRAC_PI_2,
-            jitter: (0.0, 0.0),
+            ..Augment::NONE
         };
         let s = make_submap(&m, &tile, vec![1], aug, &mut rng);
         let f = s.features[0];
@@ -378,5 +427,48 @@ mod tests {
             (f[0] - 0.0).abs() < 1e-6 && (f[1] - 1.0).abs() < 1e-6 && (f[2] - 1.0).abs() < 1e-6
         );
         assert!((f[3] - 0.0).abs() < 1e-6 && (f[4] - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn scale_and_tilt_keep_the_geometry_between_points_and_normals() {
+        let mut m = grid_map(3, 3, 1.0);
+        m.normal = vec![[0.6, 0.0, 0.8]; 9];
+        let tile = Tile {
+            centre: [4.3, -6.1],
+            ground_z: 0.25,
+            members: (0..9).collect(),
+        };
+        let mut rng = Rng::new(1);
+        let plain = make_submap(&m, &tile, (0..9).collect(), Augment::NONE, &mut rng);
+        let aug = Augment {
+            yaw: 0.7,
+            scale: 1.5,
+            tilt: [0.05, -0.08],
+            ..Augment::NONE
+        };
+        let moved = make_submap(&m, &tile, (0..9).collect(), aug, &mut rng);
+        let dot = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f32>();
+        for (p, q) in plain.features.iter().zip(&moved.features) {
+            // Lengths scale by 1.5, normals stay unit, the angle between the two is kept.
+            let (lp, lq) = (dot(&p[..3], &p[..3]).sqrt(), dot(&q[..3], &q[..3]).sqrt());
+            assert!((lq - 1.5 * lp).abs() < 1e-4, "{lp} {lq}");
+            assert!((dot(&q[3..], &q[3..]) - 1.0).abs() < 1e-5);
+            let (cp, cq) = (dot(&p[..3], &p[3..]) / lp, dot(&q[..3], &q[3..]) / lq);
+            assert!((cp - cq).abs() < 1e-5, "{cp} {cq}");
+        }
+        // The tilt moves the up axis: the flat grid is no longer level.
+        let z: Vec<f32> = moved.features.iter().map(|f| f[2]).collect();
+        assert!(z.iter().any(|&v| (v - z[0]).abs() > 0.05));
+    }
+
+    #[test]
+    fn thinning_keeps_about_the_fraction_asked_and_never_nothing() {
+        let mut rng = Rng::new(5);
+        let members: Vec<u32> = (0..10_000).collect();
+        let kept = thin_members(&members, 0.3, &mut rng);
+        assert!((kept.len() as f64 - 3000.0).abs() < 200.0, "{}", kept.len());
+        assert!(kept.windows(2).all(|w| w[0] < w[1]));
+        assert_eq!(thin_members(&members[..1], 0.001, &mut rng).len(), 1);
+        assert_eq!(thin_members(&members, 1.0, &mut rng), members);
     }
 }

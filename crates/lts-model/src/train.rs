@@ -11,7 +11,9 @@ use candle_core::{Device, Tensor};
 use lts_core::{Progress, Unit};
 
 use crate::config::ModelConfig;
-use crate::data::{Augment, Batch, MapInput, Tile, make_submap, sample_members, training_tiles};
+use crate::data::{
+    Augment, Batch, MapInput, Tile, make_submap, sample_members, thin_members, training_tiles,
+};
 use crate::error::{ModelError, Result};
 use crate::loss::{class_weights, dense_weights, weighted_nll, weighted_rmse};
 use crate::model_dir::{
@@ -57,6 +59,31 @@ fn score_metrics(scores: &[f32], labels: &[f32], thr: f32) -> (f64, f64) {
         .unwrap_or(f64::NAN);
     let rmse = lts_eval::rmse(scores, labels).unwrap_or(f64::NAN);
     (auc, rmse)
+}
+
+/// A training submap's random augmentation under `t` (the scale and tilt draw nothing when
+/// off, so a configuration without them trains exactly as before they existed).
+fn augment(t: &crate::config::TrainConfig, rng: &mut Rng) -> Augment {
+    let yaw = if t.rotate {
+        (rng.uniform() * std::f64::consts::TAU) as f32
+    } else {
+        0.0
+    };
+    let mut sym = |a: f32| {
+        if a > 0.0 {
+            (rng.uniform() as f32 * 2.0 - 1.0) * a
+        } else {
+            0.0
+        }
+    };
+    let scale = 1.0 + sym(t.scale_jitter);
+    let tilt = [sym(t.tilt_deg.to_radians()), sym(t.tilt_deg.to_radians())];
+    Augment {
+        yaw,
+        jitter: (t.jitter_m, t.jitter_clip_m),
+        scale,
+        tilt,
+    }
 }
 
 /// Scores every map with `net` (tiled inference in `rotations` passes, scored as the
@@ -281,15 +308,14 @@ pub fn train(
                     let mut subs = Vec::with_capacity(chunk.len());
                     for (m, k) in chunk {
                         let tile: &Tile = &tiles[m][k];
-                        let pts = sample_members(&tile.members, cfg.submap.points, &mut rng);
-                        let aug = Augment {
-                            yaw: if t.rotate {
-                                (rng.uniform() * std::f64::consts::TAU) as f32
-                            } else {
-                                0.0
-                            },
-                            jitter: (t.jitter_m, t.jitter_clip_m),
+                        let pts = if t.density_min < 1.0 {
+                            let keep = t.density_min + (1.0 - t.density_min) * rng.uniform() as f32;
+                            let members = thin_members(&tile.members, keep, &mut rng);
+                            sample_members(&members, cfg.submap.points, &mut rng)
+                        } else {
+                            sample_members(&tile.members, cfg.submap.points, &mut rng)
                         };
+                        let aug = augment(t, &mut rng);
                         subs.push(make_submap(&train[m], tile, pts, aug, &mut rng));
                         maps.push(m);
                     }

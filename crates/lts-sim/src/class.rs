@@ -28,11 +28,13 @@ pub enum Class {
     Bicycle = 9,
     /// Construction huts and containers (stable while present).
     Construction = 10,
+    /// Street furniture: benches, bins, shelters, racks (the street generator).
+    Furniture = 11,
 }
 
 impl Class {
     /// Every class, in id order.
-    pub const ALL: [Class; 11] = [
+    pub const ALL: [Class; 12] = [
         Class::Ground,
         Class::Building,
         Class::Pole,
@@ -44,6 +46,7 @@ impl Class {
         Class::Pedestrian,
         Class::Bicycle,
         Class::Construction,
+        Class::Furniture,
     ];
 
     /// The numeric id.
@@ -70,6 +73,7 @@ impl Class {
             Class::Pedestrian => "pedestrian",
             Class::Bicycle => "bicycle",
             Class::Construction => "construction",
+            Class::Furniture => "furniture",
         }
     }
 
@@ -92,6 +96,7 @@ impl Class {
             Class::Pedestrian => 0.3,
             Class::Bicycle => 0.4,
             Class::Construction => 0.65,
+            Class::Furniture => 0.5,
         }
     }
 
@@ -109,6 +114,7 @@ impl Class {
             Class::Pedestrian => [255, 0, 160],
             Class::Bicycle => [0, 230, 230],
             Class::Construction => [255, 140, 0],
+            Class::Furniture => [160, 110, 200],
         }
     }
 }
@@ -122,7 +128,7 @@ mod tests {
         for c in Class::ALL {
             assert_eq!(Class::from_id(c.id()), Some(c));
         }
-        assert_eq!(Class::from_id(11), None);
+        assert_eq!(Class::from_id(12), None);
         let dynamic: Vec<_> = Class::ALL.iter().filter(|c| c.is_dynamic()).collect();
         assert_eq!(dynamic, [&Class::Car, &Class::Pedestrian, &Class::Bicycle]);
     }

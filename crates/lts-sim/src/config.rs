@@ -10,6 +10,8 @@ use crate::lidar::LidarConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct SimConfig {
+    /// Which scene generator draws the site: the parking lot (default) or the city street.
+    pub generator: Generator,
     /// Master seed: the site layout and every session derive from it.
     pub seed: u64,
     /// Site extent along x, metres (the building strip is along x = 0).
@@ -69,10 +71,24 @@ pub struct SimConfig {
     pub image_px_per_m: f64,
 }
 
+/// The scene generators: two independent ones, sharing only the ray caster and the sensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Generator {
+    /// A parking lot ([`crate::site`]).
+    #[default]
+    Lot,
+    /// A city street ([`crate::street`]): `width_m` is its length, `length_m` the distance
+    /// between the backs of its two rows of buildings; `cars` caps the parked vehicles; `trees`
+    /// or `light_poles` at 0 leave out the rows of trees or lamps (their spacing is drawn).
+    Street,
+}
+
 impl Default for SimConfig {
     /// A 70 x 90 m lot recorded five times with an HDL-32E.
     fn default() -> Self {
         Self {
+            generator: Generator::Lot,
             seed: 1,
             width_m: 70.0,
             length_m: 90.0,
@@ -121,6 +137,25 @@ impl SimConfig {
             bicycles: 3,
             construction_huts: 1,
             aisle_stride: 1,
+            ..Self::default()
+        }
+    }
+
+    /// A 120 m city street, 44 m from the back of one row of buildings to the other, recorded by
+    /// a 64-beam sensor (+-22.5 degrees, like an Ouster OS1-64) driven along it and back, one
+    /// scan every 4 m: the second generator's default, for testing on a place no lot resembles.
+    pub fn street() -> Self {
+        Self {
+            generator: Generator::Street,
+            width_m: 120.0,
+            length_m: 44.0,
+            building_depth_m: 9.0,
+            cars: 40,
+            pedestrians: 24,
+            bicycles: 8,
+            lidar: LidarConfig::os1_64(),
+            scan_spacing_m: 4.0,
+            expected_dynamic_fraction: (0.02, 0.45),
             ..Self::default()
         }
     }

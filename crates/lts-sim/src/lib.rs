@@ -1,4 +1,6 @@
-//! A simulated parking lot recorded over months by a ray-cast spinning LiDAR, with per-point truth.
+//! A simulated parking lot recorded over months by a ray-cast spinning LiDAR, with per-point truth;
+//! and a second, independent scene generator, a city street ([`street`], chosen by
+//! [`SimConfig::generator`]), sharing only the ray caster, the sensor and the outputs with the lot.
 //!
 //! The pieces, in the order [`simulate`] uses them:
 //!
@@ -33,10 +35,11 @@ pub mod render;
 pub mod scene;
 pub mod sessions;
 pub mod site;
+pub mod street;
 pub mod trajectory;
 
 pub use class::Class;
-pub use config::SimConfig;
+pub use config::{Generator, SimConfig};
 pub use lidar::{LidarConfig, ScanKey, ScanPoint, cast_scan};
 pub use output::{Manifest, OutputFormat, SessionEntry};
 pub use sessions::{SessionPlan, SessionScene, build_session, plan_sessions};
@@ -90,12 +93,12 @@ pub fn simulate(
 ) -> Result<Manifest, SimError> {
     config.validate()?;
     std::fs::create_dir_all(out_dir).map_err(|e| SimError::io(out_dir, e))?;
-    let site = generate_site(config)?;
+    let world = World::new(config)?;
     let plans = plan_sessions(config)?;
     let mut entries = Vec::with_capacity(plans.len());
     let mut kept: Vec<SessionScene> = Vec::new();
     for plan in &plans {
-        let session = build_session(&site, plan, config);
+        let session = world.session(plan, config);
         progress.phase(
             &format!("simulating session {}", plan.id),
             Some(session.trajectory.len() as u64),
@@ -126,7 +129,10 @@ pub fn simulate(
             .collect();
     }
     let manifest = Manifest {
-        generator: "lts-sim".to_owned(),
+        generator: match config.generator {
+            Generator::Lot => "lts-sim".to_owned(),
+            Generator::Street => "lts-sim/street".to_owned(),
+        },
         seed: config.seed,
         width_m: config.width_m,
         length_m: config.length_m,
@@ -144,13 +150,13 @@ pub fn simulate(
 /// by class, site frame) and `out_dir/sessions_0_1.png` (sessions 0 and 1 side by side, both in
 /// the site frame) when there are two sessions; returns the paths written.
 pub fn render_site(config: &SimConfig, out_dir: &Path) -> Result<Vec<PathBuf>, SimError> {
-    let site = generate_site(config)?;
+    let world = World::new(config)?;
     let plans = plan_sessions(config)?;
     std::fs::create_dir_all(out_dir).map_err(|e| SimError::io(out_dir, e))?;
     let scenes: Vec<SessionScene> = plans
         .iter()
         .take(2)
-        .map(|p| build_session(&site, p, config))
+        .map(|p| world.session(p, config))
         .collect();
     match scenes.first() {
         Some(first) => render::write_site_images(
@@ -162,5 +168,27 @@ pub fn render_site(config: &SimConfig, out_dir: &Path) -> Result<Vec<PathBuf>, S
             out_dir,
         ),
         None => Ok(Vec::new()),
+    }
+}
+
+/// The site of either generator.
+enum World {
+    Lot(Box<Site>),
+    Street(Box<street::Street>),
+}
+
+impl World {
+    fn new(config: &SimConfig) -> Result<World, SimError> {
+        Ok(match config.generator {
+            Generator::Lot => World::Lot(Box::new(generate_site(config)?)),
+            Generator::Street => World::Street(Box::new(street::generate_street(config)?)),
+        })
+    }
+
+    fn session(&self, plan: &SessionPlan, config: &SimConfig) -> SessionScene {
+        match self {
+            World::Lot(site) => build_session(site, plan, config),
+            World::Street(s) => street::build_street_session(s, plan, config),
+        }
     }
 }

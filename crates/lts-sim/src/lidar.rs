@@ -56,6 +56,38 @@ impl Default for LidarConfig {
 }
 
 impl LidarConfig {
+    /// A 64-beam sensor with a symmetric +-22.5 degree field (like an Ouster OS1-64), 0.35
+    /// degree azimuth steps, mounted at 2 m: sees far higher up façades than the HDL-32E.
+    pub fn os1_64() -> Self {
+        Self {
+            beams: 64,
+            elevation_min_deg: -22.5,
+            elevation_max_deg: 22.5,
+            azimuth_resolution_deg: 0.35,
+            range_noise_sigma_m: 0.015,
+            max_range_m: 100.0,
+            min_range_m: 0.8,
+            dropout_probability: 0.03,
+            sensor_height_m: 2.0,
+        }
+    }
+
+    /// A 16-beam sensor, +-15 degrees (like a Velodyne VLP-16), 0.2 degree azimuth steps,
+    /// mounted at 1.6 m: sparse rings far apart.
+    pub fn vlp16() -> Self {
+        Self {
+            beams: 16,
+            elevation_min_deg: -15.0,
+            elevation_max_deg: 15.0,
+            azimuth_resolution_deg: 0.2,
+            range_noise_sigma_m: 0.02,
+            max_range_m: 100.0,
+            min_range_m: 0.5,
+            dropout_probability: 0.01,
+            sensor_height_m: 1.6,
+        }
+    }
+
     /// The beam elevations, degrees, lowest first.
     pub fn elevations_deg(&self) -> Vec<f64> {
         match self.beams {

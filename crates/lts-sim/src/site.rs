@@ -63,6 +63,8 @@ pub enum ObjectKind {
     Bicycle,
     /// A construction hut.
     ConstructionHut,
+    /// Street furniture (benches, bins, shelters, racks).
+    Furniture,
 }
 
 /// An object: one instance made of one or more primitives.

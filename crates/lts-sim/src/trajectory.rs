@@ -55,7 +55,31 @@ pub fn plan_trajectory(site: &Site, config: &SimConfig, rng: &mut SplitMix64) ->
         waypoints.push([x0 + lateral, y]);
         waypoints.push([x1 + lateral, y]);
     }
-    let h = config.lidar.sensor_height_m;
+    let poses = poses_along(
+        &waypoints,
+        start,
+        config.scan_spacing_m,
+        config.lidar.sensor_height_m,
+        0.01,
+        rng,
+    );
+    Trajectory {
+        site_from_sensor: poses,
+        waypoints,
+    }
+}
+
+/// Sensor poses along the polyline `waypoints` at `height`: the first `start` metres along it,
+/// then one every `spacing` metres, each heading along its segment plus Gaussian noise of
+/// `heading_sigma` radians (drawn from `rng`, one draw per pose).
+pub fn poses_along(
+    waypoints: &[[f64; 2]],
+    start: f64,
+    spacing: f64,
+    height: f64,
+    heading_sigma: f64,
+    rng: &mut SplitMix64,
+) -> Vec<Pose> {
     let mut poses = Vec::new();
     let mut s_next = start;
     let mut s_at = 0.0;
@@ -68,15 +92,12 @@ pub fn plan_trajectory(site: &Site, config: &SimConfig, rng: &mut SplitMix64) ->
         let heading = (b[1] - a[1]).atan2(b[0] - a[0]);
         while s_next <= s_at + len {
             let u = (s_next - s_at) / len;
-            let p = Vector3::new(a[0] + (b[0] - a[0]) * u, a[1] + (b[1] - a[1]) * u, h);
-            let yaw = heading + rng.gauss_flipped(0.0, 0.01);
+            let p = Vector3::new(a[0] + (b[0] - a[0]) * u, a[1] + (b[1] - a[1]) * u, height);
+            let yaw = heading + rng.gauss_flipped(0.0, heading_sigma);
             poses.push(Isometry3::new(p, Vector3::z() * yaw));
-            s_next += config.scan_spacing_m;
+            s_next += spacing;
         }
         s_at += len;
     }
-    Trajectory {
-        site_from_sensor: poses,
-        waypoints,
-    }
+    poses
 }

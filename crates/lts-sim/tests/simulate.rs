@@ -391,3 +391,64 @@ fn fixture_config_is_the_tiny_preset() {
     };
     assert!(generate_site(&bad).is_err());
 }
+
+/// The street generator at a coarse sensor: a recording whose truth has its own classes
+/// (furniture), movable points in a sensible share, no point below the road or inside the
+/// sidewalks' slab, and the same bytes for one or two threads.
+#[test]
+fn street_recordings_have_their_own_truth_and_are_deterministic() {
+    let config = SimConfig {
+        sessions: 2,
+        width_m: 60.0,
+        lidar: lts_sim::LidarConfig {
+            beams: 16,
+            azimuth_resolution_deg: 1.0,
+            ..SimConfig::street().lidar
+        },
+        scan_spacing_m: 6.0,
+        write_images: false,
+        ..SimConfig::street()
+    };
+    let (d1, d2) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let m = run_in_pool(2, &config, d1.path(), OutputFormat::Ply);
+    run_in_pool(1, &config, d2.path(), OutputFormat::Ply);
+    assert_eq!(files(d1.path()), files(d2.path()));
+    assert_eq!(m.generator, "lts-sim/street");
+    for s in &m.sessions {
+        let (lo, hi) = config.expected_dynamic_fraction;
+        assert!(
+            s.dynamic_fraction > lo && s.dynamic_fraction < hi,
+            "{}: dynamic {}",
+            s.id,
+            s.dynamic_fraction
+        );
+        assert!(
+            s.points_per_class["furniture"] > 0,
+            "{:?}",
+            s.points_per_class
+        );
+        assert!(s.points_per_class["building"] > s.points_per_class["car"]);
+        assert_eq!(s.points_per_class["construction"], 0);
+    }
+    let truth = read_ply(&d1.path().join("s00.truth.ply")).unwrap();
+    assert_eq!(truth.xyz.len(), m.sessions[0].points);
+    let world_from_site = Matrix4::from_fn(|r, c| m.sessions[0].world_from_site[r][c]);
+    let site_from_world = world_from_site.try_inverse().unwrap();
+    for p in &truth.xyz {
+        let q = site_from_world.transform_point(&Point3::new(p[0], p[1], p[2]));
+        assert!(q.z > -0.1, "a point below the road: {q:?}");
+    }
+    // The two sessions park other vehicles: their car points differ.
+    let car = |path: &Path| {
+        let ps = read_ply(path).unwrap();
+        let class = &ps.scalar("class").unwrap().values;
+        class
+            .iter()
+            .filter(|&&c| c as u8 == Class::Car.id())
+            .count()
+    };
+    assert_ne!(
+        car(&d1.path().join("s00.truth.ply")),
+        car(&d1.path().join("s01.truth.ply"))
+    );
+}

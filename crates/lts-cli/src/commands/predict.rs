@@ -22,8 +22,12 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
         }
         _ => anyhow::bail!("give --site and --session, or --input"),
     };
+    let Some((model, ensemble)) = a.model.split_first() else {
+        anyhow::bail!("--model: give a model folder");
+    };
     let plan = PredictPlan {
-        model: a.model.clone(),
+        model: model.clone(),
+        ensemble: ensemble.to_vec(),
         input,
         out: a.out.clone(),
         model_id: a.model_id.clone(),
@@ -43,6 +47,12 @@ pub fn run(ctx: &Context, a: PredictArgs) -> anyhow::Result<()> {
             }
         })?;
     let (n, rate) = (rep.points, rep.points_per_s);
+    if rep.models > 1 {
+        println!(
+            "ensemble of {} models: each point's score is their mean; their mean threshold is {:.3}",
+            rep.models, rep.threshold
+        );
+    }
     match (&plan.input, &rep.output) {
         (PredictInput::File(_), PredictOutput::File(out)) => println!(
             "scored {n} off-ground points of {what} ({rate:.0} points/s): {}",

@@ -4,7 +4,7 @@ use anyhow::Context as _;
 use lts_pipeline::plans::simulate::{SimulatePlan, simulate};
 use lts_sim::{OutputFormat, SimConfig};
 
-use crate::cli::{SimFormat, SimulateArgs};
+use crate::cli::{SimFormat, SimSensor, SimulateArgs};
 use crate::commands::Context;
 use crate::progress::Bar;
 
@@ -15,12 +15,20 @@ pub fn run(ctx: &Context, a: SimulateArgs) -> anyhow::Result<()> {
             serde_json::from_str::<SimConfig>(&text)
                 .with_context(|| format!("{}: not a simulator configuration", path.display()))?
         }
+        None if a.street => SimConfig::street(),
         None if a.small => SimConfig::small(),
         None => SimConfig::default(),
     };
     config.seed = a.seed;
     config.sessions = a.sessions;
     config.write_images = !a.no_images;
+    if let Some(sensor) = a.sensor {
+        config.lidar = match sensor {
+            SimSensor::Hdl32 => lts_sim::LidarConfig::default(),
+            SimSensor::Os64 => lts_sim::LidarConfig::os1_64(),
+            SimSensor::Vlp16 => lts_sim::LidarConfig::vlp16(),
+        };
+    }
     let format = match a.format {
         SimFormat::Mcap => OutputFormat::Mcap,
         SimFormat::Ply => OutputFormat::Ply,

@@ -32,6 +32,12 @@ pub enum PredictInput {
 pub struct PredictPlan {
     /// A model folder written by `lts train`.
     pub model: PathBuf,
+    /// Further model folders scored with it as an ensemble: every point's score is the mean of
+    /// the models' scores (each with its own rotations and scoring). Models trained alike from
+    /// different seeds disagree most where they are unsure; their mean ranks the points of a
+    /// place none of them saw more steadily than any one of them. An ensemble writes to a file
+    /// only (the predictions table holds one model's scores per model id).
+    pub ensemble: Vec<PathBuf>,
     /// What to score.
     pub input: PredictInput,
     /// Write the scored points to this .ply, .pcd or .parquet; None: a session's predictions go
@@ -64,6 +70,10 @@ pub enum PredictOutput {
 /// What a prediction did.
 #[derive(Debug, Clone)]
 pub struct PredictReport {
+    /// Models averaged (1 without an ensemble).
+    pub models: usize,
+    /// The models' mean threshold (the one model's threshold without an ensemble).
+    pub threshold: f64,
     /// Points scored.
     pub points: usize,
     /// Points per second, loading and writing included.
@@ -146,6 +156,26 @@ pub fn predict(
     progress: &dyn Progress,
 ) -> anyhow::Result<PredictReport> {
     let model = TrainedModel::load(&plan.model, &lts_model::device())?;
+    let others = plan
+        .ensemble
+        .iter()
+        .map(|dir| TrainedModel::load(dir, &lts_model::device()))
+        .collect::<Result<Vec<_>, _>>()?;
+    if !others.is_empty() && plan.out.is_none() {
+        anyhow::bail!(
+            "an ensemble of {} models writes its scores to a file only: give --out FILE",
+            others.len() + 1
+        );
+    }
+    if let Some(m) = others.iter().find(|m| m.info.kind != model.info.kind) {
+        anyhow::bail!(
+            "{}: a {} model cannot be averaged with {}, a {} model",
+            m.dir.display(),
+            m.info.kind,
+            model.dir.display(),
+            model.info.kind
+        );
+    }
     let start = std::time::Instant::now();
     let (map, frame, session) = match &plan.input {
         PredictInput::Session { site, session } => {
@@ -162,8 +192,34 @@ pub fn predict(
     };
     let infer = model.infer(plan.rotations, plan.scoring);
     let scored = model.predict(&map, plan.batch, &infer, progress);
+    let (mut score, votes) = match scored {
+        Ok(s) => s,
+        Err(e) => {
+            progress.finish();
+            return Err(e.into());
+        }
+    };
+    for m in &others {
+        let infer = m.infer(plan.rotations, plan.scoring);
+        let scored = m.predict(&map, plan.batch, &infer, progress);
+        let (s, _) = match scored {
+            Ok(s) => s,
+            Err(e) => {
+                progress.finish();
+                return Err(e.into());
+            }
+        };
+        for (a, b) in score.iter_mut().zip(&s) {
+            *a += b;
+        }
+    }
     progress.finish();
-    let (score, votes) = scored?;
+    if !others.is_empty() {
+        let n = (others.len() + 1) as f32;
+        for a in &mut score {
+            *a /= n;
+        }
+    }
     let points = score.len();
     let output = match (&plan.out, session) {
         (Some(out), _) => {
@@ -201,7 +257,12 @@ pub fn predict(
         }
         (None, None) => anyhow::bail!("a file input needs an output file for the scored points"),
     };
+    let models = others.len() + 1;
+    let threshold = (model.info.threshold + others.iter().map(|m| m.info.threshold).sum::<f64>())
+        / models as f64;
     Ok(PredictReport {
+        models,
+        threshold,
         points,
         points_per_s: points as f64 / start.elapsed().as_secs_f64().max(1e-9),
         output,

@@ -156,6 +156,7 @@ impl Stage for PredictStage {
         for (session, item, _) in todo {
             let plan = PredictPlan {
                 model: model_dir.clone(),
+                ensemble: Vec::new(),
                 input: PredictInput::Session {
                     site: p.site.clone(),
                     session: session.clone(),
