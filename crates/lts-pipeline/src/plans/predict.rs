@@ -34,9 +34,9 @@ pub struct PredictPlan {
     pub model: PathBuf,
     /// Further model folders scored with it as an ensemble: every point's score is the mean of
     /// the models' scores (each with its own rotations and scoring). Models trained alike from
-    /// different seeds disagree most where they are unsure; their mean ranks the points of a
-    /// place none of them saw more steadily than any one of them. An ensemble writes to a file
-    /// only (the predictions table holds one model's scores per model id).
+    /// different seeds disagree most where they are unsure; on a place none of them saw their
+    /// mean is steadier than a single draw, though not better than the best member. An ensemble
+    /// writes to a file only (the predictions table holds one model's scores per model id).
     pub ensemble: Vec<PathBuf>,
     /// What to score.
     pub input: PredictInput,
