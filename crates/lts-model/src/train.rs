@@ -308,13 +308,15 @@ pub fn train(
                     let mut subs = Vec::with_capacity(chunk.len());
                     for (m, k) in chunk {
                         let tile: &Tile = &tiles[m][k];
-                        let pts = if t.density_min < 1.0 {
+                        let thinned;
+                        let members: &[u32] = if t.density_min < 1.0 {
                             let keep = t.density_min + (1.0 - t.density_min) * rng.uniform() as f32;
-                            let members = thin_members(&tile.members, keep, &mut rng);
-                            sample_members(&members, cfg.submap.points, &mut rng)
+                            thinned = thin_members(&tile.members, keep, &mut rng);
+                            &thinned
                         } else {
-                            sample_members(&tile.members, cfg.submap.points, &mut rng)
+                            &tile.members
                         };
+                        let pts = sample_members(members, cfg.submap.points, &mut rng);
                         let aug = augment(t, &mut rng);
                         subs.push(make_submap(&train[m], tile, pts, aug, &mut rng));
                         maps.push(m);

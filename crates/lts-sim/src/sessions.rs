@@ -179,6 +179,15 @@ fn bicycle(p: [f64; 2], yaw: f64, inst: u32) -> SceneObject {
     }
 }
 
+/// The ray-casting scene of every part of `objects`, on a grid of `cell_m`.
+pub fn scene_of(objects: &[SceneObject], cell_m: f64) -> Scene {
+    let prims: Vec<Primitive> = objects
+        .iter()
+        .flat_map(|o| o.parts.iter().copied())
+        .collect();
+    Scene::new(prims, cell_m)
+}
+
 /// Builds the world of session `plan` on `site`.
 pub fn build_session(site: &Site, plan: &SessionPlan, config: &SimConfig) -> SessionScene {
     let mut rng = SplitMix64::new_mixed(hash_seed(&[plan.seed, 0xca75]));
@@ -292,11 +301,7 @@ pub fn build_session(site: &Site, plan: &SessionPlan, config: &SimConfig) -> Ses
         objects.push(bicycle(p, yaw, BICYCLE_INSTANCE_BASE + i as u32));
     }
 
-    let prims: Vec<Primitive> = objects
-        .iter()
-        .flat_map(|o| o.parts.iter().copied())
-        .collect();
-    let scene = Scene::new(prims, config.grid_cell_m);
+    let scene = scene_of(&objects, config.grid_cell_m);
     let trajectory = plan_trajectory(site, config, &mut rng);
     SessionScene {
         plan: plan.clone(),

@@ -22,8 +22,8 @@ use crate::SimError;
 use crate::class::Class;
 use crate::config::SimConfig;
 use crate::geometry::{Ellipsoid, OrientedBox, Shape, Vec3, VerticalCylinder};
-use crate::scene::{Primitive, Scene};
-use crate::sessions::{SessionPlan, SessionScene, leaf_fraction};
+use crate::scene::Primitive;
+use crate::sessions::{SessionPlan, SessionScene, leaf_fraction, scene_of};
 use crate::site::{ObjectKind, SceneObject};
 use crate::trajectory::{Trajectory, poses_along};
 
@@ -998,11 +998,7 @@ pub fn build_street_session(
         }
     }
 
-    let prims: Vec<Primitive> = objects
-        .iter()
-        .flat_map(|o| o.parts.iter().copied())
-        .collect();
-    let scene = Scene::new(prims, config.grid_cell_m);
+    let scene = scene_of(&objects, config.grid_cell_m);
     let trajectory = drive(street, config, &mut rng);
     SessionScene {
         plan: plan.clone(),

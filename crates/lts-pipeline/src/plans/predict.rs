@@ -149,25 +149,48 @@ pub fn load_file(path: &Path) -> anyhow::Result<(MapInput, lts_core::LocalFrame)
     Ok((map, rec.frame))
 }
 
-/// Scores the plan's input with its model; `progress` counts submaps.
+/// Every point's mean score over `models` (each with its own rotations and scoring unless the
+/// plan overrides them) and the first model's votes.
+fn mean_scores(
+    models: &[TrainedModel],
+    map: &MapInput,
+    plan: &PredictPlan,
+    progress: &dyn Progress,
+) -> lts_model::Result<(Vec<f32>, Vec<u32>)> {
+    let mut sum: Option<(Vec<f32>, Vec<u32>)> = None;
+    for m in models {
+        let infer = m.infer(plan.rotations, plan.scoring);
+        let (score, votes) = m.predict(map, plan.batch, &infer, progress)?;
+        match &mut sum {
+            None => sum = Some((score, votes)),
+            Some((acc, _)) => acc.iter_mut().zip(&score).for_each(|(a, b)| *a += b),
+        }
+    }
+    let (mut score, votes) = sum.unwrap_or_default();
+    let n = models.len() as f32;
+    score.iter_mut().for_each(|a| *a /= n);
+    Ok((score, votes))
+}
+
+/// Scores the plan's input with its model (or the mean of an ensemble's); `progress` counts
+/// submaps.
 pub fn predict(
     lake: &Lake,
     plan: &PredictPlan,
     progress: &dyn Progress,
 ) -> anyhow::Result<PredictReport> {
-    let model = TrainedModel::load(&plan.model, &lts_model::device())?;
-    let others = plan
-        .ensemble
-        .iter()
+    let models = std::iter::once(&plan.model)
+        .chain(&plan.ensemble)
         .map(|dir| TrainedModel::load(dir, &lts_model::device()))
         .collect::<Result<Vec<_>, _>>()?;
-    if !others.is_empty() && plan.out.is_none() {
+    let model = &models[0];
+    if models.len() > 1 && plan.out.is_none() {
         anyhow::bail!(
             "an ensemble of {} models writes its scores to a file only: give --out FILE",
-            others.len() + 1
+            models.len()
         );
     }
-    if let Some(m) = others.iter().find(|m| m.info.kind != model.info.kind) {
+    if let Some(m) = models.iter().find(|m| m.info.kind != model.info.kind) {
         anyhow::bail!(
             "{}: a {} model cannot be averaged with {}, a {} model",
             m.dir.display(),
@@ -191,35 +214,9 @@ pub fn predict(
         }
     };
     let infer = model.infer(plan.rotations, plan.scoring);
-    let scored = model.predict(&map, plan.batch, &infer, progress);
-    let (mut score, votes) = match scored {
-        Ok(s) => s,
-        Err(e) => {
-            progress.finish();
-            return Err(e.into());
-        }
-    };
-    for m in &others {
-        let infer = m.infer(plan.rotations, plan.scoring);
-        let scored = m.predict(&map, plan.batch, &infer, progress);
-        let (s, _) = match scored {
-            Ok(s) => s,
-            Err(e) => {
-                progress.finish();
-                return Err(e.into());
-            }
-        };
-        for (a, b) in score.iter_mut().zip(&s) {
-            *a += b;
-        }
-    }
+    let scored = mean_scores(&models, &map, plan, progress);
     progress.finish();
-    if !others.is_empty() {
-        let n = (others.len() + 1) as f32;
-        for a in &mut score {
-            *a /= n;
-        }
-    }
+    let (score, votes) = scored?;
     let points = score.len();
     let output = match (&plan.out, session) {
         (Some(out), _) => {
@@ -232,7 +229,7 @@ pub fn predict(
         }
         (None, Some((site, session))) => {
             let id = model_id(&plan.model, plan.model_id.as_deref())?;
-            let mut meta = prediction_meta(&model, &infer);
+            let mut meta = prediction_meta(model, &infer);
             // Where the model is and how it ran, so that `lts verify --repair` can score the
             // session again.
             let dir = plan
@@ -257,12 +254,9 @@ pub fn predict(
         }
         (None, None) => anyhow::bail!("a file input needs an output file for the scored points"),
     };
-    let models = others.len() + 1;
-    let threshold = (model.info.threshold + others.iter().map(|m| m.info.threshold).sum::<f64>())
-        / models as f64;
     Ok(PredictReport {
-        models,
-        threshold,
+        models: models.len(),
+        threshold: models.iter().map(|m| m.info.threshold).sum::<f64>() / models.len() as f64,
         points,
         points_per_s: points as f64 / start.elapsed().as_secs_f64().max(1e-9),
         output,
