@@ -384,6 +384,11 @@ fn sessions_in_independent_frames_register_as_small_offsets_do() {
         assert!(!out.contains("not registered"), "{out}");
         env.ok(&["label", "--site", "lot"]);
     }
+    let check = turned.ok(&["check", "--site", "lot"]);
+    assert!(
+        check.contains("lot/s02: ") && check.contains("(icp from the global search): overlap"),
+        "{check}"
+    );
     let site = SiteId::new("lot").unwrap();
     let (a, b) = (small.open_lake(), turned.open_lake());
     for k in 1..4 {
@@ -394,6 +399,12 @@ fn sessions_in_independent_frames_register_as_small_offsets_do() {
         };
         let ((ra, fa), (rb, fb)) = (reg(&a), reg(&b));
         assert!(rb.converged, "{id}: {rb:?}");
+        // The small offsets start ICP from the recorded frame; the turned sessions from the
+        // global search's guess (their own frames lay nothing on the reference), and the
+        // catalog says so, with the levels ICP ran.
+        assert_eq!(ra.start.as_deref(), Some("initial"), "{id}: {ra:?}");
+        assert_eq!(rb.start.as_deref(), Some("global-search"), "{id}: {rb:?}");
+        assert_eq!(rb.pyramid_m, [1.0, 0.5, 0.25, 0.1], "{id}: {rb:?}");
         // Where the session's points are, in world coordinates of the small-offset frame.
         let pts = a.read_points(&site, &id, None).unwrap();
         let n = pts.len() as f64;

@@ -1,32 +1,35 @@
 //! Labelling as a sharded job: [`plan_labels`] writes a deterministic list of tasks into the
-//! lake (`_lts/jobs/<job>/`: one task per session and tile, the sessions' coverage maps, and the
-//! inputs' fingerprints); [`run_tasks`] runs one worker's share of them anywhere (a Kubernetes
-//! Indexed Job, a Slurm array, plain processes), each task into a file of its own name, so a
-//! retried task overwrites only itself; [`commit_labels`] publishes every task's result in one
-//! commit of the labels table (then the sessions table), and refuses, naming them, when tasks
-//! are missing.
+//! lake (`_lts/jobs/<job>/`: one task per session and tile, the sessions' coverage maps, the
+//! inputs' fingerprints, and what each row group of every session's prepared points holds);
+//! [`run_tasks`] runs one worker's share of them anywhere (a Kubernetes Indexed Job, a Slurm
+//! array, plain processes), each task into a file of its own name, so a retried task overwrites
+//! only itself; [`commit_labels`] publishes every task's result in one commit of the labels
+//! table (then the sessions table), and refuses, naming them, when tasks are missing.
 //!
 //! A task labels the points of one session inside one tile against every other session's
 //! points inside the tile grown by a margin of the capped distance (plus 1 cm), with the
 //! sessions' whole coverage maps: every nearest neighbour within the cap lies inside, so the
-//! result equals the unsharded labelling bit for bit. A worker reads the sessions whole from the
-//! lake (it does not prune row groups), sorts their points into tiles once, and runs its share
-//! tile by tile, building each other session's index of a grown tile once for all the tile's
-//! tasks it has.
+//! result equals the unsharded labelling bit for bit. A worker's share is whole tiles, a run of
+//! the site's tiles in row order ([`tile_share`]), and it reads from the lake only the row groups
+//! whose labelled points (their bounds in the reference frame, from the plan) reach its tiles
+//! grown by the margin: its memory follows its part of the site, not the archive. It runs its
+//! share tile by tile, building each other session's index of a grown tile once for all the
+//! tile's tasks it has. The planner and the commit read one session at a time.
 
 use std::collections::BTreeMap;
 
 use lts_core::{JobId, SessionId, SiteId};
-use lts_lake::Lake;
-use lts_lake::jobs::{
-    BadTask, JobError, JobFiles, JobKind, JobPlan, TaskProblem, share, task_header,
-};
+use lts_lake::jobs::{BadTask, JobError, JobFiles, JobKind, JobPlan, TaskProblem, task_header};
+use lts_lake::{Lake, RowGroup};
 use serde::{Deserialize, Serialize};
 
 use crate::coverage::Coverage;
 use crate::labels::{LabelParams, SessionLabels, merge_distances, observed_coverage};
 use crate::nn::GridIndex;
-use crate::stage::{LabelMode, LabelReport, LabelStageError, RunInputs, publish, run_inputs};
+use crate::stage::{
+    LabelMode, LabelReport, LabelStageError, RunSessions, publish_sessions, run_sessions,
+    to_reference,
+};
 use crate::tiled::{in_grown, margin_for, tile_of};
 
 const MAGIC: &[u8; 8] = b"LTSTASK1";
@@ -67,6 +70,11 @@ pub struct LabelPlan {
     pub margin_m: f32,
     /// The tasks, in order (session, then tile row, then column).
     pub tasks: Vec<LabelTask>,
+    /// Per session (index order), its prepared points' row groups in stored order and what each
+    /// holds of the points it labels: what lets a worker read only the row groups near its
+    /// tiles. Empty in plans written before it existed (a worker refuses them).
+    #[serde(default)]
+    pub row_groups: Vec<Vec<PlannedGroup>>,
     /// When it was planned.
     pub created_at: String,
     /// A hash of the plan's content, written into every task's output.
@@ -75,6 +83,21 @@ pub struct LabelPlan {
 
 impl JobPlan for LabelPlan {
     const KIND: JobKind = JobKind::Label;
+}
+
+/// One row group of a session's prepared points, as a worker reads it: where the points it
+/// labels lie in the reference frame and where they start among the session's labelled points.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannedGroup {
+    /// The row group.
+    pub group: RowGroup,
+    /// The session's labelled points (off the ground, not outliers) before it.
+    pub kept_before: u64,
+    /// Its labelled points.
+    pub kept: u64,
+    /// Least x, least y, greatest x, greatest y of its labelled points in the reference frame;
+    /// none when it holds none.
+    pub bounds: Option<[f32; 4]>,
 }
 
 /// What a worker did.
@@ -86,6 +109,12 @@ pub struct TaskReport {
     pub skipped: Vec<usize>,
     /// Points labelled now.
     pub points: u64,
+    /// Labelled points of the sessions read from the lake to run them (those of the row groups
+    /// near the share's tiles; 0 when nothing ran).
+    pub points_read: u64,
+    /// Labelled points of every session of the plan: what a worker would read without row
+    /// groups.
+    pub points_planned: u64,
     /// Seconds.
     pub seconds: f64,
 }
@@ -135,6 +164,14 @@ pub enum ShardError {
         /// Points the plan says it has.
         planned: usize,
     },
+    /// The plan has no row-group index (an earlier lts planned it).
+    #[error(
+        "job {job}: planned by an earlier lts, without the row groups its workers read; plan a new job"
+    )]
+    NoRowGroups {
+        /// The job.
+        job: JobId,
+    },
     /// Every task's output is there, but some points of a session are in none.
     #[error("job {job}: session {session}: points no task labelled")]
     Unlabelled {
@@ -176,16 +213,24 @@ pub fn plan_labels(
     let files = lake.job_files(job);
     files.check_unplanned()?;
     let _lock = lake.lock_site(site).map_err(LabelStageError::from)?;
-    let run = run_inputs(lake, site, params, false)?;
-    let inputs = run.as_inputs();
-    for (k, (s, i)) in inputs.iter().zip(&run.inputs).enumerate() {
-        let cov = observed_coverage(s, &i.observed, params);
-        files.write_json(&coverage_file(k), &cov)?;
-    }
+    let run = run_sessions(lake, site, params, false)?;
     let mut tasks = Vec::new();
-    for (k, s) in inputs.iter().enumerate() {
+    let mut row_groups = Vec::with_capacity(run.len());
+    // One session at a time: its coverage, its tasks and its row groups.
+    for k in 0..run.len() {
+        let (input, groups) = run.load_grouped(lake, k, params)?;
+        let s = crate::labels::SessionInput {
+            id: input.id.as_str(),
+            points: &input.points,
+            coverage_points: &input.points,
+            sensor_positions: &input.sensors,
+        };
+        files.write_json(
+            &coverage_file(k),
+            &observed_coverage(&s, &input.observed, params),
+        )?;
         let mut counts: BTreeMap<(i64, i64), usize> = BTreeMap::new();
-        for p in s.points {
+        for p in &input.points {
             let [ix, iy] = tile_of(*p, tile_size_m);
             *counts.entry((iy, ix)).or_default() += 1;
         }
@@ -197,16 +242,18 @@ pub fn plan_labels(
                 points: n,
             });
         }
+        row_groups.push(groups);
     }
     let mut plan = LabelPlan {
         job: job.clone(),
         site: site.clone(),
-        sessions: run.ids.clone(),
-        fingerprints: run.fingerprints.clone(),
+        sessions: run.ids(),
+        fingerprints: run.fingerprints(),
         params: *params,
         tile_size_m,
         margin_m: margin_for(params),
         tasks,
+        row_groups,
         created_at: chrono::Utc::now().to_rfc3339(),
         plan_hash: 0,
     };
@@ -220,15 +267,16 @@ pub fn read_plan(lake: &Lake, job: &JobId) -> Result<LabelPlan, ShardError> {
     Ok(lake.job_files(job).read_plan()?)
 }
 
-/// The site's inputs, checked against the plan: the same sessions with the same fingerprints.
-fn checked_inputs(lake: &Lake, plan: &LabelPlan) -> Result<RunInputs, ShardError> {
-    let run = run_inputs(lake, &plan.site, &plan.params, false)?;
-    if run.ids != plan.sessions || run.fingerprints != plan.fingerprints {
+/// The site's sessions, checked against the plan: the same sessions with the same
+/// fingerprints (nothing is read of their points).
+fn checked_sessions(lake: &Lake, plan: &LabelPlan) -> Result<RunSessions, ShardError> {
+    let run = run_sessions(lake, &plan.site, &plan.params, false)?;
+    if run.ids() != plan.sessions || run.fingerprints() != plan.fingerprints {
         return Err(ShardError::SiteChanged {
             job: plan.job.clone(),
             site: plan.site.clone(),
             planned: plan.sessions.clone(),
-            now: run.ids.clone(),
+            now: run.ids(),
         });
     }
     Ok(run)
@@ -277,23 +325,100 @@ fn decode(files: &JobFiles, plan: &LabelPlan, task: &LabelTask) -> Result<TaskOu
     Ok(out)
 }
 
-/// Each session's points by tile: for every tile, the indices of its points in ascending order.
-type Tiles = BTreeMap<[i64; 2], Vec<u32>>;
-
-/// Sorts every session's points into tiles of `size` once, so that a task reads its tile and
-/// its margin from the few tiles they touch rather than from the whole sessions.
-fn tiles_of(run: &RunInputs, size: f32) -> Vec<Tiles> {
-    use rayon::prelude::*;
-    run.inputs
-        .par_iter()
-        .map(|input| {
-            let mut tiles = Tiles::new();
-            for (i, p) in input.points.iter().enumerate() {
-                tiles.entry(tile_of(*p, size)).or_default().push(i as u32);
-            }
-            tiles
-        })
+/// The tasks of worker `index` of `count`: whole tiles, the plan's tiles in row order (y, then
+/// x) cut into `count` runs of about as many points each, so that a worker's tiles lie
+/// together and it reads only the row groups around them. Every task is in exactly one share.
+pub fn tile_share(plan: &LabelPlan, index: usize, count: usize) -> Vec<usize> {
+    let mut tiles: BTreeMap<(i64, i64), u64> = BTreeMap::new();
+    for t in &plan.tasks {
+        *tiles.entry((t.tile[1], t.tile[0])).or_default() += t.points as u64;
+    }
+    let total = tiles.values().sum::<u64>().max(1) as u128;
+    let mut before = 0u64;
+    let mut owner: BTreeMap<(i64, i64), usize> = BTreeMap::new();
+    for (tile, n) in tiles {
+        let w = (before as u128 * count as u128 / total) as usize;
+        owner.insert(tile, w.min(count.saturating_sub(1)));
+        before += n;
+    }
+    plan.tasks
+        .iter()
+        .filter(|t| owner.get(&(t.tile[1], t.tile[0])) == Some(&index))
+        .map(|t| t.index)
         .collect()
+}
+
+/// What a worker holds of one session: the labelled points it read (those of the row groups
+/// near its tiles), in the session's order, with their indices among the session's labelled
+/// points, and those points by tile.
+struct Part {
+    idx: Vec<u32>,
+    points: Vec<[f32; 3]>,
+    /// For every tile, the positions (into `idx` and `points`) of its points, ascending.
+    tiles: BTreeMap<[i64; 2], Vec<u32>>,
+}
+
+/// Reads of session `k` the row groups whose labelled points reach one of `boxes` (tiles grown
+/// by the margin, as least x, least y, greatest x, greatest y), moved into the reference frame.
+fn read_part(
+    lake: &Lake,
+    plan: &LabelPlan,
+    run: &RunSessions,
+    k: usize,
+    boxes: &[[f32; 4]],
+) -> Result<Part, ShardError> {
+    let touches = |b: &[f32; 4]| {
+        boxes
+            .iter()
+            .any(|g| b[0] <= g[2] && b[2] >= g[0] && b[1] <= g[3] && b[3] >= g[1])
+    };
+    let wanted: Vec<&PlannedGroup> = plan.row_groups[k]
+        .iter()
+        .filter(|g| g.bounds.as_ref().is_some_and(touches))
+        .collect();
+    let groups: Vec<RowGroup> = wanted.iter().map(|g| g.group.clone()).collect();
+    let m = lake
+        .read_prepared_groups(&plan.site, &plan.sessions[k], &groups)
+        .map_err(LabelStageError::from)?;
+    let t = run.pose(k);
+    let mut part = Part {
+        idx: Vec::new(),
+        points: Vec::new(),
+        tiles: BTreeMap::new(),
+    };
+    let mut row = 0usize;
+    for g in wanted {
+        let mut i = g.kept_before;
+        for r in row..row + g.group.rows as usize {
+            if !m.ground[r] && !m.outlier[r] {
+                part.idx.push(i as u32);
+                part.points.push(to_reference(&t, m.xyz[r]));
+                i += 1;
+            }
+        }
+        if i != g.kept_before + g.kept {
+            return Err(LabelStageError::NotReady {
+                site: plan.site.clone(),
+                message: format!(
+                    "session {}: row group {} of {} holds {} labelled points, the plan says {}",
+                    plan.sessions[k],
+                    g.group.index,
+                    g.group.file,
+                    i - g.kept_before,
+                    g.kept
+                ),
+            }
+            .into());
+        }
+        row += g.group.rows as usize;
+    }
+    for (pos, p) in part.points.iter().enumerate() {
+        part.tiles
+            .entry(tile_of(*p, plan.tile_size_m))
+            .or_default()
+            .push(pos as u32);
+    }
+    Ok(part)
 }
 
 /// The other sessions' indices over one grown tile, kept while a worker runs that tile's tasks
@@ -308,16 +433,15 @@ struct TileIndices {
 fn run_task(
     plan: &LabelPlan,
     task: &LabelTask,
-    run: &RunInputs,
-    tiles: &[Tiles],
+    parts: &[Part],
     coverage: &[Coverage],
     cache: &mut TileIndices,
 ) -> TaskOutput {
     let size = plan.tile_size_m;
     let k = task.session;
-    let pts = &run.inputs[k].points;
-    let idx: Vec<u32> = tiles[k].get(&task.tile).cloned().unwrap_or_default();
-    let query: Vec<[f32; 3]> = idx.iter().map(|&i| pts[i as usize]).collect();
+    let mine: &[u32] = parts[k].tiles.get(&task.tile).map_or(&[], Vec::as_slice);
+    let idx: Vec<u32> = mine.iter().map(|&p| parts[k].idx[p as usize]).collect();
+    let query: Vec<[f32; 3]> = mine.iter().map(|&p| parts[k].points[p as usize]).collect();
     let (x0, y0) = (task.tile[0] as f32 * size, task.tile[1] as f32 * size);
     let m = plan.margin_m;
     let (lo, hi) = ([x0 - m, y0 - m], [x0 + size + m, y0 + size + m]);
@@ -327,10 +451,10 @@ fn run_task(
     );
     if cache.tile != Some(task.tile) {
         cache.tile = Some(task.tile);
-        cache.by_session = (0..run.inputs.len()).map(|_| None).collect();
+        cache.by_session = (0..parts.len()).map(|_| None).collect();
     }
     let mut state = SessionLabels::new(query.len());
-    for (j, input) in run.inputs.iter().enumerate() {
+    for (j, part) in parts.iter().enumerate() {
         if j == k {
             continue;
         }
@@ -338,7 +462,8 @@ fn run_task(
             // The points of the tiles the grown tile touches, in the session's order, then
             // those inside it: the same points, in the same order, as a filter of the whole
             // session.
-            let mut cand: Vec<u32> = tiles[j]
+            let mut cand: Vec<u32> = part
+                .tiles
                 .range([tx0, ty0]..=[tx1, ty1])
                 .filter(|(t, _)| (ty0..=ty1).contains(&t[1]))
                 .flat_map(|(_, v)| v.iter().copied())
@@ -346,7 +471,7 @@ fn run_task(
             cand.sort_unstable();
             let near: Vec<[f32; 3]> = cand
                 .into_iter()
-                .map(|i| input.points[i as usize])
+                .map(|p| part.points[p as usize])
                 .filter(|p| in_grown(*p, task.tile, size, m))
                 .collect();
             GridIndex::build(&near, plan.params.max_distance_m, plan.params.nn_cell_m)
@@ -356,9 +481,8 @@ fn run_task(
     TaskOutput { idx, state }
 }
 
-/// Runs the share `index` of `count` workers of job `job`: every task whose position modulo
-/// `count` is `index`, skipping those whose output is already there and valid. `progress` counts
-/// the share's tasks.
+/// Runs the share `index` of `count` workers of job `job` ([`tile_share`]), skipping the tasks
+/// whose output is already there and valid. `progress` counts the share's tasks.
 pub fn run_tasks(
     lake: &Lake,
     job: &JobId,
@@ -371,7 +495,10 @@ pub fn run_tasks(
     files.check_worker(index, count)?;
     let plan: LabelPlan = files.read_plan()?;
     files.check_uncommitted()?;
-    let share: Vec<&LabelTask> = share(plan.tasks.len(), index, count)
+    if plan.row_groups.len() != plan.sessions.len() {
+        return Err(ShardError::NoRowGroups { job: job.clone() });
+    }
+    let share: Vec<&LabelTask> = tile_share(&plan, index, count)
         .into_iter()
         .map(|t| &plan.tasks[t])
         .collect();
@@ -380,6 +507,8 @@ pub fn run_tasks(
         ran: Vec::new(),
         skipped: Vec::new(),
         points: 0,
+        points_read: 0,
+        points_planned: plan.row_groups.iter().flatten().map(|g| g.kept).sum(),
         seconds: 0.0,
     };
     let todo: Vec<&LabelTask> = share
@@ -394,18 +523,30 @@ pub fn run_tasks(
         })
         .collect();
     if !todo.is_empty() {
-        let run = checked_inputs(lake, &plan)?;
+        let run = checked_sessions(lake, &plan)?;
         let coverage: Vec<Coverage> = (0..plan.sessions.len())
             .map(|k| files.read_json(&coverage_file(k)))
             .collect::<Result<_, JobError>>()?;
-        let tiles = tiles_of(&run, plan.tile_size_m);
+        let (size, m) = (plan.tile_size_m, plan.margin_m);
+        let mut boxes: Vec<[f32; 4]> = todo
+            .iter()
+            .map(|t| {
+                let (x0, y0) = (t.tile[0] as f32 * size, t.tile[1] as f32 * size);
+                [x0 - m, y0 - m, x0 + size + m, y0 + size + m]
+            })
+            .collect();
+        boxes.dedup();
+        let parts: Vec<Part> = (0..plan.sessions.len())
+            .map(|k| read_part(lake, &plan, &run, k, &boxes))
+            .collect::<Result<_, _>>()?;
+        report.points_read = parts.iter().map(|p| p.idx.len() as u64).sum();
         // A tile's tasks one after the other, so that each session's index of the tile is
         // built once for all of them.
         let mut todo = todo;
         todo.sort_by_key(|t| (t.tile, t.session));
         let mut cache = TileIndices::default();
         for t in todo {
-            let out = run_task(&plan, t, &run, &tiles, &coverage, &mut cache);
+            let out = run_task(&plan, t, &parts, &coverage, &mut cache);
             if out.idx.len() != t.points {
                 return Err(ShardError::TilePoints {
                     job: job.clone(),
@@ -433,68 +574,66 @@ pub fn commit_labels(lake: &Lake, job: &JobId) -> Result<LabelReport, ShardError
     let plan: LabelPlan = files.read_plan()?;
     files.check_uncommitted()?;
     let _lock = lake.lock_site(&plan.site).map_err(LabelStageError::from)?;
-    let run = checked_inputs(lake, &plan)?;
-    let mut states: Vec<SessionLabels> = run
-        .inputs
+    let run = checked_sessions(lake, &plan)?;
+    // Every task's output is checked before anything is written.
+    let bad: Vec<BadTask> = plan
+        .tasks
         .iter()
-        .map(|i| SessionLabels::new(i.points.len()))
-        .collect();
-    let mut filled: Vec<Vec<bool>> = run
-        .inputs
-        .iter()
-        .map(|i| vec![false; i.points.len()])
-        .collect();
-    let mut bad: Vec<BadTask> = Vec::new();
-    for t in &plan.tasks {
-        let problem = match decode(&files, &plan, t) {
-            Ok(out) => {
-                let (s, f) = (&mut states[t.session], &mut filled[t.session]);
-                let mut misplaced = None;
-                for (n, &i) in out.idx.iter().enumerate() {
-                    let i = i as usize;
-                    if i >= f.len() || f[i] {
-                        misplaced = Some(TaskProblem::Misplaced { point: i });
-                        break;
-                    }
-                    f[i] = true;
-                    s.max_d[i] = out.state.max_d[n];
-                    s.argmax[i] = out.state.argmax[n];
-                    s.n_sessions[i] = out.state.n_sessions[n];
-                }
-                misplaced
-            }
-            Err(why) => Some(why),
-        };
-        if let Some(problem) = problem {
-            bad.push(BadTask {
+        .filter_map(|t| {
+            decode(&files, &plan, t).err().map(|problem| BadTask {
                 index: t.index,
                 session: plan.sessions[t.session].clone(),
                 problem,
+            })
+        })
+        .collect();
+    JobError::check_tasks(job, plan.tasks.len(), bad)?;
+    // Then one session at a time: its tasks' results in its own order.
+    let mut state = |k: usize, n: usize| -> Result<SessionLabels, ShardError> {
+        let mut s = SessionLabels::new(n);
+        let mut filled = vec![false; n];
+        let mut bad = Vec::new();
+        for t in plan.tasks.iter().filter(|t| t.session == k) {
+            let bad_task = |problem| BadTask {
+                index: t.index,
+                session: plan.sessions[k].clone(),
+                problem,
+            };
+            let out = match decode(&files, &plan, t) {
+                Ok(out) => out,
+                Err(problem) => {
+                    bad.push(bad_task(problem));
+                    continue;
+                }
+            };
+            for (m, &i) in out.idx.iter().enumerate() {
+                let i = i as usize;
+                if i >= n || filled[i] {
+                    bad.push(bad_task(TaskProblem::Misplaced { point: i }));
+                    break;
+                }
+                filled[i] = true;
+                s.max_d[i] = out.state.max_d[m];
+                s.argmax[i] = out.state.argmax[m];
+                s.n_sessions[i] = out.state.n_sessions[m];
+            }
+        }
+        JobError::check_tasks(job, plan.tasks.len(), bad)?;
+        if filled.iter().any(|f| !f) {
+            return Err(ShardError::Unlabelled {
+                job: job.clone(),
+                session: plan.sessions[k].clone(),
             });
         }
-    }
-    if !bad.is_empty() {
-        return Err(JobError::TasksMissing {
-            job: job.clone(),
-            tasks: plan.tasks.len(),
-            bad,
-        }
-        .into());
-    }
-    if let Some(k) = filled.iter().position(|f| f.iter().any(|x| !x)) {
-        return Err(ShardError::Unlabelled {
-            job: job.clone(),
-            session: plan.sessions[k].clone(),
-        });
-    }
-    let (version, points) = publish(
+        Ok(s)
+    };
+    let (version, points) = publish_sessions(
         lake,
         &plan.site,
         &run,
-        &states,
         &plan.params,
         LabelMode::Sharded,
-        &[],
+        &mut state,
     )?;
     files.mark_committed("labels_version", Some(version))?;
     Ok(LabelReport {
@@ -639,6 +778,76 @@ mod tests {
                     text.contains("changed since the job was planned (sessions then: s00, s01, s02; now: s00, s01, s02, s03)"),
                     "{text}"
                 );
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn workers_read_only_the_row_groups_near_their_tiles() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
+        let site = SiteId::new("street").expect("site");
+        // A long site: 36 copies of the test scene along y, 133 k points a session, so three
+        // row groups a session, each a stretch of the street.
+        let copies: Vec<[f32; 2]> = (0..36).map(|i| [0.0, 20.0 * i as f32]).collect();
+        let ids: Vec<SessionId> = (0..3)
+            .map(|k| crate::testutil::add_session(&lake, &site, k, &copies))
+            .collect();
+        let params = LabelParams::default();
+        let j = job("street");
+        let plan = plan_labels(&lake, &site, &params, 25.0, &j).expect("plan");
+        assert!(
+            plan.row_groups.iter().all(|g| g.len() == 3),
+            "{:?}",
+            plan.row_groups
+        );
+        let planned: u64 = plan.row_groups.iter().flatten().map(|g| g.kept).sum();
+
+        // Three workers: whole tiles each, every task in exactly one share.
+        let shares: Vec<Vec<usize>> = (0..3).map(|w| tile_share(&plan, w, 3)).collect();
+        let mut all: Vec<usize> = shares.iter().flatten().copied().collect();
+        all.sort_unstable();
+        assert_eq!(all, (0..plan.tasks.len()).collect::<Vec<_>>());
+        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+            assert!(shares[a].iter().all(|&t| {
+                shares[b]
+                    .iter()
+                    .all(|&u| plan.tasks[t].tile != plan.tasks[u].tile)
+            }));
+        }
+        let reads: Vec<u64> = (0..3)
+            .map(|w| {
+                let rep = run_tasks(&lake, &j, w, 3, &lts_core::NoProgress).expect("worker");
+                assert_eq!(rep.points_planned, planned);
+                assert_eq!(rep.ran.len(), shares[w].len());
+                rep.points_read
+            })
+            .collect();
+        println!("points read: {reads:?} of {planned}");
+        assert!(reads.iter().all(|&r| r <= planned), "{reads:?}");
+        assert!(
+            reads.iter().any(|&r| (r as f64) < 0.6 * planned as f64),
+            "no worker left row groups out: {reads:?} of {planned}"
+        );
+        let sharded = commit_labels(&lake, &j).expect("commit").labels_version;
+        let full = label_site(&lake, &site, &params, true).expect("full run");
+        assert!(
+            bits(&lake, &site, &ids, sharded) == bits(&lake, &site, &ids, full.labels_version),
+            "sharded labels differ from the full run"
+        );
+
+        // A plan without the row-group index (an earlier lts) is refused, named.
+        let mut old = plan.clone();
+        old.row_groups.clear();
+        let j2 = job("old");
+        let files = lake.job_files(&j2);
+        old.job = j2.clone();
+        old.plan_hash = files.plan_hash(&old).expect("hash");
+        files.write_plan(&old).expect("write plan");
+        match run_tasks(&lake, &j2, 0, 1, &lts_core::NoProgress) {
+            Err(e @ ShardError::NoRowGroups { .. }) => {
+                assert!(e.to_string().contains("plan a new job"), "{e}")
             }
             other => panic!("{other:?}"),
         }

@@ -122,19 +122,22 @@ fn fingerprint(r: &SessionRecord, prep: &PrepStage, reg: &RegisterStage) -> Stri
     )
 }
 
-fn load_input(
+/// A point of a session's frame in the reference frame, as every labelling path computes it.
+pub(crate) fn to_reference(t: &lts_core::Pose, p: [f32; 3]) -> [f32; 3] {
+    let q = t * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    [q.x as f32, q.y as f32, q.z as f32]
+}
+
+/// Session `r`'s inputs in the reference frame, from its prepared points `m`.
+fn input_from(
     lake: &Lake,
     r: &SessionRecord,
     reg: &RegisterStage,
     sensor_range_m: f32,
+    m: &lts_core::PreparedMap,
 ) -> Result<Input, LabelStageError> {
     let t = reg.pose();
-    let m = lake.read_prepared(&r.site, &r.session)?;
-    let to_ref = |i: usize| {
-        let p =
-            t * nalgebra::Point3::new(m.xyz[i][0] as f64, m.xyz[i][1] as f64, m.xyz[i][2] as f64);
-        [p.x as f32, p.y as f32, p.z as f32]
-    };
+    let to_ref = |i: usize| to_reference(&t, m.xyz[i]);
     let points: Vec<[f32; 3]> = m.kept().into_iter().map(to_ref).collect();
     let observed = (0..m.len())
         .filter(|&i| !m.outlier[i])
@@ -165,6 +168,16 @@ fn load_input(
         observed,
         sensors,
     })
+}
+
+fn load_input(
+    lake: &Lake,
+    r: &SessionRecord,
+    reg: &RegisterStage,
+    sensor_range_m: f32,
+) -> Result<Input, LabelStageError> {
+    let m = lake.read_prepared(&r.site, &r.session)?;
+    input_from(lake, r, reg, sensor_range_m, &m)
 }
 
 /// The previous run for `site`: its sessions (in index order), fingerprints and parameters.
@@ -268,6 +281,58 @@ impl RunSessions {
         load_input(lake, r, g, params.sensor_range_m)
     }
 
+    /// Reads session `k`'s inputs in the reference frame through its row groups, and what each
+    /// row group holds of them (see [`crate::shard::PlannedGroup`]).
+    pub(crate) fn load_grouped(
+        &self,
+        lake: &Lake,
+        k: usize,
+        params: &LabelParams,
+    ) -> Result<(Input, Vec<crate::shard::PlannedGroup>), LabelStageError> {
+        let (r, _, g) = &self.ready[k];
+        let groups = lake.prepared_row_groups(&r.site, &r.session)?;
+        let m = lake.read_prepared_groups(&r.site, &r.session, &groups)?;
+        let input = input_from(lake, r, g, params.sensor_range_m, &m)?;
+        let mut planned = Vec::with_capacity(groups.len());
+        let (mut row, mut kept_before) = (0usize, 0u64);
+        for group in groups {
+            let rows = row..row + group.rows as usize;
+            let kept = rows
+                .clone()
+                .filter(|&i| !m.ground[i] && !m.outlier[i])
+                .count() as u64;
+            let pts = &input.points[kept_before as usize..(kept_before + kept) as usize];
+            let bounds = pts.iter().fold(None, |b: Option<[f32; 4]>, p| {
+                let [x0, y0, x1, y1] = b.unwrap_or([p[0], p[1], p[0], p[1]]);
+                Some([x0.min(p[0]), y0.min(p[1]), x1.max(p[0]), y1.max(p[1])])
+            });
+            planned.push(crate::shard::PlannedGroup {
+                group,
+                kept_before,
+                kept,
+                bounds,
+            });
+            row = rows.end;
+            kept_before += kept;
+        }
+        Ok((input, planned))
+    }
+
+    /// Session `k`'s `reference_from_session`.
+    pub(crate) fn pose(&self, k: usize) -> lts_core::Pose {
+        self.ready[k].2.pose()
+    }
+
+    /// The number of sessions.
+    pub(crate) fn len(&self) -> usize {
+        self.ready.len()
+    }
+
+    /// The labelling parameters' JSON, as the commit records them.
+    pub(crate) fn params_json(&self) -> &Value {
+        &self.params_json
+    }
+
     /// How many leading sessions keep their stored labels: the previous run's sessions, when
     /// they come first here with the same inputs and parameters and sessions were added after
     /// them. `None`: everything is computed.
@@ -286,16 +351,14 @@ impl RunSessions {
         same.then_some(p.sessions.len())
     }
 
-    /// Reads every session's inputs at once (the sharded job and the repair's recompute).
+    /// Reads every session's inputs at once (the repair's recompute).
     fn load_all(self, lake: &Lake, params: &LabelParams) -> Result<RunInputs, LabelStageError> {
         let inputs: Vec<Input> = (0..self.ready.len())
             .map(|k| self.load(lake, k, params))
             .collect::<Result<_, _>>()?;
         Ok(RunInputs {
             ids: self.ids(),
-            fingerprints: self.fingerprints(),
             inputs,
-            params_json: self.params_json,
         })
     }
 }
@@ -303,10 +366,7 @@ impl RunSessions {
 /// The sessions of a labelling run with their inputs in the reference frame, all in memory.
 pub(crate) struct RunInputs {
     pub(crate) ids: Vec<SessionId>,
-    /// Every session's fingerprint, in index order.
-    pub(crate) fingerprints: Vec<String>,
     pub(crate) inputs: Vec<Input>,
-    pub(crate) params_json: Value,
 }
 
 impl RunInputs {
@@ -458,35 +518,40 @@ fn commit_run(
     Ok(version)
 }
 
-/// Writes the labels of a run (`states[k]` of session `run.ids[k]`) in one commit of the
-/// labels table, then records the label stage in the sessions table; returns the labels version.
-pub(crate) fn publish(
+/// Writes the labels of a run one session at a time, so that one session is in memory at once:
+/// session `k`'s inputs are read, `state(k, n)` gives the state of its `n` labelled points, its
+/// labels file is written; then one commit of the labels table and the label stage of every
+/// session in the sessions table.
+pub(crate) fn publish_sessions<E: From<LabelStageError>>(
     lake: &Lake,
     site: &SiteId,
-    run: &RunInputs,
-    states: &[SessionLabels],
+    run: &RunSessions,
     params: &LabelParams,
     mode: LabelMode,
-    added: &[SessionId],
-) -> Result<(i64, Vec<u64>), LabelStageError> {
-    let ids = &run.ids;
-    let mut writer = lake.labels_writer(site, ids)?;
+    state: &mut dyn FnMut(usize, usize) -> Result<SessionLabels, E>,
+) -> Result<(i64, Vec<u64>), E> {
+    let ids = run.ids();
+    let mut writer = lake
+        .labels_writer(site, &ids)
+        .map_err(LabelStageError::from)?;
     let mut points = Vec::with_capacity(ids.len());
-    for (k, (s, i)) in states.iter().zip(&run.inputs).enumerate() {
-        let map = label_map(s, i, params);
+    for k in 0..ids.len() {
+        let input = run.load(lake, k, params)?;
+        let s = state(k, input.points.len())?;
+        let map = label_map(&s, &input, params);
         points.push(map.len() as u64);
-        writer.write(k, &map)?;
+        writer.write(k, &map).map_err(LabelStageError::from)?;
     }
     let meta = commit_meta(
         site,
-        ids,
-        run.fingerprints.clone(),
-        &run.params_json,
+        &ids,
+        run.fingerprints(),
+        run.params_json(),
         params,
         mode,
-        added,
+        &[],
     );
-    let version = commit_run(lake, site, ids, writer, &meta, params, &points)?;
+    let version = commit_run(lake, site, &ids, writer, &meta, params, &points)?;
     Ok((version, points))
 }
 

@@ -90,6 +90,8 @@ pub fn add_session(lake: &Lake, site: &SiteId, k: usize, copies: &[[f32; 2]]) ->
                 prepared_version: version,
                 method: "reference".into(),
                 reason: None,
+                start: None,
+                pyramid_m: Vec::new(),
             },
         );
     })

@@ -90,6 +90,34 @@ pub(crate) fn labels_batch(
     .map_err(|e| LakeError::arrow(LABELS.name, e))
 }
 
+/// Appends the rows of a batch of the prepared table (from `file`) to `m`.
+pub(crate) fn prepared_rows(file: &str, b: &RecordBatch, m: &mut PreparedMap) -> Result<()> {
+    let missing = |name: &str| LakeError::DataFile {
+        table: PREPARED.name.into(),
+        file: file.to_owned(),
+        message: format!("column {name} missing or of the wrong type"),
+    };
+    let f = |n: &str| {
+        b.column_by_name(n)
+            .and_then(|c| c.as_any().downcast_ref::<Float32Array>())
+            .ok_or_else(|| missing(n))
+    };
+    let flag = |n: &str| {
+        b.column_by_name(n)
+            .and_then(|c| c.as_any().downcast_ref::<BooleanArray>())
+            .ok_or_else(|| missing(n))
+    };
+    let (x, y, z, nx, ny, nz) = (f("x")?, f("y")?, f("z")?, f("nx")?, f("ny")?, f("nz")?);
+    let (g, o) = (flag("ground")?, flag("outlier")?);
+    for r in 0..b.num_rows() {
+        m.xyz.push([x.value(r), y.value(r), z.value(r)]);
+        m.normal.push([nx.value(r), ny.value(r), nz.value(r)]);
+        m.ground.push(g.value(r));
+        m.outlier.push(o.value(r));
+    }
+    Ok(())
+}
+
 pub(crate) fn column<'b, T: 'static>(
     spec: &TableSpec,
     file: &DataFile,
@@ -318,17 +346,7 @@ impl Lake {
         let mut m = PreparedMap::default();
         for (file, batches) in &decoded {
             for b in batches {
-                let f = |n: &str| column::<Float32Array>(&PREPARED, file, b, n);
-                let flag = |n: &str| column::<BooleanArray>(&PREPARED, file, b, n);
-                let (x, y, z, nx, ny, nz) =
-                    (f("x")?, f("y")?, f("z")?, f("nx")?, f("ny")?, f("nz")?);
-                let (g, o) = (flag("ground")?, flag("outlier")?);
-                for r in 0..b.num_rows() {
-                    m.xyz.push([x.value(r), y.value(r), z.value(r)]);
-                    m.normal.push([nx.value(r), ny.value(r), nz.value(r)]);
-                    m.ground.push(g.value(r));
-                    m.outlier.push(o.value(r));
-                }
+                prepared_rows(&file.path, b, &mut m)?;
             }
         }
         Ok(m)

@@ -125,6 +125,22 @@ impl fmt::Display for BadTask {
     }
 }
 
+impl JobError {
+    /// Refuses a job step when tasks are missing or damaged: [`JobError::TasksMissing`]
+    /// naming `bad` (of the plan's `tasks`), nothing when `bad` is empty.
+    pub fn check_tasks(job: &JobId, tasks: usize, bad: Vec<BadTask>) -> Result<(), JobError> {
+        if bad.is_empty() {
+            Ok(())
+        } else {
+            Err(JobError::TasksMissing {
+                job: job.clone(),
+                tasks,
+                bad,
+            })
+        }
+    }
+}
+
 /// At most this many bad tasks are named in a [`JobError::TasksMissing`] message.
 const SHOWN_BAD_TASKS: usize = 10;
 

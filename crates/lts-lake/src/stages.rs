@@ -46,6 +46,15 @@ pub struct RegisterStage {
     /// Why it failed, and what to try, for a registration that is not usable.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// Where ICP started (`initial`: the session's own frame; `global-search`: the global
+    /// search's guess, for a session recorded in a frame of its own); none for the reference
+    /// and trusted frames, and in records written before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<String>,
+    /// The voxel sizes of ICP's levels, coarse to fine, metres, as chosen for the site (see
+    /// `coarse_reach_deg`); empty where no ICP ran.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pyramid_m: Vec<f64>,
 }
 
 impl RegisterStage {
@@ -125,6 +134,8 @@ mod tests {
             prepared_version: 0,
             method: "icp".into(),
             reason: None,
+            start: None,
+            pyramid_m: Vec::new(),
         };
         assert!((s.pose().to_homogeneous() - p.to_homogeneous()).norm() < 1e-12);
     }

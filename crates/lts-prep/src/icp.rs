@@ -3,8 +3,9 @@
 //! [`register`]: coarse-to-fine (voxel pyramid) point-to-plane ICP or GICP, Gauss-Newton on SE(3)
 //! with a robust kernel, correspondences by nearest neighbour in parallel. [`global_align`]: a
 //! yaw + translation search over 2-D occupancy images, for sessions that start far apart.
-//! [`register_with_fallback`]: ICP from the recording's own guess, the global search when the
-//! result is poor.
+//! [`register_with_fallback`]: ICP from the recording's own guess, or from the global search's
+//! when the recording's frame lays little of the session on the reference ([`overlay`]), the
+//! other start when the first result is poor.
 
 use nalgebra::{Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use rayon::prelude::*;
@@ -122,6 +123,31 @@ pub struct Registration {
     pub iterations: usize,
     /// The last level converged and the inlier ratio reached `min_inlier_ratio`.
     pub converged: bool,
+    /// Where the ICP that gave this result started.
+    pub start: Start,
+    /// The voxel sizes of the levels it ran, coarse to fine, metres (the parameters' pyramid
+    /// with any coarser levels [`IcpParams::coarse_reach_deg`] put in front).
+    pub pyramid_m: Vec<f64>,
+}
+
+/// Where a registration's ICP started.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Start {
+    /// The guess it was given: the session's own frame, for `lts register`.
+    Initial,
+    /// The guess of the global search ([`global_align`]).
+    GlobalSearch,
+}
+
+impl Start {
+    /// How the catalog writes it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Start::Initial => "initial",
+            Start::GlobalSearch => "global-search",
+        }
+    }
 }
 
 fn validate(p: &IcpParams) -> Result<()> {
@@ -558,6 +584,8 @@ fn register_near_origin(
         rmse_m,
         iterations,
         converged,
+        start: Start::Initial,
+        pyramid_m: pyramid,
     })
 }
 
@@ -609,6 +637,13 @@ pub struct GlobalParams {
     pub max_voting_cells: usize,
     /// Session points scored in the refinement (an even subsample when there are more).
     pub max_refine_points: usize,
+    /// [`register_with_fallback`] starts ICP from its initial guess as given when that guess
+    /// lays at least this share of the session's structure on the reference's ([`overlay`]);
+    /// below it, the global search runs first.
+    pub overlay_enough: f64,
+    /// ...and the global search's guess becomes ICP's start when it lays at least this many
+    /// times the initial guess's share on the reference (and at least `overlay_enough`).
+    pub overlay_gain: f64,
 }
 
 impl Default for GlobalParams {
@@ -620,6 +655,8 @@ impl Default for GlobalParams {
             candidates: 6,
             max_voting_cells: 600,
             max_refine_points: 3000,
+            overlay_enough: 0.5,
+            overlay_gain: 1.5,
         }
     }
 }
@@ -898,13 +935,101 @@ pub fn stable_points(
     ))
 }
 
-/// [`register`] from `initial`; when that does not converge but fits (inlier ratio at least
-/// `icp.min_inlier_ratio`), [`register`] again from `initial` on the points that the first
-/// result finds stable ([`stable_points`] within
+/// Plan columns in which [`structure`] finds the ground, metres.
+const GROUND_COLUMN_M: f64 = 2.0;
+/// Points up to this height above the lowest point of their column are taken for ground.
+const GROUND_BAND_M: f32 = 0.5;
+
+/// The points of `cloud` that stand out of the ground: higher than [`GROUND_BAND_M`] above the
+/// lowest point of their [`GROUND_COLUMN_M`] column (facades, poles, trees, cars).
+fn structure(cloud: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    let column = |q: &[f32; 3]| {
+        [
+            cell_of(f64::from(q[0]), GROUND_COLUMN_M),
+            cell_of(f64::from(q[1]), GROUND_COLUMN_M),
+        ]
+    };
+    let mut lowest: std::collections::HashMap<[i64; 2], f32> = Default::default();
+    for q in cloud {
+        let z = lowest.entry(column(q)).or_insert(q[2]);
+        *z = z.min(q[2]);
+    }
+    cloud
+        .iter()
+        .filter(|q| q[2] > lowest[&column(q)] + GROUND_BAND_M)
+        .copied()
+        .collect()
+}
+
+/// How much of a session a transform lays on the reference, in plan: the reference's
+/// structure ([`structure`]: the ground left out, since it covers the whole footprint and so
+/// overlays wherever two footprints overlap) as an image of the global search's coarse cells
+/// dilated by one (a few metres either way: a guess a few degrees and metres off, which ICP
+/// corrects, still overlays), and an even sample of the session's structure.
+struct Overlay {
+    image: Occupancy,
+    sample: Vec<[f32; 3]>,
+    cell: f64,
+}
+
+impl Overlay {
+    fn new(reference: &[[f32; 3]], session: &[[f32; 3]], p: &GlobalParams) -> Option<Overlay> {
+        let cell = p.coarse_cell_m;
+        let (r, s) = (
+            structure(&downsample(reference, cell / 2.0)),
+            structure(&downsample(session, cell / 2.0)),
+        );
+        if r.is_empty() || s.is_empty() {
+            return None;
+        }
+        Some(Overlay {
+            image: Occupancy::new(&r, cell, 1),
+            sample: even_subsample(&downsample(&s, cell), p.max_refine_points),
+            cell,
+        })
+    }
+
+    /// The share of the session's sample that `reference_from_session` lays on the
+    /// reference's image.
+    fn share(&self, reference_from_session: &Pose) -> f64 {
+        let hits = self
+            .sample
+            .iter()
+            .filter(|q| {
+                let m = reference_from_session * Point3::from(v3(q));
+                self.image
+                    .get([cell_of(m.x, self.cell), cell_of(m.y, self.cell)])
+            })
+            .count();
+        hits as f64 / self.sample.len().max(1) as f64
+    }
+}
+
+/// How much of `session`'s structure (what stands out of the ground) `reference_from_session`
+/// lays on `reference`'s, in plan, as a share of the session's (0 to 1; 0 when either has none):
+/// what [`register_with_fallback`] compares its initial guess and the global search's by.
+pub fn overlay(
+    reference: &[[f32; 3]],
+    session: &[[f32; 3]],
+    reference_from_session: &Pose,
+    p: &GlobalParams,
+) -> f64 {
+    Overlay::new(reference, session, p).map_or(0.0, |o| o.share(reference_from_session))
+}
+
+/// Registers `session` to `reference`: ICP ([`register`]) from `initial` when that guess lays
+/// enough of the session on the reference ([`GlobalParams::overlay_enough`]); otherwise the
+/// global search ([`global_align`]) runs first, and ICP starts from its guess when it lays
+/// clearly more on the reference ([`GlobalParams::overlay_gain`]). An ICP from `initial`
+/// that does not converge but fits (inlier ratio at least `icp.min_inlier_ratio`) runs again
+/// from `initial` on the points that its result finds stable ([`stable_points`] within
 /// `icp.inlier_distance_m`: what moved between the recordings no longer pulls, which is what
 /// keeps a near-identity pair with a car driving along a street at identity); when that fails
-/// too, [`global_align`] and [`register`] from its guess, keeping the better (a converged one
-/// first, then the higher inlier ratio).
+/// too, ICP from the other start (the global guess, or `initial` when the guess came first),
+/// keeping the better (a converged one first, then the higher inlier ratio).
+///
+/// A session recorded in a frame of its own (another SLAM run: any yaw, tens of metres away)
+/// thus costs the global search and one ICP, not a failed ICP first.
 pub fn register_with_fallback(
     reference: &[[f32; 3]],
     session: &[[f32; 3]],
@@ -912,6 +1037,42 @@ pub fn register_with_fallback(
     icp: &IcpParams,
     global: &GlobalParams,
 ) -> Result<Registration> {
+    if !((0.0..=1.0).contains(&global.overlay_enough) && global.overlay_gain >= 1.0) {
+        return Err(PrepError::InvalidParam(format!(
+            "overlay_enough {} (want 0 to 1) and overlay_gain {} (want at least 1)",
+            global.overlay_enough, global.overlay_gain
+        )));
+    }
+    let overlay = Overlay::new(reference, session, global);
+    let initial_share = overlay.as_ref().map_or(1.0, |o| o.share(&initial));
+    tracing::debug!(
+        initial = initial_share,
+        "share of the session's structure the initial guess lays on the reference's"
+    );
+    let mut guess = None;
+    let mut from_guess: Option<Registration> = None;
+    if initial_share < global.overlay_enough {
+        let g = global_align(reference, session, global)?;
+        let guess_share = overlay.as_ref().map_or(0.0, |o| o.share(&g));
+        tracing::info!(
+            initial = initial_share,
+            global = guess_share,
+            "share of the session's structure laid on the reference's"
+        );
+        if guess_share >= global.overlay_enough
+            && guess_share >= global.overlay_gain * initial_share
+        {
+            let r = Registration {
+                start: Start::GlobalSearch,
+                ..register(reference, session, g, icp)?
+            };
+            if r.converged {
+                return Ok(r);
+            }
+            from_guess = Some(r);
+        }
+        guess = Some(g);
+    }
     let first = register(reference, session, initial, icp)?;
     if first.converged {
         return Ok(first);
@@ -947,12 +1108,23 @@ pub fn register_with_fallback(
             });
         }
     }
-    tracing::info!(
-        inlier_ratio = first.inlier_ratio,
-        "registration from the initial guess failed, trying the global search"
-    );
-    let guess = global_align(reference, session, global)?;
-    let second = register(reference, session, guess, icp)?;
+    let second = match from_guess {
+        Some(r) => r,
+        None => {
+            tracing::info!(
+                inlier_ratio = first.inlier_ratio,
+                "registration from the initial guess failed, trying the global search"
+            );
+            let g = match guess {
+                Some(g) => g,
+                None => global_align(reference, session, global)?,
+            };
+            Registration {
+                start: Start::GlobalSearch,
+                ..register(reference, session, g, icp)?
+            }
+        }
+    };
     let better = match (first.converged, second.converged) {
         (false, true) => second,
         (true, false) => first,
@@ -1122,6 +1294,47 @@ mod tests {
         );
         assert!(r.converged);
         assert!(et < 0.01 && er < 0.05, "{et} m {er} deg");
+    }
+
+    #[test]
+    fn a_far_start_runs_the_global_search_before_icp() {
+        let fallback = |truth: &Pose, g: &GlobalParams| {
+            let (reference, session) = sessions(truth, 60_000);
+            let at_start = overlay(&reference, &session, &Pose::identity(), g);
+            let at_truth = overlay(&reference, &session, truth, g);
+            println!("overlay: {at_start:.3} from the recorded frame, {at_truth:.3} at the truth");
+            let r = register_with_fallback(
+                &reference,
+                &session,
+                Pose::identity(),
+                &IcpParams::default(),
+                g,
+            );
+            (at_start, at_truth, r)
+        };
+        let g = GlobalParams::default();
+        // Any yaw, tens of metres: the recorded frame lays almost nothing on the reference, so
+        // ICP starts from the global search's guess (one ICP, not a failed one first).
+        let truth = pose(45.0, -30.0, 1.5, 137.0);
+        let (at_start, at_truth, r) = fallback(&truth, &g);
+        assert!(at_start < 0.2 && at_truth > 0.8, "{at_start} {at_truth}");
+        let r = r.unwrap();
+        let (et, er) = errors(&r.reference_from_session, &truth);
+        assert!(r.converged && r.start == Start::GlobalSearch, "{r:?}");
+        assert!(et < 0.01 && er < 0.05, "{et} m {er} deg");
+        assert_eq!(r.pyramid_m, IcpParams::default().voxel_pyramid_m);
+
+        // A small offset starts from the recorded frame, as before.
+        let (at_start, _, r) = fallback(&pose(1.4, -1.2, 0.3, 10.0), &g);
+        assert!(at_start >= g.overlay_enough, "{at_start}");
+        let r = r.unwrap();
+        assert!(r.converged && r.start == Start::Initial, "{r:?}");
+        let bad = GlobalParams {
+            overlay_gain: 0.5,
+            ..GlobalParams::default()
+        };
+        let err = fallback(&pose(1.4, -1.2, 0.3, 10.0), &bad).2.unwrap_err();
+        assert!(err.to_string().contains("overlay_gain 0.5"), "{err}");
     }
 
     #[test]

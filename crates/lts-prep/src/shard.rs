@@ -228,14 +228,7 @@ pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobErr
             }),
         }
     }
-    if !bad.is_empty() {
-        return Err(JobError::TasksMissing {
-            job: job.clone(),
-            tasks: plan.tasks.len(),
-            bad,
-        }
-        .into());
-    }
+    JobError::check_tasks(job, plan.tasks.len(), bad)?;
     let _lock = lake.lock_site(&plan.site).map_err(StageError::from)?;
     let refs: Vec<(SessionId, &PreparedMap, i64)> =
         maps.iter().map(|(s, m, v)| (s.clone(), m, *v)).collect();

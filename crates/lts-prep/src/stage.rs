@@ -7,7 +7,7 @@ use lts_lake::{Lake, SessionRecord};
 use serde::{Deserialize, Serialize};
 
 use crate::ground::{GroundParams, ground_filter};
-use crate::icp::{GlobalParams, IcpParams, Registration, register_with_fallback, residual};
+use crate::icp::{GlobalParams, IcpParams, Registration, Start, register_with_fallback, residual};
 use crate::normals::NormalParams;
 use crate::sor::{SorParams, sor_outliers};
 
@@ -298,6 +298,8 @@ fn register_one(
                 rmse_m,
                 iterations: 0,
                 converged: inlier_ratio >= cfg.icp.min_inlier_ratio && rmse_m.is_finite(),
+                start: Start::Initial,
+                pyramid_m: Vec::new(),
             }
         })
     } else {
@@ -318,6 +320,8 @@ fn register_one(
         prepared_version: prep.prepared_version,
         method: method.into(),
         reason,
+        start: (!cfg.trust_poses && !reg.pyramid_m.is_empty()).then(|| reg.start.as_str().into()),
+        pyramid_m: reg.pyramid_m.clone(),
     };
     Ok(match outcome {
         Ok(reg) if reg.converged => stage(&reg, method, None),
@@ -349,6 +353,8 @@ fn register_one(
                 rmse_m: 0.0,
                 iterations: 0,
                 converged: false,
+                start: Start::Initial,
+                pyramid_m: Vec::new(),
             };
             stage(
                 &failed,
@@ -413,6 +419,8 @@ pub fn register_site(
                 prepared_version: ref_prep.prepared_version,
                 method: "reference".into(),
                 reason: None,
+                start: None,
+                pyramid_m: Vec::new(),
             }
         } else {
             register_one(lake, site, r, &prep, &ref_pts, &reference.session, cfg)?

@@ -471,12 +471,16 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         ratio(icp_s, "icp_s")
     );
     println!(
-        "{:<44} {:>8.2} s   {:.2}x the small offset; {:.3} m, {:.3} deg from the small-offset result{}",
+        "{:<44} {:>8.2} s   {:.2}x the small offset; {:.3} m, {:.3} deg from the small-offset result; ICP from the {}{}",
         "registration, 137 deg and 58 m apart",
         far_s,
         far_s / icp_s.max(1e-9),
         far_err_m,
         far_err_deg,
+        match far_reg.start {
+            lts_prep::icp::Start::Initial => "recorded frame",
+            lts_prep::icp::Start::GlobalSearch => "global search's guess",
+        },
         if far_reg.converged {
             ""
         } else {

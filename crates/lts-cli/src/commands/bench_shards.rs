@@ -40,8 +40,22 @@ fn lts(lake: &Path, args: &[&str]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// One sharded labelling: plan, `workers` task processes at once, commit; the seconds of each.
-fn sharded(lake: &Path, workers: usize, tile: f32) -> anyhow::Result<[f64; 3]> {
+/// The share of the site's labelled points a worker read, from its `lts task` line ("read N of
+/// the site's M labelled points").
+fn read_share(line: &str) -> Option<f64> {
+    let rest = line.split("; read ").nth(1)?;
+    let mut words = rest.split_whitespace();
+    let read: f64 = words.next()?.parse().ok()?;
+    let total: f64 = words.nth(3)?.parse().ok()?;
+    (total > 0.0).then_some(read / total)
+}
+
+/// What one sharded labelling took: the seconds of the plan, the tasks and the commit, and the
+/// share of the site's labelled points each worker read.
+type Sharded = ([f64; 3], Vec<Option<f64>>);
+
+/// One sharded labelling: plan, `workers` task processes at once, commit.
+fn sharded(lake: &Path, workers: usize, tile: f32) -> anyhow::Result<Sharded> {
     let job = format!("bench-shards-{workers}-{}", std::process::id());
     let t = Instant::now();
     let tile = tile.to_string();
@@ -65,10 +79,12 @@ fn sharded(lake: &Path, workers: usize, tile: f32) -> anyhow::Result<[f64; 3]> {
         .map(|i| {
             let index = i.to_string();
             command(lake, &["task", &job, "--index", &index, "--count", &count])?
+                .stdout(Stdio::piped())
                 .spawn()
                 .context("start a worker")
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
+    let mut shares = Vec::with_capacity(workers);
     for (i, c) in children.into_iter().enumerate() {
         let out = c.wait_with_output().context("wait for a worker")?;
         if !out.status.success() {
@@ -77,11 +93,16 @@ fn sharded(lake: &Path, workers: usize, tile: f32) -> anyhow::Result<[f64; 3]> {
                 String::from_utf8_lossy(&out.stderr).trim()
             );
         }
+        shares.push(
+            String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .find_map(read_share),
+        );
     }
     let tasks_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     lts(lake, &["commit", &job])?;
-    Ok([plan_s, tasks_s, t.elapsed().as_secs_f64()])
+    Ok(([plan_s, tasks_s, t.elapsed().as_secs_f64()], shares))
 }
 
 /// Simulates `sessions` sessions of the default lot, ingests, prepares and registers them, then
@@ -129,10 +150,15 @@ pub fn bench_shards(
     println!("one process (lts label --full): {first:.2} s");
     let mut rows = Vec::new();
     for &n in workers {
-        let [plan, tasks, commit] = sharded(&lake, n, tile)?;
+        let ([plan, tasks, commit], shares) = sharded(&lake, n, tile)?;
         let total = plan + tasks + commit;
+        let read: Vec<String> = shares
+            .iter()
+            .map(|r| r.map_or("?".into(), |r| format!("{:.0} %", 100.0 * r)))
+            .collect();
         println!(
-            "{n} worker(s): plan {plan:.2} s + tasks {tasks:.2} s + commit {commit:.2} s = {total:.2} s"
+            "{n} worker(s): plan {plan:.2} s + tasks {tasks:.2} s + commit {commit:.2} s = {total:.2} s; each read {} of the site's labelled points",
+            read.join(", ")
         );
         rows.push((n, total));
     }
@@ -143,4 +169,15 @@ pub fn bench_shards(
         println!("ratio {n} worker(s) / one process: {:.2}", total / base);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_workers_read_share_from_its_line() {
+        let line = "job j, worker 0 of 2: 3 tasks run (10 points), 0 already done, in 0.10 s; \
+                    read 250 of the site's 1000 labelled points from the lake";
+        assert_eq!(super::read_share(line), Some(0.25));
+        assert_eq!(super::read_share("job j, worker 0 of 2: 3 tasks run"), None);
+    }
 }

@@ -19,8 +19,13 @@ pub fn run(ctx: &Context, a: CheckArgs) -> anyhow::Result<()> {
             let reg = match (&s.reference, s.overlap, s.rmse_m) {
                 _ if !s.prepared => "not prepared (lts prep)".to_owned(),
                 (Some(r), Some(o), Some(e)) => format!(
-                    "-> {r} ({}): overlap {:.1} %, residual {:.3} m{}",
+                    "-> {r} ({}{}): overlap {:.1} %, residual {:.3} m{}",
                     s.method.as_deref().unwrap_or("?"),
+                    if s.start.as_deref() == Some("global-search") {
+                        " from the global search"
+                    } else {
+                        ""
+                    },
                     100.0 * o,
                     e,
                     if s.registered { "" } else { "  NOT REGISTERED" }

@@ -105,13 +105,16 @@ fn task_label(
 ) -> anyhow::Result<()> {
     let rep = run_tasks(lake, job, a.index, a.count, &Bar::new(ctx.quiet))?;
     println!(
-        "job {job}, worker {} of {}: {} tasks run ({} points), {} already done, in {:.2} s",
+        "job {job}, worker {} of {}: {} tasks run ({} points), {} already done, in {:.2} s; \
+         read {} of the site's {} labelled points from the lake",
         a.index,
         a.count,
         rep.ran.len(),
         rep.points,
         rep.skipped.len(),
-        rep.seconds
+        rep.seconds,
+        rep.points_read,
+        rep.points_planned
     );
     Ok(())
 }

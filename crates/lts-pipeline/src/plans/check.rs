@@ -54,6 +54,9 @@ pub struct SessionCheck {
     pub reference: Option<String>,
     /// How (`icp`, `trusted`, `reference`, `failed`).
     pub method: Option<String>,
+    /// Where ICP started (`initial`: its own frame; `global-search`: the global search's guess,
+    /// as for a session in a frame of its own).
+    pub start: Option<String>,
     /// Its overlap with the reference: the share of its points within the inlier distance of
     /// the reference's once registered.
     pub overlap: Option<f64>,
@@ -82,6 +85,7 @@ pub fn check_site(lake: &Lake, site: &SiteId) -> anyhow::Result<Vec<SessionCheck
                 prepared: r.stage::<PrepStage>("prep").is_some(),
                 reference: reg.as_ref().map(|g| g.reference.clone()),
                 method: reg.as_ref().map(|g| g.method.clone()),
+                start: reg.as_ref().and_then(|g| g.start.clone()),
                 overlap: reg.as_ref().map(|g| g.inlier_ratio),
                 rmse_m: reg.as_ref().map(|g| g.rmse_m),
                 registered: reg.as_ref().is_some_and(|g| g.converged),

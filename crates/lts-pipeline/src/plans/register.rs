@@ -54,7 +54,12 @@ impl RegisterRun {
                     pitch.to_degrees()
                 )
             } else {
-                format!(" ({})", r.stage.method)
+                match r.stage.start.as_deref() {
+                    Some("global-search") => {
+                        format!(" ({} from the global search)", r.stage.method)
+                    }
+                    _ => format!(" ({})", r.stage.method),
+                }
             },
             100.0 * r.stage.inlier_ratio,
             r.stage.rmse_m,
