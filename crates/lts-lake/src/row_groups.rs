@@ -4,7 +4,8 @@
 //! Points are stored in Morton order of their tiles, so a row group (64 k rows) covers a small
 //! patch of the site and a reader of one area needs few of them. The byte ranges of the row
 //! groups asked for are fetched and decoded, nothing else; each file they come from is first
-//! checked against the SHA-256 its name records, streamed through the hash without being kept.
+//! checked against the SHA-256 its name records, streamed through the hash without being kept
+//! (a file whose every row group is asked for is fetched once and checked in memory).
 
 use std::sync::Arc;
 
@@ -207,10 +208,13 @@ impl Lake {
             )
             .await?;
             let store = table.object_store();
-            let mut files: Vec<(DataFile, ArrowReaderMetadata)> = Vec::new();
+            // Per file read: its metadata, and its bytes when every row group of it is asked
+            // for (fetched once, checked in memory); otherwise its hash is checked streamed and
+            // the row groups' ranges are fetched alone.
+            let mut files: Vec<(DataFile, ArrowReaderMetadata, Option<Bytes>)> = Vec::new();
             let mut out = Vec::with_capacity(groups.len());
             for g in groups {
-                let at = match files.iter().position(|(f, _)| f.path == g.file) {
+                let at = match files.iter().position(|(f, _, _)| f.path == g.file) {
                     Some(at) => at,
                     None => {
                         let f = list.iter().find(|f| f.path == g.file).ok_or_else(|| {
@@ -219,31 +223,49 @@ impl Lake {
                                 format!("not a file of session {site}/{session}'s prepared points"),
                             )
                         })?;
-                        check_streamed(store.as_ref(), &f.path).await?;
                         let meta = footer(store.clone(), f).await?;
-                        files.push((f.clone(), meta));
+                        let asked = groups.iter().filter(|x| x.file == f.path).count();
+                        let whole = if asked >= meta.metadata().num_row_groups() {
+                            let path = object_path(&f.path)?;
+                            let bytes = async { store.get(&path).await?.bytes().await }
+                                .await
+                                .map_err(|e| file_error(&f.path, e))?;
+                            checksum::check(PREPARED.name, &f.path, &bytes)?;
+                            Some(bytes)
+                        } else {
+                            check_streamed(store.as_ref(), &f.path).await?;
+                            None
+                        };
+                        files.push((f.clone(), meta, whole));
                         files.len() - 1
                     }
                 };
-                let (f, meta) = &files[at];
+                let (f, meta, whole) = &files[at];
                 let rg = meta
                     .metadata()
                     .row_groups()
                     .get(g.index)
                     .ok_or_else(|| file_error(&f.path, format!("no row group {}", g.index)))?;
-                let (start, end) = rg.columns().iter().fold((u64::MAX, 0u64), |(s, e), c| {
-                    let (at, n) = c.byte_range();
-                    (s.min(at), e.max(at + n))
-                });
-                let bytes = store
-                    .get_range(&object_path(&f.path)?, start..end.max(start))
-                    .await
-                    .map_err(|e| file_error(&f.path, e))?;
+                let part = match whole {
+                    Some(bytes) => (0, bytes.clone()),
+                    None => {
+                        let (start, end) =
+                            rg.columns().iter().fold((u64::MAX, 0u64), |(s, e), c| {
+                                let (at, n) = c.byte_range();
+                                (s.min(at), e.max(at + n))
+                            });
+                        let bytes = store
+                            .get_range(&object_path(&f.path)?, start..end.max(start))
+                            .await
+                            .map_err(|e| file_error(&f.path, e))?;
+                        (start, bytes)
+                    }
+                };
                 out.push((
                     g.index,
                     Segments {
                         len: f.size.max(0) as u64,
-                        parts: vec![(start, bytes)],
+                        parts: vec![part],
                     },
                     meta.clone(),
                 ));

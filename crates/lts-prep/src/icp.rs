@@ -184,6 +184,11 @@ const MAX_ADDED_LEVELS: usize = 6;
 /// the coarsest level's reach is shorter than a turn of `p.coarse_reach_deg` moves the
 /// reference's farthest points (half its plan diagonal).
 fn pyramid_for(reference: &[[f32; 3]], p: &IcpParams) -> Vec<f64> {
+    pyramid_levels(reference, p, true)
+}
+
+/// [`pyramid_for`]; says what it added when `say`.
+fn pyramid_levels(reference: &[[f32; 3]], p: &IcpParams, say: bool) -> Vec<f64> {
     let mut levels = p.voxel_pyramid_m.clone();
     if p.coarse_reach_deg <= 0.0 || reference.is_empty() {
         return levels;
@@ -202,7 +207,7 @@ fn pyramid_for(reference: &[[f32; 3]], p: &IcpParams) -> Vec<f64> {
         levels.insert(0, 2.0 * levels[0]);
         added += 1;
     }
-    if added > 0 {
+    if added > 0 && say {
         tracing::info!(
             "a {:.0} m wide reference: ICP starts at {} m voxels (pyramid {:?})",
             2.0 * half_diagonal,
@@ -963,9 +968,9 @@ fn structure(cloud: &[[f32; 3]]) -> Vec<[f32; 3]> {
 
 /// How much of a session a transform lays on the reference, in plan: the reference's
 /// structure ([`structure`]: the ground left out, since it covers the whole footprint and so
-/// overlays wherever two footprints overlap) as an image of the global search's coarse cells
-/// dilated by one (a few metres either way: a guess a few degrees and metres off, which ICP
-/// corrects, still overlays), and an even sample of the session's structure.
+/// overlays wherever two footprints overlap) as an image of cells as wide as the reach of
+/// ICP's coarsest level ([`overlay_cell`]) dilated by one, so that a guess that ICP can still
+/// correct overlays, and an even sample of the session's structure.
 struct Overlay {
     image: Occupancy,
     sample: Vec<[f32; 3]>,
@@ -973,8 +978,12 @@ struct Overlay {
 }
 
 impl Overlay {
-    fn new(reference: &[[f32; 3]], session: &[[f32; 3]], p: &GlobalParams) -> Option<Overlay> {
-        let cell = p.coarse_cell_m;
+    fn new(
+        reference: &[[f32; 3]],
+        session: &[[f32; 3]],
+        cell: f64,
+        p: &GlobalParams,
+    ) -> Option<Overlay> {
         let (r, s) = (
             structure(&downsample(reference, cell / 2.0)),
             structure(&downsample(session, cell / 2.0)),
@@ -1005,16 +1014,27 @@ impl Overlay {
     }
 }
 
+/// The cell of [`overlay`]: the reach of ICP's coarsest level on `reference` (its voxel times
+/// `max_correspondence_voxels`, the pyramid grown for large sites as [`register`] grows it),
+/// at least the global search's coarse cell.
+fn overlay_cell(reference: &[[f32; 3]], icp: &IcpParams, global: &GlobalParams) -> f64 {
+    let levels = pyramid_levels(reference, icp, false);
+    (levels[0] * icp.max_correspondence_voxels).max(global.coarse_cell_m)
+}
+
 /// How much of `session`'s structure (what stands out of the ground) `reference_from_session`
-/// lays on `reference`'s, in plan, as a share of the session's (0 to 1; 0 when either has none):
-/// what [`register_with_fallback`] compares its initial guess and the global search's by.
+/// lays on `reference`'s, in plan, as a share of the session's (0 to 1; 0 when either has none),
+/// on cells as wide as the reach of ICP's coarsest level: what [`register_with_fallback`]
+/// compares its initial guess and the global search's by.
 pub fn overlay(
     reference: &[[f32; 3]],
     session: &[[f32; 3]],
     reference_from_session: &Pose,
-    p: &GlobalParams,
+    icp: &IcpParams,
+    global: &GlobalParams,
 ) -> f64 {
-    Overlay::new(reference, session, p).map_or(0.0, |o| o.share(reference_from_session))
+    let cell = overlay_cell(reference, icp, global);
+    Overlay::new(reference, session, cell, global).map_or(0.0, |o| o.share(reference_from_session))
 }
 
 /// Registers `session` to `reference`: ICP ([`register`]) from `initial` when that guess lays
@@ -1043,7 +1063,13 @@ pub fn register_with_fallback(
             global.overlay_enough, global.overlay_gain
         )));
     }
-    let overlay = Overlay::new(reference, session, global);
+    validate(icp)?;
+    let overlay = Overlay::new(
+        reference,
+        session,
+        overlay_cell(reference, icp, global),
+        global,
+    );
     let initial_share = overlay.as_ref().map_or(1.0, |o| o.share(&initial));
     tracing::debug!(
         initial = initial_share,
@@ -1300,8 +1326,9 @@ mod tests {
     fn a_far_start_runs_the_global_search_before_icp() {
         let fallback = |truth: &Pose, g: &GlobalParams| {
             let (reference, session) = sessions(truth, 60_000);
-            let at_start = overlay(&reference, &session, &Pose::identity(), g);
-            let at_truth = overlay(&reference, &session, truth, g);
+            let icp = IcpParams::default();
+            let at_start = overlay(&reference, &session, &Pose::identity(), &icp, g);
+            let at_truth = overlay(&reference, &session, truth, &icp, g);
             println!("overlay: {at_start:.3} from the recorded frame, {at_truth:.3} at the truth");
             let r = register_with_fallback(
                 &reference,
