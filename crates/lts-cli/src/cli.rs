@@ -265,6 +265,10 @@ pub enum BenchWhat {
         /// Where to write the sessions and arrays (default: a temporary folder).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Points a session should hold, about: the lot's area is scaled to it as in `lts
+        /// bench archive` (default: the 70 x 90 m lot, about 1 M points).
+        #[arg(long)]
+        points: Option<usize>,
     },
 }
 

@@ -83,11 +83,62 @@ impl VoxelCell {
     }
 }
 
+/// A multiply-mix hasher for voxel keys: the standard library's SipHash, built to resist
+/// chosen keys, made the hash the largest cost of downsampling millions of points, and a
+/// voxel key is no one's choice. The cells and their order do not depend on it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct KeyHasher(u64);
+
+impl KeyHasher {
+    #[inline]
+    fn mix(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(23) ^ v).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+}
+
+impl std::hash::Hasher for KeyHasher {
+    #[inline]
+    fn finish(&self) -> u64 {
+        // Every bit of the state reaches the bucket index (low bits) and the control byte
+        // (high bits).
+        crate::rng::mix64(self.0)
+    }
+
+    #[inline]
+    fn write(&mut self, bytes: &[u8]) {
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(c);
+            self.mix(u64::from_le_bytes(b));
+        }
+        let rest = chunks.remainder();
+        if !rest.is_empty() {
+            let mut b = [0u8; 8];
+            b[..rest.len()].copy_from_slice(rest);
+            self.mix(u64::from_le_bytes(b));
+        }
+    }
+
+    #[inline]
+    fn write_u64(&mut self, v: u64) {
+        self.mix(v);
+    }
+
+    #[inline]
+    fn write_usize(&mut self, v: usize) {
+        self.mix(v as u64);
+    }
+}
+
+/// A hash map keyed by voxel, hashed with [`KeyHasher`].
+pub type VoxelMap<V> = HashMap<[i64; 3], V, std::hash::BuildHasherDefault<KeyHasher>>;
+
 /// Groups points by voxel; cells are numbered in order of first arrival.
 #[derive(Debug, Clone)]
 pub struct VoxelAccumulator {
     grid: VoxelGrid,
-    slots: HashMap<[i64; 3], usize>,
+    slots: VoxelMap<usize>,
     cells: Vec<VoxelCell>,
     added: usize,
 }
@@ -97,7 +148,7 @@ impl VoxelAccumulator {
     pub fn with_capacity(grid: VoxelGrid, cells: usize) -> Self {
         Self {
             grid,
-            slots: HashMap::with_capacity(cells),
+            slots: VoxelMap::with_capacity_and_hasher(cells, Default::default()),
             cells: Vec::with_capacity(cells),
             added: 0,
         }
@@ -159,6 +210,35 @@ mod tests {
         assert_eq!(d.key([-0.05, 0.0, 0.15]), [-1, 0, 1]);
         assert_eq!(d.centre(0.15), 1.5 * 0.1);
         assert_eq!(d.key([f32::NAN; 3]), [0; 3]);
+    }
+
+    #[test]
+    fn downsampling_equals_an_ordered_map_s_sums_in_arrival_order() {
+        let mut rng = crate::rng::SplitMix64::new(5);
+        let points: Vec<[f32; 3]> = (0..20_000)
+            .map(|_| {
+                [
+                    rng.range(-5.0, 5.0) as f32,
+                    rng.range(-5.0, 5.0) as f32,
+                    rng.range(0.0, 2.0) as f32,
+                ]
+            })
+            .collect();
+        let grid = VoxelGrid::new(0.5, VoxelRounding::TimesReciprocal);
+        let mut reference: std::collections::BTreeMap<[i64; 3], ([f64; 3], u32)> =
+            Default::default();
+        for p in &points {
+            let e = reference.entry(grid.key(*p)).or_default();
+            for (s, c) in e.0.iter_mut().zip(p) {
+                *s += f64::from(*c);
+            }
+            e.1 += 1;
+        }
+        let want: Vec<[f32; 3]> = reference
+            .values()
+            .map(|(s, n)| s.map(|v| (v / f64::from(*n)) as f32))
+            .collect();
+        assert_eq!(downsample_sorted(&points, grid), want);
     }
 
     #[test]

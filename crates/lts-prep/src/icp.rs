@@ -90,6 +90,11 @@ pub struct IcpParams {
     /// a large site a few degrees between two sessions move its edges beyond a 1 m level's
     /// reach, and ICP creeps (0 keeps the pyramid as given).
     pub coarse_reach_deg: f64,
+    /// Session points used on a level at most: an even sample of the level's voxels when it
+    /// has more (a pose has six numbers, and a large site's millions of points would make
+    /// every iteration and the reference's normals cost as many searches; 0 uses them all).
+    /// The inlier ratio and RMSE are taken on the finest level's sample too.
+    pub max_level_points: usize,
 }
 
 impl Default for IcpParams {
@@ -106,6 +111,7 @@ impl Default for IcpParams {
             inlier_distance_m: 0.3,
             min_inlier_ratio: 0.3,
             coarse_reach_deg: 2.5,
+            max_level_points: 500_000,
         }
     }
 }
@@ -174,8 +180,17 @@ fn validate(p: &IcpParams) -> Result<()> {
             p.coarse_reach_deg
         ));
     }
+    if p.max_level_points != 0 && p.max_level_points < MIN_LEVEL_POINTS {
+        return bad(format!(
+            "max_level_points {}: want 0 (every point) or at least {MIN_LEVEL_POINTS}",
+            p.max_level_points
+        ));
+    }
     Ok(())
 }
+
+/// The smallest [`IcpParams::max_level_points`] other than 0.
+const MIN_LEVEL_POINTS: usize = 100;
 
 /// Most levels [`pyramid_for`] puts in front.
 const MAX_ADDED_LEVELS: usize = 6;
@@ -218,14 +233,68 @@ fn pyramid_levels(reference: &[[f32; 3]], p: &IcpParams, say: bool) -> Vec<f64> 
     levels
 }
 
-/// One level's reference: points, tree, normals (point-to-plane) or covariances (GICP), and
-/// the cells its points occupy.
+/// One level's reference: points, tree, normals (point-to-plane, computed as session points
+/// are matched to them) or covariances (GICP), and the cells its points occupy.
 struct RefLevel {
     points: Vec<[f32; 3]>,
     tree: Tree,
-    normals: Vec<Vector3<f64>>,
+    normals: LazyNormals,
     covs: Vec<Matrix3<f64>>,
     cells: Cells,
+}
+
+/// No reference point within reach (a session point without a correspondence).
+const UNMATCHED: u32 = u32::MAX;
+
+/// The PCA normals of a level's reference points, each computed the first time a session point
+/// is matched to it: on a large site the session's sample meets a small part of a fine level's
+/// reference, whose normals would otherwise cost one k-nearest search each. A normal that PCA
+/// cannot give is zero (its point is not used), as when every normal was computed up front.
+struct LazyNormals {
+    k: usize,
+    value: Vec<[f64; 3]>,
+    known: Vec<bool>,
+}
+
+impl LazyNormals {
+    fn new(len: usize, k: usize) -> Self {
+        Self {
+            k,
+            value: vec![[0.0; 3]; len],
+            known: vec![false; len],
+        }
+    }
+
+    /// Computes the normals of the matched points that have none yet.
+    fn cover(&mut self, points: &[[f32; 3]], tree: &Tree, matches: &[u32]) {
+        let mut missing: Vec<u32> = matches
+            .par_iter()
+            .copied()
+            .filter(|&j| j != UNMATCHED && !self.known[j as usize])
+            .collect();
+        missing.par_sort_unstable();
+        missing.dedup();
+        let k = self.k;
+        let found: Vec<[f64; 3]> = missing
+            .par_iter()
+            .map(|&j| {
+                let nn = tree.knn(&points[j as usize], k);
+                pca_normal(points, nn.iter().map(|&(i, _)| i))
+                    .map_or([0.0; 3], |(n, _)| [n.x, n.y, n.z])
+            })
+            .collect();
+        for (&j, n) in missing.iter().zip(found) {
+            self.value[j as usize] = n;
+            self.known[j as usize] = true;
+        }
+    }
+
+    /// The normal of reference point `j` (zero when PCA gave none); [`LazyNormals::cover`]
+    /// must have seen `j`.
+    fn get(&self, j: usize) -> Vector3<f64> {
+        debug_assert!(self.known[j]);
+        Vector3::from(self.value[j])
+    }
 }
 
 /// The cubic cells of side `size` that a cloud's points occupy. A query whose own cell and 26
@@ -323,26 +392,16 @@ fn build_ref(points: Vec<[f32; 3]>, p: &IcpParams, reach: f64) -> Result<RefLeve
     let cells = Cells::new(&points, reach.max(p.inlier_distance_m) * 1.001);
     let tree = Tree::new(&points)?;
     let k = p.normal_k;
-    let (normals, covs) = match p.method {
-        IcpMethod::PointToPlane => (
-            points
-                .par_iter()
-                .map(|q| {
-                    let nn = tree.knn(q, k);
-                    pca_normal(&points, nn.iter().map(|&(j, _)| j))
-                        .map(|(n, _)| n)
-                        .unwrap_or_else(Vector3::zeros)
-                })
-                .collect(),
-            Vec::new(),
-        ),
-        IcpMethod::Gicp => (
-            Vec::new(),
-            points
-                .par_iter()
-                .map(|q| regularised_cov(&points, &tree.knn(q, k)))
-                .collect(),
-        ),
+    let covs = match p.method {
+        IcpMethod::PointToPlane => Vec::new(),
+        IcpMethod::Gicp => points
+            .par_iter()
+            .map(|q| regularised_cov(&points, &tree.knn(q, k)))
+            .collect(),
+    };
+    let normals = match p.method {
+        IcpMethod::PointToPlane => LazyNormals::new(points.len(), k),
+        IcpMethod::Gicp => LazyNormals::new(0, k),
     };
     Ok(RefLevel {
         points,
@@ -351,6 +410,38 @@ fn build_ref(points: Vec<[f32; 3]>, p: &IcpParams, reach: f64) -> Result<RefLeve
         covs,
         cells,
     })
+}
+
+/// The reference point nearest to each session point moved by `t`, when within `reach`
+/// metres ([`UNMATCHED`] otherwise); normals of the matched points are computed if needed.
+fn correspond(
+    rf: &mut RefLevel,
+    src: &[[f32; 3]],
+    t: &Pose,
+    reach: f64,
+    method: IcpMethod,
+) -> Vec<u32> {
+    let max_d2 = reach * reach;
+    let matches: Vec<u32> = src
+        .par_iter()
+        .map(|s| {
+            let x = t * Point3::from(v3(s));
+            let q32 = [x.x as f32, x.y as f32, x.z as f32];
+            if reach <= rf.cells.size && !rf.cells.may_have_near(&q32) {
+                return UNMATCHED;
+            }
+            let (j, d2) = rf.tree.nearest(&q32);
+            if f64::from(d2) > max_d2 {
+                UNMATCHED
+            } else {
+                j as u32
+            }
+        })
+        .collect();
+    if method == IcpMethod::PointToPlane {
+        rf.normals.cover(&rf.points, &rf.tree, &matches);
+    }
+    matches
 }
 
 fn session_covs(points: &[[f32; 3]], k: usize) -> Result<Vec<Matrix3<f64>>> {
@@ -379,30 +470,26 @@ fn add(a: Normal, b: Normal) -> Normal {
 fn linearise(
     rf: &RefLevel,
     src: &[[f32; 3]],
+    matches: &[u32],
     src_covs: &[Matrix3<f64>],
     t: &Pose,
     voxel: f64,
     p: &IcpParams,
 ) -> Normal {
-    let max_d2 = (p.max_correspondence_voxels * voxel).powi(2);
     let rot = t.rotation.to_rotation_matrix().into_inner();
     src.par_iter()
+        .zip(matches.par_iter())
         .enumerate()
-        .fold(zero, |mut acc, (i, s)| {
-            let x = t * Point3::from(v3(s));
-            let q32 = [x.x as f32, x.y as f32, x.z as f32];
-            if !rf.cells.may_have_near(&q32) {
+        .fold(zero, |mut acc, (i, (s, &j))| {
+            if j == UNMATCHED {
                 return acc;
             }
-            let (j, d2) = rf.tree.nearest(&q32);
-            if f64::from(d2) > max_d2 {
-                return acc;
-            }
+            let j = j as usize;
+            let x = (t * Point3::from(v3(s))).coords;
             let q = v3(&rf.points[j]);
-            let x = x.coords;
             match p.method {
                 IcpMethod::PointToPlane => {
-                    let n = rf.normals[j];
+                    let n = rf.normals.get(j);
                     if n == Vector3::zeros() {
                         return acc;
                     }
@@ -531,7 +618,8 @@ fn register_near_origin(
     let pyramid = pyramid_for(reference, p);
     let levels = pyramid.len();
     for (li, &voxel) in pyramid.iter().enumerate() {
-        let src = downsample(session, voxel);
+        let started = std::time::Instant::now();
+        let src = capped(downsample(session, voxel), p.max_level_points);
         let rpts = downsample(reference, voxel);
         if (src.len() < 6 || rpts.len() < p.normal_k) && li + 1 < levels {
             continue;
@@ -543,15 +631,26 @@ fn register_near_origin(
                 what: "ICP finest level",
             });
         }
-        let rf = build_ref(rpts, p, p.max_correspondence_voxels * voxel)?;
+        let reach = p.max_correspondence_voxels * voxel;
+        drop(finest.take());
+        let mut rf = build_ref(rpts, p, reach)?;
         let src_covs = match p.method {
             IcpMethod::Gicp => session_covs(&src, p.normal_k)?,
             IcpMethod::PointToPlane => Vec::new(),
         };
+        let built_s = started.elapsed().as_secs_f64();
         last_converged = false;
         for _ in 0..p.max_iterations {
             iterations += 1;
-            let (h, g, n, _) = linearise(&rf, &src, &src_covs, &t, voxel, p);
+            let it = std::time::Instant::now();
+            let matches = correspond(&mut rf, &src, &t, reach, p.method);
+            let matched_s = it.elapsed().as_secs_f64();
+            let (h, g, n, _) = linearise(&rf, &src, &matches, &src_covs, &t, voxel, p);
+            tracing::trace!(
+                matched_s,
+                linearised_s = it.elapsed().as_secs_f64() - matched_s,
+                "ICP iteration's cost"
+            );
             if n < 6 {
                 break;
             }
@@ -571,17 +670,25 @@ fn register_near_origin(
                 break;
             }
         }
-        tracing::debug!(voxel, iterations, points = src.len(), "ICP level done");
+        tracing::debug!(
+            voxel,
+            iterations,
+            points = src.len(),
+            reference = rf.points.len(),
+            seconds = started.elapsed().as_secs_f64(),
+            built_s,
+            "ICP level done"
+        );
         finest = Some((rf, src, voxel));
     }
-    let Some((rf, src, _)) = finest else {
+    let Some((mut rf, src, _)) = finest else {
         return Err(PrepError::TooFewPoints {
             got: session.len(),
             need: 6,
             what: "ICP: no usable level",
         });
     };
-    let (inlier_ratio, rmse_m) = fitness(&rf, &src, &t, p.inlier_distance_m, p.method);
+    let (inlier_ratio, rmse_m) = fitness(&mut rf, &src, &t, p.inlier_distance_m, p.method);
     let converged = last_converged && inlier_ratio >= p.min_inlier_ratio && rmse_m.is_finite();
     Ok(Registration {
         reference_from_session: t,
@@ -594,23 +701,28 @@ fn register_near_origin(
     })
 }
 
-fn fitness(rf: &RefLevel, src: &[[f32; 3]], t: &Pose, dist: f64, method: IcpMethod) -> (f64, f64) {
+fn fitness(
+    rf: &mut RefLevel,
+    src: &[[f32; 3]],
+    t: &Pose,
+    dist: f64,
+    method: IcpMethod,
+) -> (f64, f64) {
+    let matches = correspond(rf, src, t, dist, method);
+    let rf = &*rf;
     let (inl, sq) = src
         .par_iter()
-        .map(|s| {
+        .zip(matches.par_iter())
+        .map(|(s, &j)| {
+            if j == UNMATCHED {
+                return (0usize, 0.0);
+            }
+            let j = j as usize;
             let x = t * Point3::from(v3(s));
-            let q32 = [x.x as f32, x.y as f32, x.z as f32];
-            if dist <= rf.cells.size && !rf.cells.may_have_near(&q32) {
-                return (0usize, 0.0);
-            }
-            let (j, d2) = rf.tree.nearest(&q32);
-            if f64::from(d2) > dist * dist {
-                return (0usize, 0.0);
-            }
             let e = x.coords - v3(&rf.points[j]);
             let r2 = match method {
-                IcpMethod::PointToPlane if rf.normals[j] != Vector3::zeros() => {
-                    rf.normals[j].dot(&e).powi(2)
+                IcpMethod::PointToPlane if rf.normals.get(j) != Vector3::zeros() => {
+                    rf.normals.get(j).dot(&e).powi(2)
                 }
                 _ => e.norm_squared(),
             };
@@ -735,6 +847,15 @@ fn even_subsample<T: Copy>(v: &[T], n: usize) -> Vec<T> {
         return v.to_vec();
     }
     (0..n).map(|i| v[i * v.len() / n]).collect()
+}
+
+/// `v` as it is when it holds at most `n` items (or `n` is 0), else [`even_subsample`]'s `n`.
+fn capped<T: Copy>(v: Vec<T>, n: usize) -> Vec<T> {
+    if n == 0 || v.len() <= n {
+        v
+    } else {
+        even_subsample(&v, n)
+    }
 }
 
 fn median_z(points: &[[f32; 3]]) -> f64 {
@@ -893,9 +1014,9 @@ pub fn residual(
             what: "residual at the finest level",
         });
     }
-    let rf = build_ref(rpts, p, p.max_correspondence_voxels * voxel)?;
+    let mut rf = build_ref(rpts, p, p.max_correspondence_voxels * voxel)?;
     Ok(fitness(
-        &rf,
+        &mut rf,
         &src,
         reference_from_session,
         p.inlier_distance_m,
@@ -1037,6 +1158,10 @@ pub fn overlay(
     Overlay::new(reference, session, cell, global).map_or(0.0, |o| o.share(reference_from_session))
 }
 
+/// On a large site, how much more of the session's structure the global search's guess must
+/// lay on the reference's than the initial guess for ICP to start from it (a share of 0 to 1).
+const LARGE_SITE_MARGIN: f64 = 0.05;
+
 /// Registers `session` to `reference`: ICP ([`register`]) from `initial` when that guess lays
 /// enough of the session on the reference ([`GlobalParams::overlay_enough`]); otherwise the
 /// global search ([`global_align`]) runs first, and ICP starts from its guess when it lays
@@ -1049,7 +1174,10 @@ pub fn overlay(
 /// keeping the better (a converged one first, then the higher inlier ratio).
 ///
 /// A session recorded in a frame of its own (another SLAM run: any yaw, tens of metres away)
-/// thus costs the global search and one ICP, not a failed ICP first.
+/// thus costs the global search and one ICP, not a failed ICP first. On a large site (one
+/// whose pyramid [`register`] grows) the global search runs even when the initial guess lays
+/// enough on the reference, and ICP starts from its guess when that lays clearly more on the
+/// search's coarse cells: there a turn of a few degrees defeats ICP's coarse levels.
 pub fn register_with_fallback(
     reference: &[[f32; 3]],
     session: &[[f32; 3]],
@@ -1075,9 +1203,8 @@ pub fn register_with_fallback(
         initial = initial_share,
         "share of the session's structure the initial guess lays on the reference's"
     );
-    let mut guess = None;
-    let mut from_guess: Option<Registration> = None;
-    if initial_share < global.overlay_enough {
+    // The global search's guess, when it ran, and whether ICP starts from it.
+    let searched = if initial_share < global.overlay_enough {
         let g = global_align(reference, session, global)?;
         let guess_share = overlay.as_ref().map_or(0.0, |o| o.share(&g));
         tracing::info!(
@@ -1085,20 +1212,43 @@ pub fn register_with_fallback(
             global = guess_share,
             "share of the session's structure laid on the reference's"
         );
-        if guess_share >= global.overlay_enough
-            && guess_share >= global.overlay_gain * initial_share
-        {
-            let r = Registration {
-                start: Start::GlobalSearch,
-                ..register(reference, session, g, icp)?
-            };
-            if r.converged {
-                return Ok(r);
-            }
-            from_guess = Some(r);
+        let take = guess_share >= global.overlay_enough
+            && guess_share >= global.overlay_gain * initial_share;
+        Some((g, take))
+    } else if pyramid_levels(reference, icp, false).len() > icp.voxel_pyramid_m.len() {
+        // A large site (its pyramid grown for a turn of `coarse_reach_deg`): a turn of a few
+        // degrees more moves its edges beyond the coarsest level's reach, where ICP settles
+        // in a wrong minimum after minutes of iterations, yet the coarse overlay above still
+        // looks full. The global search costs a few seconds there: ICP starts from whichever
+        // guess lays more of the session's structure on the reference's on the search's
+        // coarse cells.
+        let g = global_align(reference, session, global)?;
+        let close = Overlay::new(reference, session, global.coarse_cell_m, global);
+        let (initial_close, guess_close) = close
+            .as_ref()
+            .map_or((1.0, 0.0), |o| (o.share(&initial), o.share(&g)));
+        tracing::info!(
+            initial = initial_close,
+            global = guess_close,
+            cell_m = global.coarse_cell_m,
+            "a large site: share of the session's structure laid on the reference's"
+        );
+        Some((g, guess_close > initial_close + LARGE_SITE_MARGIN))
+    } else {
+        None
+    };
+    let mut from_guess: Option<Registration> = None;
+    if let Some((g, true)) = searched {
+        let r = Registration {
+            start: Start::GlobalSearch,
+            ..register(reference, session, g, icp)?
+        };
+        if r.converged {
+            return Ok(r);
         }
-        guess = Some(g);
+        from_guess = Some(r);
     }
+    let guess = searched.map(|(g, _)| g);
     let first = register(reference, session, initial, icp)?;
     if first.converged {
         return Ok(first);
@@ -1253,17 +1403,16 @@ mod tests {
         (a.points, sess)
     }
 
+    /// [`register`] from the identity, which must not fail.
+    fn from_identity(reference: &[[f32; 3]], session: &[[f32; 3]], p: &IcpParams) -> Registration {
+        register(reference, session, Pose::identity(), p).unwrap()
+    }
+
     #[test]
     fn point_to_plane_recovers_a_known_offset() {
         for truth in [pose(1.4, -1.2, 0.3, 10.0), pose(-0.5, 0.8, -0.2, -7.0)] {
             let (reference, session) = sessions(&truth, 80_000);
-            let r = register(
-                &reference,
-                &session,
-                Pose::identity(),
-                &IcpParams::default(),
-            )
-            .unwrap();
+            let r = from_identity(&reference, &session, &IcpParams::default());
             let (et, er) = errors(&r.reference_from_session, &truth);
             println!(
                 "ICP synthetic: {:.2} mm, {:.4} deg, inliers {:.3}, rmse {:.4} m, {} iterations",
@@ -1275,6 +1424,64 @@ mod tests {
             );
             assert!(r.converged);
             assert!(et < 0.01 && er < 0.05, "{et} m {er} deg");
+        }
+    }
+
+    #[test]
+    fn a_capped_sample_recovers_the_same_offset() {
+        let truth = pose(1.4, -1.2, 0.3, 10.0);
+        let (reference, session) = sessions(&truth, 80_000);
+        let all = from_identity(&reference, &session, &IcpParams::default());
+        // 3000 session points a level: every level is sampled.
+        let p = IcpParams {
+            max_level_points: 3000,
+            ..IcpParams::default()
+        };
+        let r = from_identity(&reference, &session, &p);
+        let (et, er) = errors(&r.reference_from_session, &truth);
+        let (dt, dr) = errors(&r.reference_from_session, &all.reference_from_session);
+        println!(
+            "ICP on 3000 points a level: {:.2} mm, {:.4} deg from the truth, {:.2} mm from all points",
+            et * 1000.0,
+            er,
+            dt * 1000.0
+        );
+        assert!(r.converged);
+        assert!(et < 0.01 && er < 0.05, "{et} m {er} deg");
+        assert!(dt < 0.01 && dr < 0.05, "{dt} m {dr} deg from every point's");
+        assert!((r.inlier_ratio - all.inlier_ratio).abs() < 0.03);
+        let too_few = IcpParams {
+            max_level_points: 10,
+            ..IcpParams::default()
+        };
+        let e = register(&reference, &session, Pose::identity(), &too_few).unwrap_err();
+        assert!(e.to_string().contains("max_level_points 10"), "{e}");
+    }
+
+    #[test]
+    fn normals_computed_when_matched_equal_every_point_s_own() {
+        let sp = SceneParams {
+            points: 5000,
+            ..SceneParams::default()
+        };
+        let points = scene(&sp, 3).points;
+        let tree = Tree::new(&points).unwrap();
+        let mut lazy = LazyNormals::new(points.len(), 10);
+        // Every third point matched, twice over, and some unmatched.
+        let matches: Vec<u32> = (0..points.len() as u32)
+            .map(|j| if j % 3 == 0 { j } else { UNMATCHED })
+            .chain((0..points.len() as u32).step_by(6))
+            .collect();
+        lazy.cover(&points, &tree, &matches);
+        for (j, q) in points.iter().enumerate() {
+            assert_eq!(lazy.known[j], j % 3 == 0, "point {j}");
+            if j % 3 != 0 {
+                continue;
+            }
+            let nn = tree.knn(q, 10);
+            let eager = pca_normal(&points, nn.iter().map(|&(i, _)| i))
+                .map_or(Vector3::zeros(), |(n, _)| n);
+            assert_eq!(lazy.get(j), eager, "point {j}");
         }
     }
 
@@ -1323,6 +1530,35 @@ mod tests {
     }
 
     #[test]
+    fn a_large_site_turned_a_few_degrees_starts_from_the_global_search() {
+        // A 300 m site: its pyramid grows to 4 m voxels (12 m of reach), and a 6 degree turn
+        // moves its corners 22 m, while the coarse overlay of the recorded frame looks full.
+        let sp = SceneParams {
+            size_m: 300.0,
+            points: 300_000,
+            ..SceneParams::default()
+        };
+        let truth = pose(1.2, -0.8, 0.1, 6.0);
+        let reference = scene(&sp, 1).points;
+        let session = transform(&truth.inverse(), &scene(&sp, 2).points);
+        let (icp, g) = (IcpParams::default(), GlobalParams::default());
+        assert!(pyramid_for(&reference, &icp).len() > icp.voxel_pyramid_m.len());
+        let at_start = overlay(&reference, &session, &Pose::identity(), &icp, &g);
+        assert!(at_start >= g.overlay_enough, "{at_start}");
+        let r = register_with_fallback(&reference, &session, Pose::identity(), &icp, &g).unwrap();
+        let (et, er) = errors(&r.reference_from_session, &truth);
+        println!(
+            "large site: {:.2} mm, {:.4} deg, {} iterations, from {:?}",
+            et * 1000.0,
+            er,
+            r.iterations,
+            r.start
+        );
+        assert!(r.converged && r.start == Start::GlobalSearch, "{r:?}");
+        assert!(et < 0.03 && er < 0.1, "{et} m {er} deg");
+    }
+
+    #[test]
     fn a_far_start_runs_the_global_search_before_icp() {
         let fallback = |truth: &Pose, g: &GlobalParams| {
             let (reference, session) = sessions(truth, 60_000);
@@ -1368,13 +1604,7 @@ mod tests {
     fn far_start_without_fallback_is_reported_failed() {
         let truth = pose(8.0, -3.0, 0.2, 30.0);
         let (reference, session) = sessions(&truth, 30_000);
-        let r = register(
-            &reference,
-            &session,
-            Pose::identity(),
-            &IcpParams::default(),
-        )
-        .unwrap();
+        let r = from_identity(&reference, &session, &IcpParams::default());
         let (et, _) = errors(&r.reference_from_session, &truth);
         assert!(
             !r.converged || et < 0.05,

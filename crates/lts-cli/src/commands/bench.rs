@@ -36,7 +36,7 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
                 out,
             },
         ),
-        BenchWhat::Prep { out } => bench_prep(ctx, out.as_deref()),
+        BenchWhat::Prep { out, points } => bench_prep(ctx, out.as_deref(), points),
         BenchWhat::Localise { site, trials } => bench_localise(ctx, &site, trials),
         BenchWhat::Map { sessions, points } => {
             crate::commands::bench_map::bench_map(&sessions, points)
@@ -315,7 +315,7 @@ except ImportError:
 print(json.dumps(out))
 "#;
 
-fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
+fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyhow::Result<()> {
     use lts_prep::ground::{GroundParams, ground_filter};
     use lts_prep::icp::{GlobalParams, IcpParams, register_with_fallback};
     use lts_prep::normals::NormalParams;
@@ -323,11 +323,15 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
     let tmp = tempfile::tempdir().context("temporary folder")?;
     let dir = out.unwrap_or(tmp.path());
     std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
-    // Two sessions of the default 70 x 90 m simulated lot (about 1 M points each), as maps.
-    let cfg = lts_sim::SimConfig {
-        sessions: 2,
-        write_images: false,
-        ..Default::default()
+    // Two sessions of the default 70 x 90 m simulated lot (about 1 M points each), as maps, or
+    // of the lot scaled to `points`.
+    let cfg = match points {
+        Some(n) => super::bench_archive::scaled_lot(2, n as f64),
+        None => lts_sim::SimConfig {
+            sessions: 2,
+            write_images: false,
+            ..Default::default()
+        },
     };
     let sim_dir = dir.join("sim");
     let manifest = super::bench::simulate_into(ctx, &cfg, &sim_dir, lts_sim::OutputFormat::Ply)?;
@@ -341,9 +345,11 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
     };
     let (reference, session) = (load(0)?, load(1)?);
     println!(
-        "prep and registration benchmark: simulated sessions of {} and {} points",
+        "prep and registration benchmark: simulated sessions of {} and {} points ({:.0} x {:.0} m)",
         reference.len(),
-        session.len()
+        session.len(),
+        cfg.width_m,
+        cfg.length_m
     );
     let t = Instant::now();
     let csf = lts_prep::csf::csf_ground(&reference, &lts_prep::csf::CsfParams::default())?;
@@ -488,12 +494,15 @@ fn bench_prep(ctx: &Context, out: Option<&Path>) -> anyhow::Result<()> {
         }
     );
     println!(
-        "lts: {} ground by CSF ({} after the normals check), {} outliers; registration converged {} (inliers {:.1} %)",
+        "lts: {} ground by CSF ({} after the normals check), {} outliers; registration converged {} (inliers {:.1} %, {} iterations on levels {:?} m; {} for the far start)",
         csf.iter().filter(|g| **g).count(),
         ground.iter().filter(|g| **g).count(),
         outliers.iter().filter(|o| **o).count(),
         reg.converged,
-        100.0 * reg.inlier_ratio
+        100.0 * reg.inlier_ratio,
+        reg.iterations,
+        reg.pyramid_m,
+        far_reg.iterations
     );
     if let Some(g) = py.get("csf_ground") {
         println!("cloth-simulation-filter: {g} ground points");

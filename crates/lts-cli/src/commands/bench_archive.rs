@@ -74,7 +74,7 @@ fn timed(lake: &Path, args: &[&str]) -> anyhow::Result<(f64, f64)> {
 /// A lot whose sessions hold about `points` points: the default lot with its area (sides and
 /// object counts) scaled up from 1.06 M points, the small lot scaled up to that from 305 k, and
 /// below it the small lot with scans farther apart.
-fn scaled_lot(sessions: usize, points: f64) -> lts_sim::SimConfig {
+pub(crate) fn scaled_lot(sessions: usize, points: f64) -> lts_sim::SimConfig {
     let (base, area) = if points >= DEFAULT_LOT_POINTS {
         (lts_sim::SimConfig::default(), points / DEFAULT_LOT_POINTS)
     } else {
