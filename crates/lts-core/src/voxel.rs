@@ -83,9 +83,10 @@ impl VoxelCell {
     }
 }
 
-/// A multiply-mix hasher for voxel keys: the standard library's SipHash, built to resist
-/// chosen keys, made the hash the largest cost of downsampling millions of points, and a
-/// voxel key is no one's choice. The cells and their order do not depend on it.
+/// A multiply-mix hasher for voxel keys (and cell indices packed into a `u64`): the standard
+/// library's SipHash, built to resist chosen keys, made the hash the largest cost of
+/// downsampling millions of points, and a voxel key is no one's choice. The cells and their
+/// order do not depend on it.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct KeyHasher(u64);
 

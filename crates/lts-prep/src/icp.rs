@@ -12,6 +12,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use lts_core::Pose;
+use lts_core::voxel::KeyHasher;
 
 use crate::knn::Tree;
 use crate::normals::{covariance, pca_normal};
@@ -303,7 +304,7 @@ impl LazyNormals {
 /// skipped, with the same result as a search whose answer is rejected for its distance.
 struct Cells {
     size: f64,
-    set: std::collections::HashSet<u64, std::hash::BuildHasherDefault<CellHasher>>,
+    set: std::collections::HashSet<u64, std::hash::BuildHasherDefault<KeyHasher>>,
 }
 
 impl Cells {
@@ -342,27 +343,6 @@ impl Cells {
 fn pack(k: [i64; 3]) -> u64 {
     let b = |v: i64| (v as u64) & 0x1f_ffff;
     (b(k[0]) << 42) | (b(k[1]) << 21) | b(k[2])
-}
-
-/// A multiply-shift hasher for packed cell indices.
-#[derive(Default)]
-struct CellHasher(u64);
-
-impl std::hash::Hasher for CellHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 = (self.0.rotate_left(8) ^ u64::from(b)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        }
-    }
-
-    fn write_u64(&mut self, v: u64) {
-        let x = (v ^ (v >> 31)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        self.0 = x ^ (x >> 29);
-    }
 }
 
 fn v3(p: &[f32; 3]) -> Vector3<f64> {
@@ -1139,7 +1119,11 @@ impl Overlay {
 /// `max_correspondence_voxels`, the pyramid grown for large sites as [`register`] grows it),
 /// at least the global search's coarse cell.
 fn overlay_cell(reference: &[[f32; 3]], icp: &IcpParams, global: &GlobalParams) -> f64 {
-    let levels = pyramid_levels(reference, icp, false);
+    overlay_cell_of(&pyramid_levels(reference, icp, false), icp, global)
+}
+
+/// [`overlay_cell`] for the pyramid `levels` (coarse to fine).
+fn overlay_cell_of(levels: &[f64], icp: &IcpParams, global: &GlobalParams) -> f64 {
     (levels[0] * icp.max_correspondence_voxels).max(global.coarse_cell_m)
 }
 
@@ -1192,10 +1176,11 @@ pub fn register_with_fallback(
         )));
     }
     validate(icp)?;
+    let levels = pyramid_levels(reference, icp, false);
     let overlay = Overlay::new(
         reference,
         session,
-        overlay_cell(reference, icp, global),
+        overlay_cell_of(&levels, icp, global),
         global,
     );
     let initial_share = overlay.as_ref().map_or(1.0, |o| o.share(&initial));
@@ -1215,7 +1200,7 @@ pub fn register_with_fallback(
         let take = guess_share >= global.overlay_enough
             && guess_share >= global.overlay_gain * initial_share;
         Some((g, take))
-    } else if pyramid_levels(reference, icp, false).len() > icp.voxel_pyramid_m.len() {
+    } else if levels.len() > icp.voxel_pyramid_m.len() {
         // A large site (its pyramid grown for a turn of `coarse_reach_deg`): a turn of a few
         // degrees more moves its edges beyond the coarsest level's reach, where ICP settles
         // in a wrong minimum after minutes of iterations, yet the coarse overlay above still
