@@ -49,7 +49,9 @@ for entry in "${LOTS[@]}"; do
   done
   "$LTS" --quiet prep --site "$site"
   "$LTS" --quiet register --site "$site"
-  "$LTS" --quiet label --site "$site"
+  # One decay for the four lots (lts label would choose it from each lot's spacing): the network
+  # is trained on all four, so their labels must mean the same distance.
+  "$LTS" --quiet label --site "$site" --lambda 5
 done
 
 sites=$(printf '%s\n' "${LOTS[@]}" | cut -d' ' -f1 | paste -sd,)

@@ -143,4 +143,19 @@ fn check_of_a_site_gives_overlap_and_residual() {
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert!(v[1]["overlap"].as_f64().unwrap() > 0.5, "{json}");
     assert_eq!(v[1]["registered"], true);
+    // What prep measured and chose, as recorded with its stage.
+    let spacing = v[1]["spacing_m"].as_f64().unwrap();
+    assert!(spacing > 0.0 && spacing < 0.2, "{json}");
+    assert!(
+        out.contains(&format!("spacing {:.1} cm", spacing * 100.0)),
+        "{out}"
+    );
+    let k = v[1]["chosen"]["sor.k"].as_f64().unwrap();
+    assert!((8.0..=20.0).contains(&k), "{json}");
+    assert!(
+        v[1]["chosen"]["ground.csf.cloth_resolution_m"]
+            .as_f64()
+            .unwrap()
+            >= 0.5
+    );
 }

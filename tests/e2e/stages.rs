@@ -35,7 +35,8 @@ fn prep_register_label_on_a_simulated_site() {
     }
     let one = env.fails(&["label", "--site", "lot"]);
     assert!(one.contains("at least two"), "{one}");
-    env.ok(&["prep", "--site", "lot"]);
+    let prepped = env.ok(&["prep", "--site", "lot"]);
+    assert_eq!(prepped.matches("(from the data)").count(), 3, "{prepped}");
     let again = env.ok(&["prep", "--site", "lot"]);
     assert!(again.contains("3 sessions already prepared"), "{again}");
     env.ok(&["register", "--site", "lot"]);
@@ -110,6 +111,34 @@ fn prep_register_label_on_a_simulated_site() {
     // Full labels of three sessions, then a fourth: incremental == full, bit for bit.
     let first = env.ok(&["label", "--site", "lot"]);
     assert!(first.contains("full labelling of 3 sessions"), "{first}");
+    // The parameters prep chose follow each session's recorded spacing, and the labels' decay
+    // the reference session's.
+    let lake = env.open_lake();
+    for r in lake.sessions(Some(&site)).unwrap() {
+        let prep: lts_lake::stages::PrepStage = r.stage("prep").unwrap();
+        let d = prep.density.expect("a density");
+        assert!(d.spacing_m > 0.0 && d.spacing_m < 0.2, "{d:?}");
+        let cloth = lts_prep::derived::cloth_resolution_for(Some(&d));
+        let k = lts_prep::derived::sor_k_for(Some(&d)) as f64;
+        assert_eq!(
+            prep.chosen[lts_prep::derived::CLOTH_KEY],
+            cloth,
+            "{}",
+            r.session
+        );
+        assert_eq!(
+            prep.chosen[lts_prep::derived::SOR_K_KEY],
+            k,
+            "{}",
+            r.session
+        );
+        let label: lts_lake::stages::LabelStage = r.stage("label").unwrap();
+        if r.session.as_str() == "s00" {
+            let want = lts_label::decay::lambda_for_spacing(d.spacing_m as f32);
+            assert_eq!(label.lambda, f64::from(want));
+            assert!(first.contains("from the spacing of s00"), "{first}");
+        }
+    }
     env.ok(&[
         "ingest",
         "--site",

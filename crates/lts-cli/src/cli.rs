@@ -377,7 +377,9 @@ pub struct PrepArgs {
     /// Prepare again sessions that were prepared with the same parameters.
     #[arg(long)]
     pub force: bool,
-    /// JSON file with the parameters ({"csf": {...}, "sor": {...}, "normals": {...}}); defaults otherwise.
+    /// JSON file with the parameters ({"ground": {"csf": {...}}, "sor": {...}, "normals": {...}});
+    /// unset: the defaults, with CSF's cloth_resolution_m and SOR's k chosen from each
+    /// session's point spacing.
     #[arg(long)]
     pub config: Option<PathBuf>,
 }
@@ -409,7 +411,8 @@ pub struct LabelArgs {
     /// Site id.
     #[arg(long)]
     pub site: String,
-    /// Decay of the label with distance, per metre: label = 1 - exp(-lambda * max_d).
+    /// Decay of the label with distance, per metre: label = 1 - exp(-lambda * max_d); default:
+    /// from the reference session's point spacing (a point one spacing away labelled 0.2).
     #[arg(long)]
     pub lambda: Option<f32>,
     /// Recompute every label instead of only the new work (same result, bit for bit).

@@ -7,6 +7,7 @@
 //! - [`spatial`]: bounding boxes (f64 and f32), squared distances, Morton codes and a local frame
 //!   that keeps f32 coordinates exact to the millimetre far from the origin.
 //! - [`voxel`]: voxel keys and per-voxel centroids (downsampling), with the rounding named.
+//! - [`density`]: a cloud's point spacing and extent, what data-dependent parameters follow.
 //! - [`kdtree`]: a k-d tree of f32 or f64 points (nearest, k nearest, within a radius).
 //! - [`rng`]: the deterministic random generators (SplitMix64, xorshift64*) and seed hashing.
 //! - [`progress`]: the one progress interface stages report through and front ends draw.
@@ -15,6 +16,7 @@
 //! Nothing here knows about files formats, the lake or any stage.
 
 pub mod atomic;
+pub mod density;
 pub mod ids;
 pub mod kdtree;
 pub mod points;

@@ -11,12 +11,14 @@
 //!   range of its trajectory.
 //! - [`labels`]: [`label_all`], and the incremental [`add_session`], [`remove_session`],
 //!   [`replace_session`], all equal to a full recompute bit for bit.
+//! - [`decay`]: the decay `lambda` chosen from the reference session's point spacing.
 //! - [`stage`]: the stage on the lake, run tile by tile ([`tiled`]) in bounded memory;
 //!   [`shard`]: the same tiles as a sharded job.
 //! - [`bench`]: synthetic sites, Morton sorting, NPY export and the SciPy `cKDTree` comparison.
 
 pub mod bench;
 pub mod coverage;
+pub mod decay;
 pub mod labels;
 pub mod nn;
 pub mod shard;

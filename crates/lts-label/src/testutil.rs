@@ -76,6 +76,8 @@ pub fn add_session(lake: &Lake, site: &SiteId, k: usize, copies: &[[f32; 2]]) ->
                 ground_points: 0,
                 outliers: 0,
                 params: serde_json::Value::Null,
+                density: lts_core::density::Density::of(&prepared.xyz),
+                chosen: Default::default(),
             },
         );
         r.set_stage(

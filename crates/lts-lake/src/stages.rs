@@ -19,8 +19,16 @@ pub struct PrepStage {
     pub ground_points: u64,
     /// Outliers.
     pub outliers: u64,
-    /// The parameters used (JSON of the stage's parameter struct).
+    /// The parameters asked for (JSON of the stage's parameter struct; unset ones are null).
     pub params: serde_json::Value,
+    /// The session's density, which the unset parameters were chosen from (none in records
+    /// written before it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub density: Option<lts_core::density::Density>,
+    /// The parameters chosen from the data, by configuration key (`ground.csf.cloth_resolution_m`,
+    /// `sor.k`).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub chosen: std::collections::BTreeMap<String, f64>,
 }
 
 /// `stages.register`: the session's transform to the site's reference session.

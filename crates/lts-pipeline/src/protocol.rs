@@ -223,6 +223,9 @@ pub fn build_area(
         }
     }
     register_site(lake, &site, None, &RegisterConfig::default(), false)?;
+    // Both areas are labelled with one decay (the default, 5 per metre), so that a network
+    // trained on one area is scored against labels of the other on the same scale; `lts label`
+    // chooses it from each site's spacing instead (here about 4.3 cm, so about 5.2).
     let label = lts_label::stage::label_site(lake, &site, &LabelParams::default(), false)?;
     progress.line(&format!(
         "[{name}] {} labelling of {} sessions in {:.1} s",

@@ -550,7 +550,7 @@ impl Pipeline {
             SessionId::new(r).map_err(|e| bad(path, "register.reference", e))?;
         }
         if let Some(l) = file.label.as_ref().and_then(|l| l.lambda) {
-            crate::plans::label::label_params(Some(l))
+            lts_label::decay::params_for_lambda(l)
                 .validate()
                 .map_err(|e| bad(path, "label.lambda", e))?;
         }

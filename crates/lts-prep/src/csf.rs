@@ -22,8 +22,9 @@ use crate::{PrepError, Result, check_finite};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct CsfParams {
-    /// Distance between cloth particles, metres.
-    pub cloth_resolution_m: f64,
+    /// Distance between cloth particles, metres; unset, chosen from the points' spacing and
+    /// extent ([`crate::derived::cloth_resolution_for`]).
+    pub cloth_resolution_m: Option<f64>,
     /// 1 (steep terrain, soft cloth) to 3 (flat terrain, rigid cloth).
     pub rigidness: u8,
     /// Time step of the simulation.
@@ -39,7 +40,7 @@ pub struct CsfParams {
 impl Default for CsfParams {
     fn default() -> Self {
         Self {
-            cloth_resolution_m: 0.5,
+            cloth_resolution_m: None,
             rigidness: 3,
             time_step: 0.65,
             iterations: 500,
@@ -113,8 +114,10 @@ impl Cloth {
 
 fn validate(p: &CsfParams) -> Result<()> {
     let bad = |m: String| Err(PrepError::InvalidParam(m));
-    if !(p.cloth_resolution_m > 0.0 && p.cloth_resolution_m.is_finite()) {
-        return bad(format!("cloth resolution {}", p.cloth_resolution_m));
+    if let Some(r) = p.cloth_resolution_m
+        && !(r > 0.0 && r.is_finite())
+    {
+        return bad(format!("cloth resolution {r}"));
     }
     if !(1..=3).contains(&p.rigidness) {
         return bad(format!("rigidness {} (1..=3)", p.rigidness));
@@ -155,7 +158,9 @@ pub fn simulate_cloth(points: &[[f32; 3]], p: &CsfParams) -> Result<Cloth> {
         return Err(PrepError::Empty { what: "CSF" });
     }
     check_finite(points)?;
-    let res = p.cloth_resolution_m;
+    let res = p.cloth_resolution_m.unwrap_or_else(|| {
+        crate::derived::cloth_resolution_for(lts_core::density::Density::of(points).as_ref())
+    });
     let (mut minx, mut miny, mut maxx, mut maxy) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     let mut top = f64::MIN;
     for q in points {

@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::Result;
 use crate::csf::{CsfParams, csf_ground};
-use crate::normals::{NormalParams, estimate_normals};
+use crate::knn::Tree;
+use crate::normals::{NormalParams, check_normal_inputs, normals_in};
 
 /// Parameters of [`ground_filter`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,11 +47,30 @@ pub fn ground_filter(
     p: &GroundParams,
     normals: &NormalParams,
 ) -> Result<(Vec<bool>, Vec<[f32; 3]>)> {
+    if points.len() <= normals.k {
+        let ground = csf_ground(points, &p.csf)?;
+        return Ok((ground, vec![[0.0, 0.0, 1.0]; points.len()]));
+    }
+    crate::check_finite(points)?;
+    let tree = Tree::new(points)?;
+    ground_filter_in(points, &tree, sensor, p, normals)
+}
+
+/// [`ground_filter`] with the k-d tree over `points` already built (prep builds it once, for
+/// the density and the normals).
+pub(crate) fn ground_filter_in(
+    points: &[[f32; 3]],
+    tree: &Tree,
+    sensor: Option<&[[f32; 3]]>,
+    p: &GroundParams,
+    normals: &NormalParams,
+) -> Result<(Vec<bool>, Vec<[f32; 3]>)> {
     let mut ground = csf_ground(points, &p.csf)?;
     if points.len() <= normals.k {
         return Ok((ground, vec![[0.0, 0.0, 1.0]; points.len()]));
     }
-    let n = estimate_normals(points, sensor, normals)?;
+    check_normal_inputs(points, sensor, normals)?;
+    let n = normals_in(points, tree, sensor, normals);
     refine_by_normals(&mut ground, &n, p.min_normal_z);
     Ok((ground, n))
 }

@@ -14,6 +14,7 @@
 //! rayon (the current pool). Inputs that cannot be processed give a [`PrepError`]; nothing panics.
 
 pub mod csf;
+pub mod derived;
 mod error;
 pub mod ground;
 pub mod icp;

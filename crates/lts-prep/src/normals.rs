@@ -84,6 +84,18 @@ pub fn estimate_normals(
     sensor: Option<&[[f32; 3]]>,
     p: &NormalParams,
 ) -> Result<Vec<[f32; 3]>> {
+    check_normal_inputs(points, sensor, p)?;
+    let tree = Tree::new(points)?;
+    Ok(normals_in(points, &tree, sensor, p))
+}
+
+/// What [`estimate_normals`] refuses: a bad `k` or radius, fewer than 3 points, sensor positions
+/// not one per point, points that are not finite.
+pub(crate) fn check_normal_inputs(
+    points: &[[f32; 3]],
+    sensor: Option<&[[f32; 3]]>,
+    p: &NormalParams,
+) -> Result<()> {
     if p.k < 3 {
         return Err(PrepError::InvalidParam("normals need k >= 3".into()));
     }
@@ -110,9 +122,17 @@ pub fn estimate_normals(
             expected: points.len(),
         });
     }
-    check_finite(points)?;
-    let tree = Tree::new(points)?;
-    Ok(points
+    check_finite(points)
+}
+
+/// [`estimate_normals`] with the tree over `points` already built and the inputs checked.
+pub(crate) fn normals_in(
+    points: &[[f32; 3]],
+    tree: &Tree,
+    sensor: Option<&[[f32; 3]]>,
+    p: &NormalParams,
+) -> Vec<[f32; 3]> {
+    points
         .par_iter()
         .enumerate()
         .map(|(i, q)| {
@@ -146,7 +166,7 @@ pub fn estimate_normals(
             }
             [n.x as f32, n.y as f32, n.z as f32]
         })
-        .collect())
+        .collect()
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@ use lts_lake::jobs::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::stage::{PrepConfig, StageError, compute_prep, needs_prep, publish_prep};
+use crate::stage::{PrepConfig, Prepared, StageError, compute_prep, needs_prep, publish_prep};
 
 const MAGIC: &[u8; 8] = b"LTSPREP1";
 /// Bytes of one prepared point in a task's output: xyz and normal (f32 each), ground, outlier.
@@ -200,7 +200,7 @@ pub fn run_prep_tasks(
                     session: task.session.clone(),
                 });
             }
-            files.write_task(t, &encode(&plan, task, &m))?;
+            files.write_task(t, &encode(&plan, task, &m.map))?;
             report.sessions.push(task.session.clone());
         }
         progress.position(done as u64 + 1);
@@ -220,7 +220,14 @@ pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobErr
     let mut bad = Vec::new();
     for task in &plan.tasks {
         match decode(&files, &plan, task) {
-            Ok(m) => maps.push((task.session.clone(), m, task.points_version)),
+            Ok(map) => {
+                // What the worker chose is a function of the points and the parameters: the
+                // same density, measured again here.
+                let density = lts_core::density::Density::of(&map.xyz);
+                let (_, derived) = plan.params.resolve(density.as_ref());
+                let prepared = Prepared { map, derived };
+                maps.push((task.session.clone(), prepared, task.points_version))
+            }
             Err(problem) => bad.push(BadTask {
                 index: task.index,
                 session: task.session.clone(),
@@ -230,7 +237,7 @@ pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobErr
     }
     JobError::check_tasks(job, plan.tasks.len(), bad)?;
     let _lock = lake.lock_site(&plan.site).map_err(StageError::from)?;
-    let refs: Vec<(SessionId, &PreparedMap, i64)> =
+    let refs: Vec<(SessionId, &Prepared, i64)> =
         maps.iter().map(|(s, m, v)| (s.clone(), m, *v)).collect();
     let version = if refs.is_empty() {
         None
@@ -338,7 +345,8 @@ mod tests {
         ));
         for id in &ids {
             let got = lake.read_prepared(&site, id).expect("prepared");
-            let (want, _) = compute_prep(&lake, &site, id, &cfg).expect("prep");
+            let (prepared, _) = compute_prep(&lake, &site, id, &cfg).expect("prep");
+            let want = &prepared.map;
             let bits =
                 |v: &[[f32; 3]]| -> Vec<u32> { v.iter().flatten().map(|x| x.to_bits()).collect() };
             assert!(bits(&got.xyz) == bits(&want.xyz), "{id}: points differ");
@@ -352,6 +360,11 @@ mod tests {
             );
             let r = lake.session(&site, id).expect("catalog").expect("record");
             assert!(!needs_prep(&r, &cfg), "{id}");
+            // The choices recorded at the commit are those the worker made.
+            let stage: lts_lake::stages::PrepStage = r.stage("prep").expect("prep stage");
+            assert_eq!(stage.density, prepared.derived.density, "{id}");
+            assert_eq!(stage.chosen, prepared.derived.chosen, "{id}");
+            assert_eq!(stage.chosen.len(), 2, "{id}: {:?}", stage.chosen);
         }
         // Every session is prepared: a new plan has no task, and commits nothing.
         let empty = plan_prep(&lake, &site, &cfg, &job("prep2")).expect("plan 2");

@@ -12,8 +12,9 @@ use crate::{PrepError, Result, check_finite};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct SorParams {
-    /// Neighbours per point (the point itself not counted).
-    pub k: usize,
+    /// Neighbours per point (the point itself not counted); unset, chosen from the points'
+    /// spacing ([`crate::derived::sor_k_for`]).
+    pub k: Option<usize>,
     /// Threshold in standard deviations above the mean.
     pub n_sigma: f64,
 }
@@ -21,7 +22,7 @@ pub struct SorParams {
 impl Default for SorParams {
     fn default() -> Self {
         Self {
-            k: 20,
+            k: None,
             n_sigma: 2.0,
         }
     }
@@ -71,7 +72,10 @@ pub fn sor_outliers(points: &[[f32; 3]], p: &SorParams) -> Result<Vec<bool>> {
     if !(p.n_sigma.is_finite()) {
         return Err(PrepError::InvalidParam("SOR n_sigma must be finite".into()));
     }
-    let d = mean_knn_distances(points, p.k)?;
+    let k = p.k.unwrap_or_else(|| {
+        crate::derived::sor_k_for(lts_core::density::Density::of(points).as_ref())
+    });
+    let d = mean_knn_distances(points, k)?;
     let n = d.len() as f64;
     let mean = d.par_iter().sum::<f64>() / n;
     let var = d.par_iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
@@ -133,7 +137,14 @@ mod tests {
         // the threshold statistics, by hand
         let mean = got.iter().sum::<f64>() / got.len() as f64;
         let std = (got.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / got.len() as f64).sqrt();
-        let flags = sor_outliers(&pts, &SorParams { k, n_sigma: 1.0 }).unwrap();
+        let flags = sor_outliers(
+            &pts,
+            &SorParams {
+                k: Some(k),
+                n_sigma: 1.0,
+            },
+        )
+        .unwrap();
         for (f, v) in flags.iter().zip(&got) {
             assert_eq!(*f, *v > mean + std);
         }

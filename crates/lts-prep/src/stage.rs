@@ -6,7 +6,8 @@ use lts_lake::stages::{PrepStage, RegisterStage};
 use lts_lake::{Lake, SessionRecord};
 use serde::{Deserialize, Serialize};
 
-use crate::ground::{GroundParams, ground_filter};
+use crate::derived::{Derived, SOR_K};
+use crate::ground::{GroundParams, ground_filter, ground_filter_in};
 use crate::icp::{GlobalParams, IcpParams, Registration, Start, register_with_fallback, residual};
 use crate::normals::NormalParams;
 use crate::sor::{SorParams, sor_outliers};
@@ -68,8 +69,20 @@ pub struct PrepReport {
     pub ground: usize,
     /// Outliers.
     pub outliers: usize,
+    /// The parameters chosen from the session's points, and its density.
+    pub derived: Derived,
     /// Seconds.
     pub seconds: f64,
+}
+
+/// A prepared map and what prep chose from its points.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// Ground, outliers and normals of every point.
+    pub map: PreparedMap,
+    /// The parameters chosen from the points (those the configuration left unset), and the
+    /// density they were chosen from.
+    pub derived: Derived,
 }
 
 fn now() -> String {
@@ -88,16 +101,35 @@ pub fn needs_prep(r: &SessionRecord, cfg: &PrepConfig) -> bool {
     }
 }
 
-/// Prepares a point cloud in memory: normals (oriented towards `sensor[i]` when given, else
-/// upwards), the ground (CSF plus the upright-normal check), SOR outliers among the off-ground
-/// points. What [`prep_session`] does to a session, for clouds that are not in the lake.
+/// Prepares a point cloud in memory: the parameters the configuration leaves unset chosen from
+/// the points' spacing and extent ([`crate::derived`]), normals (oriented towards `sensor[i]`
+/// when given, else upwards), the ground (CSF plus the upright-normal check), SOR outliers among
+/// the off-ground points. What [`prep_session`] does to a session, for clouds that are not in
+/// the lake.
 pub fn prepare_points(
     xyz: Vec<[f32; 3]>,
     sensor: Option<&[[f32; 3]]>,
     cfg: &PrepConfig,
-) -> Result<PreparedMap, crate::error::PrepError> {
-    let k_needed = cfg.sor.k.max(cfg.normals.k);
-    let (ground, normal) = ground_filter(&xyz, sensor, &cfg.ground, &cfg.normals)?;
+) -> Result<Prepared, crate::error::PrepError> {
+    crate::check_finite(&xyz)?;
+    // One tree over every point, for the density and the normals.
+    let tree = if xyz.len() >= 2 {
+        Some(crate::knn::Tree::new(&xyz)?)
+    } else {
+        None
+    };
+    let density = tree
+        .as_ref()
+        .and_then(|t| lts_core::density::Density::with_tree(&xyz, t));
+    let (cfg, derived) = cfg.resolve(density.as_ref());
+    let (ground, normal) = match &tree {
+        Some(t) if xyz.len() > cfg.normals.k => {
+            ground_filter_in(&xyz, t, sensor, &cfg.ground, &cfg.normals)?
+        }
+        _ => ground_filter(&xyz, sensor, &cfg.ground, &cfg.normals)?,
+    };
+    drop(tree);
+    let k_needed = cfg.sor.k.unwrap_or(SOR_K).max(cfg.normals.k);
     // Outliers among the off-ground points: the ground is not labelled.
     let off: Vec<usize> = (0..xyz.len()).filter(|&i| !ground[i]).collect();
     let off_pts: Vec<[f32; 3]> = off.iter().map(|&i| xyz[i]).collect();
@@ -108,11 +140,14 @@ pub fn prepare_points(
             outlier[i] = o[k];
         }
     }
-    Ok(PreparedMap {
-        xyz,
-        ground,
-        outlier,
-        normal,
+    Ok(Prepared {
+        map: PreparedMap {
+            xyz,
+            ground,
+            outlier,
+            normal,
+        },
+        derived,
     })
 }
 
@@ -123,7 +158,7 @@ pub fn compute_prep(
     site: &SiteId,
     session: &SessionId,
     cfg: &PrepConfig,
-) -> Result<(lts_core::PreparedMap, i64), StageError> {
+) -> Result<(Prepared, i64), StageError> {
     let record = lake.session(site, session)?.ok_or_else(|| {
         StageError::Input(format!(
             "session {session} of site {site} is not in the lake"
@@ -151,7 +186,7 @@ pub fn prepare_session_map(
     map: lts_core::SessionMap,
     poses: &[lts_lake::PoseRow],
     cfg: &PrepConfig,
-) -> Result<PreparedMap, crate::error::PrepError> {
+) -> Result<Prepared, crate::error::PrepError> {
     let sensor_of = |i: usize| -> [f32; 3] {
         poses
             .get(map.scan[i] as usize)
@@ -168,12 +203,13 @@ pub fn prepare_session_map(
 
 /// Writes the prepared maps of sessions of `site` (each with the points version it was computed
 /// from) in one commit of the prepared table, then records the prep stage of each in the
-/// sessions table (their registrations and labels are to be redone). The caller holds the site
-/// lock; a session whose points changed since is refused.
+/// sessions table, with the parameters chosen from its points (their registrations and labels
+/// are to be redone). The caller holds the site lock; a session whose points changed since is
+/// refused.
 pub fn publish_prep(
     lake: &Lake,
     site: &SiteId,
-    maps: &[(SessionId, &lts_core::PreparedMap, i64)],
+    maps: &[(SessionId, &Prepared, i64)],
     cfg: &PrepConfig,
 ) -> Result<i64, StageError> {
     for (session, _, points_version) in maps {
@@ -185,19 +221,21 @@ pub fn publish_prep(
         }
     }
     let list: Vec<(SessionId, &lts_core::PreparedMap)> =
-        maps.iter().map(|(s, m, _)| (s.clone(), *m)).collect();
+        maps.iter().map(|(s, m, _)| (s.clone(), &m.map)).collect();
     let version = lake.write_prepared_many(site, &list)?;
     let ids: Vec<SessionId> = maps.iter().map(|(s, _, _)| s.clone()).collect();
     let done_at = now();
     lake.update_sessions(site, &ids, |r| {
-        if let Some((_, m, pv)) = maps.iter().find(|(s, _, _)| *s == r.session) {
+        if let Some((_, p, pv)) = maps.iter().find(|(s, _, _)| *s == r.session) {
             let stage = PrepStage {
                 done_at: done_at.clone(),
                 points_version: *pv,
                 prepared_version: version,
-                ground_points: m.ground.iter().filter(|g| **g).count() as u64,
-                outliers: m.outlier.iter().filter(|o| **o).count() as u64,
+                ground_points: p.map.ground.iter().filter(|g| **g).count() as u64,
+                outliers: p.map.outlier.iter().filter(|o| **o).count() as u64,
                 params: serde_json::to_value(cfg).unwrap_or_default(),
+                density: p.derived.density,
+                chosen: p.derived.chosen.clone(),
             };
             r.set_stage("prep", &stage);
             // Registration and labels rest on the prepared points: they must be redone.
@@ -219,8 +257,8 @@ pub fn prep_session(
     let start = std::time::Instant::now();
     let _lock = lake.lock_site(site)?;
     let (prepared, points_version) = compute_prep(lake, site, session, cfg)?;
-    let n_ground = prepared.ground.iter().filter(|g| **g).count();
-    let n_out = prepared.outlier.iter().filter(|o| **o).count();
+    let n_ground = prepared.map.ground.iter().filter(|g| **g).count();
+    let n_out = prepared.map.outlier.iter().filter(|o| **o).count();
     publish_prep(
         lake,
         site,
@@ -229,9 +267,10 @@ pub fn prep_session(
     )?;
     Ok(PrepReport {
         session: session.clone(),
-        points: prepared.len(),
+        points: prepared.map.len(),
         ground: n_ground,
         outliers: n_out,
+        derived: prepared.derived,
         seconds: start.elapsed().as_secs_f64(),
     })
 }

@@ -32,7 +32,10 @@ pub fn run(ctx: &Context, a: CheckArgs) -> anyhow::Result<()> {
                 ),
                 _ => "not registered yet (lts register)".to_owned(),
             };
-            println!("{site}/{}: {} points, {reg}", s.session, s.points);
+            let spacing = s
+                .spacing_m
+                .map_or(String::new(), |d| format!(", spacing {:.1} cm", d * 100.0));
+            println!("{site}/{}: {} points{spacing}, {reg}", s.session, s.points);
             if let Some(why) = &s.reason {
                 println!("  {why}");
             }

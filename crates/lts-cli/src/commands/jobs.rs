@@ -4,7 +4,6 @@
 
 use anyhow::Context as _;
 use lts_core::{JobId, SiteId};
-use lts_label::labels::LabelParams;
 use lts_label::shard::{commit_labels, plan_labels, run_tasks};
 use lts_lake::JobKind;
 
@@ -46,13 +45,15 @@ pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
     };
     let site = SiteId::new(&site).context("--site")?;
     let job = JobId::new(&out).context("--out")?;
-    let mut params = LabelParams::default();
-    if let Some(l) = lambda {
-        params.lambda = l;
-        params.max_distance_m = LabelParams::cap_for(l, 1e-4);
-    }
-    params.validate().context("--lambda")?;
     let lake = ctx.open_lake()?;
+    let (params, decay) =
+        lts_pipeline::plans::label::resolve_params(&lake, &site, lambda).context("--lambda")?;
+    if decay != lts_label::decay::DecaySource::Given {
+        println!(
+            "{}",
+            lts_pipeline::plans::label::describe_decay(params.lambda, &decay)
+        );
+    }
     let plan = plan_labels(&lake, &site, &params, tile_size, &job)?;
     let points: usize = plan.tasks.iter().map(|t| t.points).sum();
     println!(
@@ -153,7 +154,10 @@ fn commit_label(lake: &lts_lake::Lake, job: &JobId) -> anyhow::Result<()> {
         "job {job} committed: {}",
         lts_pipeline::plans::label::summary(
             &rep,
-            lts_label::shard::read_plan(lake, job)?.params.lambda,
+            &format!(
+                "lambda {}",
+                lts_label::shard::read_plan(lake, job)?.params.lambda
+            ),
             Some(rep.seconds)
         )
     );

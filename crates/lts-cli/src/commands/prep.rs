@@ -2,7 +2,7 @@
 
 use anyhow::Context as _;
 use lts_core::SiteId;
-use lts_pipeline::plans::prep::{PrepPlan, prep};
+use lts_pipeline::plans::prep::{PrepPlan, prep, session_line};
 use lts_pipeline::plans::register::{RegisterPlan, RegisterRun, register};
 
 use crate::cli::{PrepArgs, RegisterArgs};
@@ -32,10 +32,7 @@ pub fn run_prep(ctx: &Context, a: PrepArgs) -> anyhow::Result<()> {
     };
     let run = prep(&ctx.open_lake()?, &plan, &Bar::new(ctx.quiet))?;
     for rep in &run.prepared {
-        println!(
-            "prepared {}/{}: {} points, {} ground, {} outliers in {:.1} s",
-            plan.site, rep.session, rep.points, rep.ground, rep.outliers, rep.seconds
-        );
+        println!("{}", session_line(&plan.site, rep));
     }
     if run.up_to_date > 0 {
         println!(

@@ -50,6 +50,10 @@ pub struct SessionCheck {
     pub points: u64,
     /// Whether it is prepared.
     pub prepared: bool,
+    /// Its point spacing as prep measured it (metres), which the parameters left unset follow.
+    pub spacing_m: Option<f64>,
+    /// The parameters prep chose from its points, by configuration key.
+    pub chosen: std::collections::BTreeMap<String, f64>,
     /// The reference it was registered to, when it was.
     pub reference: Option<String>,
     /// How (`icp`, `trusted`, `reference`, `failed`).
@@ -79,10 +83,13 @@ pub fn check_site(lake: &Lake, site: &SiteId) -> anyhow::Result<Vec<SessionCheck
         .iter()
         .map(|r| {
             let reg = r.stage::<RegisterStage>("register");
+            let prep = r.stage::<PrepStage>("prep");
             SessionCheck {
                 session: r.session.to_string(),
                 points: r.num_points,
-                prepared: r.stage::<PrepStage>("prep").is_some(),
+                prepared: prep.is_some(),
+                spacing_m: prep.as_ref().and_then(|p| p.density).map(|d| d.spacing_m),
+                chosen: prep.map(|p| p.chosen).unwrap_or_default(),
                 reference: reg.as_ref().map(|g| g.reference.clone()),
                 method: reg.as_ref().map(|g| g.method.clone()),
                 start: reg.as_ref().and_then(|g| g.start.clone()),

@@ -143,7 +143,7 @@ pub fn load_file(path: &Path) -> anyhow::Result<(MapInput, lts_core::LocalFrame)
             .with_context(|| format!("preparing {}", path.display()))?;
     let map = lts_model::dataset::map_input(
         path.display().to_string(),
-        &prepared,
+        &prepared.map,
         &lts_core::Pose::identity(),
     );
     Ok((map, rec.frame))

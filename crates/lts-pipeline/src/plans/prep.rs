@@ -58,3 +58,17 @@ pub fn prep(lake: &Lake, plan: &PrepPlan, progress: &dyn Progress) -> anyhow::Re
         prepared,
     })
 }
+
+/// One line on a prepared session: points, ground, outliers, time, and what was chosen from its
+/// points.
+pub fn session_line(site: &SiteId, rep: &PrepReport) -> String {
+    format!(
+        "prepared {site}/{}: {} points, {} ground, {} outliers in {:.1} s; {}",
+        rep.session,
+        rep.points,
+        rep.ground,
+        rep.outliers,
+        rep.seconds,
+        rep.derived.describe()
+    )
+}

@@ -351,8 +351,8 @@ fn restore_prepared(
     let cfg: lts_prep::stage::PrepConfig = serde_json::from_value(stage.params)
         .context("the recorded prep parameters do not read back: run `lts prep` again")?;
     let _lock = lake.lock_site(site)?;
-    let (map, _) = lts_prep::stage::compute_prep(lake, site, session, &cfg)?;
-    let done = lake.restore_prepared(site, session, &map, targets)?;
+    let (prepared, _) = lts_prep::stage::compute_prep(lake, site, session, &cfg)?;
+    let done = lake.restore_prepared(site, session, &prepared.map, targets)?;
     Ok((
         done,
         "prepared again from the raw points with the recorded parameters".into(),

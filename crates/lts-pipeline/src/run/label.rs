@@ -3,7 +3,7 @@
 use serde_json::{Value, json};
 
 use super::{Runner, Stage, prepared_version, say, stage_of};
-use crate::plans::label::{LabelPlan, label, label_params, summary};
+use crate::plans::label::{LabelPlan, describe_decay, label, resolve_params, summary};
 
 /// `[label]`.
 pub struct LabelStage;
@@ -28,16 +28,19 @@ impl Stage for LabelStage {
             })
         })?;
         Ok(json!({
-            "params": serde_json::to_value(label_params(lambda(r))).unwrap_or(Value::Null),
+            "params": serde_json::to_value(resolve_params(&r.lake, &r.p.site, lambda(r))?.0)
+                .unwrap_or(Value::Null),
             "sessions": sessions,
         }))
     }
 
     fn run(&self, r: &mut Runner<'_>) -> anyhow::Result<()> {
         r.whole(self, |r| {
+            let (params, decay) = resolve_params(&r.lake, &r.p.site, lambda(r))?;
             let plan = LabelPlan {
                 site: r.p.site.clone(),
-                params: label_params(lambda(r)),
+                params,
+                decay,
                 full: false,
                 tiles: Default::default(),
             };
@@ -45,7 +48,8 @@ impl Stage for LabelStage {
             for (s, n) in rep.sessions.iter().zip(&rep.points) {
                 say!(r, "  labelled {}/{s}: {n} points", plan.site)?;
             }
-            Ok(summary(&rep, plan.params.lambda, None))
+            let decay = describe_decay(plan.params.lambda, &plan.decay);
+            Ok(summary(&rep, &decay, None))
         })
     }
 }

@@ -43,16 +43,7 @@ impl Stage for PrepStage {
             let run = prep(&r.lake, &plan, &lts_core::NoProgress)?;
             let mut did = Vec::new();
             for rep in &run.prepared {
-                say!(
-                    r,
-                    "  prepared {}/{}: {} points, {} ground, {} outliers in {:.1} s",
-                    p.site,
-                    rep.session,
-                    rep.points,
-                    rep.ground,
-                    rep.outliers,
-                    rep.seconds
-                )?;
+                say!(r, "  {}", crate::plans::prep::session_line(&p.site, rep))?;
                 did.push(rep.session.to_string());
             }
             let rest = run.up_to_date;
