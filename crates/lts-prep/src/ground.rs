@@ -65,12 +65,20 @@ pub(crate) fn ground_filter_in(
     p: &GroundParams,
     normals: &NormalParams,
 ) -> Result<(Vec<bool>, Vec<[f32; 3]>)> {
+    let start = std::time::Instant::now();
     let mut ground = csf_ground(points, &p.csf)?;
     if points.len() <= normals.k {
         return Ok((ground, vec![[0.0, 0.0, 1.0]; points.len()]));
     }
+    let csf_s = start.elapsed().as_secs_f64();
     check_normal_inputs(points, sensor, normals)?;
     let n = normals_in(points, tree, sensor, normals);
+    tracing::debug!(
+        points = points.len(),
+        csf_s,
+        normals_s = start.elapsed().as_secs_f64() - csf_s,
+        "ground filter"
+    );
     refine_by_normals(&mut ground, &n, p.min_normal_z);
     Ok((ground, n))
 }

@@ -16,6 +16,7 @@
 pub mod csf;
 pub mod derived;
 mod error;
+mod grid_knn;
 pub mod ground;
 pub mod icp;
 mod knn;

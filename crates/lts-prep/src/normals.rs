@@ -125,48 +125,50 @@ pub(crate) fn check_normal_inputs(
     check_finite(points)
 }
 
-/// [`estimate_normals`] with the tree over `points` already built and the inputs checked.
+/// [`estimate_normals`] with the tree over `points` already built and the inputs checked (the
+/// k nearest neighbours on a grid, [`crate::grid_knn`]).
 pub(crate) fn normals_in(
     points: &[[f32; 3]],
     tree: &Tree,
     sensor: Option<&[[f32; 3]]>,
     p: &NormalParams,
 ) -> Vec<[f32; 3]> {
-    points
-        .par_iter()
-        .enumerate()
-        .map(|(i, q)| {
-            let nn = match p.radius_m {
-                Some(r) => {
-                    let mut v = tree.within(q, r as f32);
-                    if v.len() > p.k {
-                        v.select_nth_unstable_by(p.k, |a, b| a.1.total_cmp(&b.1));
-                        v.truncate(p.k);
-                    }
-                    v
-                }
-                None => tree.knn(q, p.k),
-            };
-            let Some((mut n, _)) = pca_normal(points, nn.iter().map(|&(j, _)| j)) else {
-                return [0.0, 0.0, 1.0];
-            };
-            let flip = match sensor {
-                Some(s) => {
-                    let to_sensor = Vector3::new(
-                        f64::from(s[i][0] - q[0]),
-                        f64::from(s[i][1] - q[1]),
-                        f64::from(s[i][2] - q[2]),
-                    );
-                    n.dot(&to_sensor) < 0.0
-                }
-                None => n.z < 0.0,
-            };
-            if flip {
-                n = -n;
+    let normal_of = |i: usize, nn: &[(usize, f32)]| -> [f32; 3] {
+        let q = &points[i];
+        let Some((mut n, _)) = pca_normal(points, nn.iter().map(|&(j, _)| j)) else {
+            return [0.0, 0.0, 1.0];
+        };
+        let flip = match sensor {
+            Some(s) => {
+                let to_sensor = Vector3::new(
+                    f64::from(s[i][0] - q[0]),
+                    f64::from(s[i][1] - q[1]),
+                    f64::from(s[i][2] - q[2]),
+                );
+                n.dot(&to_sensor) < 0.0
             }
-            [n.x as f32, n.y as f32, n.z as f32]
-        })
-        .collect()
+            None => n.z < 0.0,
+        };
+        if flip {
+            n = -n;
+        }
+        [n.x as f32, n.y as f32, n.z as f32]
+    };
+    match p.radius_m {
+        None => crate::grid_knn::map_knn(points, tree, p.k, normal_of),
+        Some(r) => points
+            .par_iter()
+            .enumerate()
+            .map(|(i, q)| {
+                let mut v = tree.within(q, r as f32);
+                if v.len() > p.k {
+                    v.select_nth_unstable_by(p.k, |a, b| a.1.total_cmp(&b.1));
+                    v.truncate(p.k);
+                }
+                normal_of(i, &v)
+            })
+            .collect(),
+    }
 }
 
 #[cfg(test)]

@@ -42,29 +42,24 @@ pub fn mean_knn_distances(points: &[[f32; 3]], k: usize) -> Result<Vec<f64>> {
     }
     check_finite(points)?;
     let tree = Tree::new(points)?;
-    Ok(points
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let nn = tree.knn(p, k + 1);
-            // drop the point itself (or one duplicate of it: same distance 0 either way)
-            let mut sum = 0.0;
-            let mut n = 0usize;
-            let mut skipped = false;
-            for (j, d2) in nn {
-                if !skipped && (j == i) {
-                    skipped = true;
-                    continue;
-                }
-                if n == k {
-                    break;
-                }
-                sum += f64::from(d2).sqrt();
-                n += 1;
+    Ok(crate::grid_knn::map_knn(points, &tree, k + 1, |i, nn| {
+        // drop the point itself (or one duplicate of it: same distance 0 either way)
+        let mut sum = 0.0;
+        let mut n = 0usize;
+        let mut skipped = false;
+        for &(j, d2) in nn {
+            if !skipped && (j == i) {
+                skipped = true;
+                continue;
             }
-            if n == 0 { 0.0 } else { sum / n as f64 }
-        })
-        .collect())
+            if n == k {
+                break;
+            }
+            sum += f64::from(d2).sqrt();
+            n += 1;
+        }
+        if n == 0 { 0.0 } else { sum / n as f64 }
+    }))
 }
 
 /// Flags outliers (true = outlier). Needs more than `k` points.

@@ -112,6 +112,7 @@ pub fn prepare_points(
     cfg: &PrepConfig,
 ) -> Result<Prepared, crate::error::PrepError> {
     crate::check_finite(&xyz)?;
+    let start = std::time::Instant::now();
     // One tree over every point, for the density and the normals.
     let tree = if xyz.len() >= 2 {
         Some(crate::knn::Tree::new(&xyz)?)
@@ -129,6 +130,7 @@ pub fn prepare_points(
         _ => ground_filter(&xyz, sensor, &cfg.ground, &cfg.normals)?,
     };
     drop(tree);
+    let ground_s = start.elapsed().as_secs_f64();
     let k_needed = cfg.sor.k.unwrap_or(SOR_K).max(cfg.normals.k);
     // Outliers among the off-ground points: the ground is not labelled.
     let off: Vec<usize> = (0..xyz.len()).filter(|&i| !ground[i]).collect();
@@ -140,6 +142,12 @@ pub fn prepare_points(
             outlier[i] = o[k];
         }
     }
+    tracing::debug!(
+        points = xyz.len(),
+        tree_density_ground_normals_s = ground_s,
+        sor_s = start.elapsed().as_secs_f64() - ground_s,
+        "prepared"
+    );
     Ok(Prepared {
         map: PreparedMap {
             xyz,
