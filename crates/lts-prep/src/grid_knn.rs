@@ -80,37 +80,47 @@ where
     let Some(cell) = (k > 0).then(|| cell_edge(points, tree, k)).flatten() else {
         return (0..n).into_par_iter().map(from_tree).collect();
     };
+    // Keys as i32 (16 bytes a point with its index): a grid too fine for them is left to the tree.
+    let reach = points
+        .par_iter()
+        .map(|p| p.iter().fold(0.0f64, |m, v| m.max(f64::from(*v).abs())))
+        .reduce(|| 0.0, f64::max);
+    if reach / cell >= f64::from(1u32 << 30) {
+        return (0..n).into_par_iter().map(from_tree).collect();
+    }
     let key_of =
-        |p: &[f32; 3]| -> [i64; 3] { [0, 1, 2].map(|a| (f64::from(p[a]) / cell).floor() as i64) };
+        |p: &[f32; 3]| -> [i32; 3] { [0, 1, 2].map(|a| (f64::from(p[a]) / cell).floor() as i32) };
     // The points in cell order: runs of equal keys.
-    let mut order: Vec<([i64; 3], u32)> = points
+    let mut order: Vec<([i32; 3], u32)> = points
         .par_iter()
         .enumerate()
         .map(|(i, p)| (key_of(p), i as u32))
         .collect();
     order.par_sort_unstable();
-    let mut cells: Vec<([i64; 3], usize, usize)> = Vec::new();
+    let mut cells: Vec<([i32; 3], usize, usize)> = Vec::new();
     for (at, (key, _)) in order.iter().enumerate() {
         match cells.last_mut() {
             Some(last) if last.0 == *key => last.2 = at + 1,
             _ => cells.push((*key, at, at + 1)),
         }
     }
+    let wide = |k: [i32; 3]| k.map(i64::from);
     let mut index: VoxelMap<usize> = VoxelMap::default();
     index.reserve(cells.len());
     for (c, (key, _, _)) in cells.iter().enumerate() {
-        index.insert(*key, c);
+        index.insert(wide(*key), c);
     }
     let fallback = std::sync::atomic::AtomicUsize::new(0);
     let candidates = std::sync::atomic::AtomicUsize::new(0);
-    let answers: Vec<Vec<(u32, R)>> = cells
+    // The answers in cell order (that of `order`), cell by cell.
+    let answers: Vec<R> = cells
         .par_iter()
-        .map(|&(key, start, end)| {
+        .flat_map_iter(|&(key, start, end)| {
             let mut cand: Vec<usize> = Vec::new();
             for dx in -1..=1 {
                 for dy in -1..=1 {
                     for dz in -1..=1 {
-                        let nb = [key[0] + dx, key[1] + dy, key[2] + dz];
+                        let nb = [0, 1, 2].map(|a| i64::from(key[a]) + [dx, dy, dz][a]);
                         if let Some(&c) = index.get(&nb) {
                             let (s, e) = (cells[c].1, cells[c].2);
                             cand.extend(order[s..e].iter().map(|&(_, j)| j as usize));
@@ -119,18 +129,20 @@ where
                 }
             }
             let queries = order[start..end].iter().map(|&(_, i)| i as usize);
+            let mut got: Vec<R> = Vec::with_capacity(end - start);
             candidates.fetch_add(
                 cand.len() * (end - start),
                 std::sync::atomic::Ordering::Relaxed,
             );
             if cand.len() > MAX_CANDIDATES {
                 fallback.fetch_add(end - start, std::sync::atomic::Ordering::Relaxed);
-                return queries.map(|i| (i as u32, from_tree(i))).collect();
+                got.extend(queries.map(from_tree));
+                return got;
             }
             let whole = cand.len() == n;
             // The block's faces: a point outside it is at least this far on some axis.
-            let lo = key.map(|v| (v - 1) as f64 * cell);
-            let hi = key.map(|v| (v + 2) as f64 * cell);
+            let lo = key.map(|v| (f64::from(v) - 1.0) * cell);
+            let hi = key.map(|v| (f64::from(v) + 2.0) * cell);
             let slack = cell * 1e-4;
             let cand_xyz: Vec<[f32; 3]> = cand.iter().map(|&j| points[j]).collect();
             let mut buf: Vec<(usize, f32)> = Vec::with_capacity(cand.len());
@@ -138,47 +150,45 @@ where
             // inequality, this query's k nearest candidates are no farther than that distance
             // plus the step between the two, so the others need not be ordered.
             let mut prev: Option<([f32; 3], f32)> = None;
-            queries
-                .map(|i| {
-                    let q = &points[i];
+            got.extend(queries.map(|i| {
+                let q = &points[i];
+                buf.clear();
+                if let Some((pq, dk)) = prev {
+                    let b = dk + dist2(q, &pq).sqrt();
+                    let b2 = b * b * (1.0 + 1e-5) + f32::MIN_POSITIVE;
+                    buf.extend(cand.iter().zip(&cand_xyz).filter_map(|(&j, p)| {
+                        let d = dist2(q, p);
+                        (d <= b2).then_some((j, d))
+                    }));
+                }
+                if buf.len() < k {
                     buf.clear();
-                    if let Some((pq, dk)) = prev {
-                        let b = dk + dist2(q, &pq).sqrt();
-                        let b2 = b * b * (1.0 + 1e-5) + f32::MIN_POSITIVE;
-                        buf.extend(cand.iter().zip(&cand_xyz).filter_map(|(&j, p)| {
-                            let d = dist2(q, p);
-                            (d <= b2).then_some((j, d))
-                        }));
-                    }
-                    if buf.len() < k {
-                        buf.clear();
-                        buf.extend(cand.iter().zip(&cand_xyz).map(|(&j, p)| (j, dist2(q, p))));
-                    }
-                    if buf.len() > k {
-                        buf.select_nth_unstable_by(k - 1, by_distance);
-                        buf.truncate(k);
-                    }
-                    buf.sort_unstable_by(by_distance);
-                    if buf.len() == k {
-                        prev = Some((*q, buf[k - 1].1.sqrt()));
-                    }
-                    let inside = whole || {
-                        let margin = (0..3)
-                            .map(|a| {
-                                let v = f64::from(q[a]);
-                                (v - lo[a]).min(hi[a] - v)
-                            })
-                            .fold(f64::INFINITY, f64::min)
-                            - slack;
-                        buf.len() == k && f64::from(buf[k - 1].1).sqrt() < margin
-                    };
-                    if !inside {
-                        fallback.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    }
-                    let r = if inside { f(i, &buf) } else { from_tree(i) };
-                    (i as u32, r)
-                })
-                .collect()
+                    buf.extend(cand.iter().zip(&cand_xyz).map(|(&j, p)| (j, dist2(q, p))));
+                }
+                if buf.len() > k {
+                    buf.select_nth_unstable_by(k - 1, by_distance);
+                    buf.truncate(k);
+                }
+                buf.sort_unstable_by(by_distance);
+                if buf.len() == k {
+                    prev = Some((*q, buf[k - 1].1.sqrt()));
+                }
+                let inside = whole || {
+                    let margin = (0..3)
+                        .map(|a| {
+                            let v = f64::from(q[a]);
+                            (v - lo[a]).min(hi[a] - v)
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                        - slack;
+                    buf.len() == k && f64::from(buf[k - 1].1).sqrt() < margin
+                };
+                if !inside {
+                    fallback.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+                if inside { f(i, &buf) } else { from_tree(i) }
+            }));
+            got
         })
         .collect();
     tracing::debug!(
@@ -190,8 +200,9 @@ where
         mean_candidates = candidates.into_inner() as f64 / n as f64,
         "k nearest on a grid"
     );
+    drop((cells, index));
     let mut out = vec![R::default(); n];
-    for (i, r) in answers.into_iter().flatten() {
+    for ((_, i), r) in order.into_iter().zip(answers) {
         out[i as usize] = r;
     }
     out

@@ -84,9 +84,29 @@ pub fn estimate_normals(
     sensor: Option<&[[f32; 3]]>,
     p: &NormalParams,
 ) -> Result<Vec<[f32; 3]>> {
+    estimate(points, sensor, p, false)
+}
+
+/// [`estimate_normals`] with every query answered alone by the k-d tree instead of on the grid
+/// ([`crate::grid_knn`]): the same normals (up to the choice between neighbours at exactly the
+/// same distance), the reference `lts bench prep` times the grid against.
+pub fn estimate_normals_by_tree(
+    points: &[[f32; 3]],
+    sensor: Option<&[[f32; 3]]>,
+    p: &NormalParams,
+) -> Result<Vec<[f32; 3]>> {
+    estimate(points, sensor, p, true)
+}
+
+fn estimate(
+    points: &[[f32; 3]],
+    sensor: Option<&[[f32; 3]]>,
+    p: &NormalParams,
+    by_tree: bool,
+) -> Result<Vec<[f32; 3]>> {
     check_normal_inputs(points, sensor, p)?;
     let tree = Tree::new(points)?;
-    Ok(normals_in(points, &tree, sensor, p))
+    Ok(normals_with(points, &tree, sensor, p, by_tree))
 }
 
 /// What [`estimate_normals`] refuses: a bad `k` or radius, fewer than 3 points, sensor positions
@@ -133,6 +153,17 @@ pub(crate) fn normals_in(
     sensor: Option<&[[f32; 3]]>,
     p: &NormalParams,
 ) -> Vec<[f32; 3]> {
+    normals_with(points, tree, sensor, p, false)
+}
+
+/// The normals with the k nearest neighbours on the grid, or from the tree alone (`by_tree`).
+fn normals_with(
+    points: &[[f32; 3]],
+    tree: &Tree,
+    sensor: Option<&[[f32; 3]]>,
+    p: &NormalParams,
+    by_tree: bool,
+) -> Vec<[f32; 3]> {
     let normal_of = |i: usize, nn: &[(usize, f32)]| -> [f32; 3] {
         let q = &points[i];
         let Some((mut n, _)) = pca_normal(points, nn.iter().map(|&(j, _)| j)) else {
@@ -155,7 +186,12 @@ pub(crate) fn normals_in(
         [n.x as f32, n.y as f32, n.z as f32]
     };
     match p.radius_m {
-        None => crate::grid_knn::map_knn(points, tree, p.k, normal_of),
+        None if !by_tree => crate::grid_knn::map_knn(points, tree, p.k, normal_of),
+        None => points
+            .par_iter()
+            .enumerate()
+            .map(|(i, q)| normal_of(i, &tree.knn(q, p.k)))
+            .collect(),
         Some(r) => points
             .par_iter()
             .enumerate()
@@ -179,6 +215,34 @@ mod tests {
     fn angle_deg(a: [f32; 3], b: [f64; 3]) -> f64 {
         let d = f64::from(a[0]) * b[0] + f64::from(a[1]) * b[1] + f64::from(a[2]) * b[2];
         d.clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn the_grid_gives_the_normals_of_the_tree() {
+        // A rough plane and a pole, at random (a regular pattern has neighbours at exactly the
+        // same distance, where the two may choose differently): the normals from the grid's
+        // neighbours are bit for bit those from the k-d tree's.
+        let mut rng = Rng::new(9);
+        let mut pts: Vec<[f32; 3]> = (0..5000)
+            .map(|_| {
+                let (x, y) = (rng.range(0.0, 8.0), rng.range(0.0, 6.0));
+                [x as f32, y as f32, (0.02 * rng.range(-1.0, 1.0)) as f32]
+            })
+            .collect();
+        pts.extend((0..800).map(|_| {
+            let t = rng.range(0.0, std::f64::consts::TAU);
+            [
+                (4.0 + 0.1 * t.cos()) as f32,
+                (3.0 + 0.1 * t.sin()) as f32,
+                rng.range(0.0, 3.0) as f32,
+            ]
+        }));
+        let p = NormalParams::default();
+        let grid = estimate_normals(&pts, None, &p).unwrap();
+        let tree = estimate_normals_by_tree(&pts, None, &p).unwrap();
+        let bits =
+            |v: &[[f32; 3]]| -> Vec<u32> { v.iter().flatten().map(|x| x.to_bits()).collect() };
+        assert!(bits(&grid) == bits(&tree));
     }
 
     #[test]

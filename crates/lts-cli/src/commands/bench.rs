@@ -362,6 +362,20 @@ fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyho
         &NormalParams::default(),
     )?;
     let ground_s = t.elapsed().as_secs_f64();
+    // The normals on the grid against every query down the k-d tree, on the same points.
+    let t = Instant::now();
+    let on_grid = lts_prep::normals::estimate_normals(&reference, None, &NormalParams::default())?;
+    let grid_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let by_tree =
+        lts_prep::normals::estimate_normals_by_tree(&reference, None, &NormalParams::default())?;
+    let tree_s = t.elapsed().as_secs_f64();
+    let same = on_grid
+        .iter()
+        .zip(&by_tree)
+        .filter(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits))
+        .count();
+    drop((on_grid, by_tree));
     let off: Vec<[f32; 3]> = reference
         .iter()
         .zip(&ground)
@@ -464,6 +478,14 @@ fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyho
     println!(
         "{:<44} {:>8.2} s",
         "ground filter (CSF + normals check)", ground_s
+    );
+    println!(
+        "{:<44} {:>8.2} s   {:>6.2} s   {:.2}x (each query down the k-d tree; {same} of {} normals the same bit for bit)",
+        "normals (k nearest on a grid)",
+        grid_s,
+        tree_s,
+        tree_s / grid_s.max(1e-9),
+        reference.len()
     );
     println!(
         "{:<44} {:>8.2} s",
