@@ -39,6 +39,12 @@ fn prep_register_label_on_a_simulated_site() {
     assert_eq!(prepped.matches("(from the data)").count(), 3, "{prepped}");
     let again = env.ok(&["prep", "--site", "lot"]);
     assert!(again.contains("3 sessions already prepared"), "{again}");
+    // One session asked for is prepared again; the others were not looked at.
+    let single = env.ok(&["prep", "--site", "lot", "--session", "s01"]);
+    assert!(
+        single.contains("prepared lot/s01") && !single.contains("already prepared"),
+        "{single}"
+    );
     env.ok(&["register", "--site", "lot"]);
 
     let lake = env.open_lake();

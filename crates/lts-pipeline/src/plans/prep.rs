@@ -34,9 +34,13 @@ pub fn prep(lake: &Lake, plan: &PrepPlan, progress: &dyn Progress) -> anyhow::Re
         anyhow::bail!("site {site} has no session in {}", lake.root());
     }
     let only = plan.session.as_ref();
-    let todo: Vec<_> = records
+    let selected: Vec<_> = records
         .iter()
         .filter(|r| only.is_none_or(|s| &r.session == s))
+        .collect();
+    let todo: Vec<_> = selected
+        .iter()
+        .copied()
         .filter(|r| only.is_some() || plan.force || needs_prep(r, &plan.config))
         .collect();
     if let Some(s) = only
@@ -54,7 +58,8 @@ pub fn prep(lake: &Lake, plan: &PrepPlan, progress: &dyn Progress) -> anyhow::Re
     }
     progress.finish();
     Ok(PrepRun {
-        up_to_date: records.len() - todo.len(),
+        // Only the sessions the plan selected: with `session`, the others were not looked at.
+        up_to_date: selected.len() - todo.len(),
         prepared,
     })
 }
