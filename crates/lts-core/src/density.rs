@@ -57,10 +57,7 @@ impl Density {
         let mid = sampled / 2;
         let (_, median, _) = nearest.select_nth_unstable_by(mid, f64::total_cmp);
         let spacing_m = *median;
-        let mut bbox = Aabb32::empty();
-        for p in points {
-            bbox.grow(*p);
-        }
+        let bbox = Aabb32::of(points.iter().copied());
         Some(Self {
             points: points.len() as u64,
             spacing_m,
@@ -92,11 +89,7 @@ mod tests {
                 let q = points[i];
                 (0..points.len())
                     .filter(|&j| j != i)
-                    .map(|j| {
-                        let p = points[j];
-                        let s: f32 = (0..3).map(|a| (p[a] - q[a]) * (p[a] - q[a])).sum();
-                        f64::from(s).sqrt()
-                    })
+                    .map(|j| f64::from(crate::spatial::dist2(points[j], q)).sqrt())
                     .fold(f64::INFINITY, f64::min)
             })
             .collect();

@@ -14,6 +14,8 @@
 
 use std::cmp::Ordering;
 
+// `dist2` sums as kiddo's `SquaredEuclidean` does: the same bits as the tree's distances.
+use lts_core::dist2;
 use lts_core::voxel::VoxelMap;
 use rayon::prelude::*;
 
@@ -31,13 +33,6 @@ const MAX_CANDIDATES: usize = 4096;
 /// Orders neighbours by squared distance, then by index.
 fn by_distance(a: &(usize, f32), b: &(usize, f32)) -> Ordering {
     a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))
-}
-
-/// Squared distance as kiddo's `SquaredEuclidean` computes it (the same bits).
-#[inline]
-fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
-    let (dx, dy, dz) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
-    dx * dx + dy * dy + dz * dz
 }
 
 /// The cell edge for `k` neighbours: the [`SIZING_QUANTILE`] of the k-th neighbour distance
@@ -154,16 +149,16 @@ where
                 let q = &points[i];
                 buf.clear();
                 if let Some((pq, dk)) = prev {
-                    let b = dk + dist2(q, &pq).sqrt();
+                    let b = dk + dist2(*q, pq).sqrt();
                     let b2 = b * b * (1.0 + 1e-5) + f32::MIN_POSITIVE;
                     buf.extend(cand.iter().zip(&cand_xyz).filter_map(|(&j, p)| {
-                        let d = dist2(q, p);
+                        let d = dist2(*q, *p);
                         (d <= b2).then_some((j, d))
                     }));
                 }
                 if buf.len() < k {
                     buf.clear();
-                    buf.extend(cand.iter().zip(&cand_xyz).map(|(&j, p)| (j, dist2(q, p))));
+                    buf.extend(cand.iter().zip(&cand_xyz).map(|(&j, p)| (j, dist2(*q, *p))));
                 }
                 if buf.len() > k {
                     buf.select_nth_unstable_by(k - 1, by_distance);
@@ -217,7 +212,7 @@ mod tests {
         let mut all: Vec<(usize, f32)> = points
             .iter()
             .enumerate()
-            .map(|(j, p)| (j, dist2(&points[i], p)))
+            .map(|(j, p)| (j, dist2(points[i], *p)))
             .collect();
         if all.len() > k {
             all.select_nth_unstable_by(k - 1, by_distance);

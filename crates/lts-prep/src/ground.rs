@@ -57,7 +57,7 @@ pub fn ground_filter(
 }
 
 /// [`ground_filter`] with the k-d tree over `points` already built (prep builds it once, for
-/// the density and the normals).
+/// the density and the normals); `points` must hold more than `normals.k` points.
 pub(crate) fn ground_filter_in(
     points: &[[f32; 3]],
     tree: &Tree,
@@ -66,10 +66,8 @@ pub(crate) fn ground_filter_in(
     normals: &NormalParams,
 ) -> Result<(Vec<bool>, Vec<[f32; 3]>)> {
     let start = std::time::Instant::now();
+    debug_assert!(points.len() > normals.k);
     let mut ground = csf_ground(points, &p.csf)?;
-    if points.len() <= normals.k {
-        return Ok((ground, vec![[0.0, 0.0, 1.0]; points.len()]));
-    }
     let csf_s = start.elapsed().as_secs_f64();
     check_normal_inputs(points, sensor, normals)?;
     let n = normals_in(points, tree, sensor, normals);

@@ -45,9 +45,9 @@ pub fn plan(ctx: &Context, a: PlanArgs) -> anyhow::Result<()> {
     };
     let site = SiteId::new(&site).context("--site")?;
     let job = JobId::new(&out).context("--out")?;
+    crate::commands::label::check_lambda(lambda)?;
     let lake = ctx.open_lake()?;
-    let (params, decay) =
-        lts_pipeline::plans::label::resolve_params(&lake, &site, lambda).context("--lambda")?;
+    let (params, decay) = lts_pipeline::plans::label::resolve_params(&lake, &site, lambda)?;
     if decay != lts_label::decay::DecaySource::Given {
         println!(
             "{}",

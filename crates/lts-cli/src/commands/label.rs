@@ -8,8 +8,20 @@ use crate::cli::LabelArgs;
 use crate::commands::Context;
 use crate::progress::Bar;
 
+/// Refuses a `--lambda` that is not finite and positive, naming the flag (a decay chosen from
+/// the data is checked where it is chosen).
+pub(crate) fn check_lambda(lambda: Option<f32>) -> anyhow::Result<()> {
+    if let Some(l) = lambda {
+        lts_label::decay::params_for_lambda(l)
+            .validate()
+            .context("--lambda")?;
+    }
+    Ok(())
+}
+
 pub fn run(ctx: &Context, a: LabelArgs) -> anyhow::Result<()> {
     let site = SiteId::new(&a.site).context("--site")?;
+    check_lambda(a.lambda)?;
     let lake = ctx.open_lake()?;
     let (params, decay) = resolve_params(&lake, &site, a.lambda)?;
     let plan = LabelPlan {
