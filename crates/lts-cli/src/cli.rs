@@ -200,6 +200,10 @@ pub enum BenchWhat {
         /// passes and scoring, and print the time (0: skip).
         #[arg(long, default_value_t = 0)]
         session_points: usize,
+        /// Where to run the networks: the CPU, or the first CUDA GPU (a build with the
+        /// `lts-model/cuda` feature; PyTorch is then not compared).
+        #[arg(long, value_enum, default_value_t = BenchDevice::Cpu)]
+        device: BenchDevice,
     },
     /// Labelling of a simulated site in one process and as sharded jobs (plan, N worker
     /// processes at once, commit) with each worker count, as ratios measured in one run.
@@ -270,6 +274,15 @@ pub enum BenchWhat {
         #[arg(long)]
         points: Option<usize>,
     },
+}
+
+/// Devices of `bench model --device`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchDevice {
+    /// The CPU (Candle's CPU backend, on the `--threads` pool).
+    Cpu,
+    /// The first CUDA GPU.
+    Cuda,
 }
 
 /// Sensors of `simulate --sensor`.

@@ -8,14 +8,14 @@
 //! the recording.
 
 use std::collections::HashMap;
-use std::fs::{File, OpenOptions};
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::fs::OpenOptions;
+use std::hash::BuildHasherDefault;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use lts_core::SessionMap;
 use lts_core::spatial::morton2;
-use lts_core::voxel::{VoxelAccumulator, VoxelGrid, VoxelRounding};
-use rayon::prelude::*;
+use lts_core::voxel::{KeyHasher, VoxelAccumulator, VoxelGrid, VoxelRounding};
 
 /// Side of a spill tile, metres.
 pub const TILE_M: f64 = 16.0;
@@ -60,14 +60,28 @@ pub struct Binner {
     voxel: Option<VoxelGrid>,
     budget: usize,
     buffered: usize,
-    tiles: HashMap<(i32, i32), Vec<Rec>>,
-    spilled: HashMap<(i32, i32), PathBuf>,
+    tiles: TileMap<Vec<Rec>>,
+    spilled: TileMap<PathBuf>,
     spill_dir: PathBuf,
     has_intensity: Option<bool>,
     /// Points added.
     pub added: u64,
     /// Bytes written to spill files.
     pub spilled_bytes: u64,
+}
+
+/// A map keyed by [`tile_key`], hashed with the voxel grids' multiply-mix hasher (SipHash was a
+/// tenth of the reading).
+type TileMap<V> = HashMap<u64, V, BuildHasherDefault<KeyHasher>>;
+
+/// A tile's indices packed in one key (x in the high half).
+fn tile_key(t: (i32, i32)) -> u64 {
+    (u64::from(t.0 as u32) << 32) | u64::from(t.1 as u32)
+}
+
+/// The tile indices of a [`tile_key`].
+fn tile_of_key(k: u64) -> (i32, i32) {
+    ((k >> 32) as u32 as i32, k as u32 as i32)
 }
 
 fn tile_of(x: f64, y: f64) -> (i32, i32) {
@@ -82,8 +96,8 @@ impl Binner {
             voxel: voxel_m.map(|v| VoxelGrid::new(v, VoxelRounding::Divided)),
             budget: budget.max(1),
             buffered: 0,
-            tiles: HashMap::new(),
-            spilled: HashMap::new(),
+            tiles: TileMap::default(),
+            spilled: TileMap::default(),
             spill_dir: spill_dir.to_path_buf(),
             has_intensity: None,
             added: 0,
@@ -109,14 +123,23 @@ impl Binner {
     ) -> std::io::Result<()> {
         let with_i = intensity.is_some();
         self.has_intensity = Some(self.has_intensity.unwrap_or(with_i) && with_i);
-        for (k, p) in xyz.iter().enumerate() {
-            let rec = Rec {
-                xyz: *p,
+        // A scan's points come in runs within one tile: one lookup a run.
+        let mut start = 0;
+        while start < xyz.len() {
+            let tile = self.tile_for(xyz[start]);
+            let end = start
+                + 1
+                + xyz[start + 1..]
+                    .iter()
+                    .take_while(|p| self.tile_for(**p) == tile)
+                    .count();
+            let recs = self.tiles.entry(tile_key(tile)).or_default();
+            recs.extend((start..end).map(|k| Rec {
+                xyz: xyz[k],
                 intensity: intensity.and_then(|i| i.get(k).copied()).unwrap_or(0.0),
                 scan,
-            };
-            let key = self.tile_for(*p);
-            self.tiles.entry(key).or_default().push(rec);
+            }));
+            start = end;
         }
         self.buffered += xyz.len();
         self.added += xyz.len() as u64;
@@ -136,7 +159,10 @@ impl Binner {
             let path = self
                 .spilled
                 .entry(key)
-                .or_insert_with(|| self.spill_dir.join(format!("tile_{}_{}.bin", key.0, key.1)))
+                .or_insert_with(|| {
+                    let (x, y) = tile_of_key(key);
+                    self.spill_dir.join(format!("tile_{x}_{y}.bin"))
+                })
                 .clone();
             let file = OpenOptions::new().create(true).append(true).open(&path)?;
             let mut w = BufWriter::with_capacity(1 << 20, file);
@@ -164,7 +190,7 @@ impl Binner {
             .tiles
             .keys()
             .chain(self.spilled.keys())
-            .copied()
+            .map(|k| tile_of_key(*k))
             .collect();
         keys.sort_unstable();
         keys.dedup();
@@ -177,11 +203,11 @@ impl Binner {
         };
         let mut total = 0u64;
         for key in keys {
-            let mut recs = match self.spilled.get(&key) {
+            let mut recs = match self.spilled.get(&tile_key(key)) {
                 Some(p) => read_spill(p)?,
                 None => Vec::new(),
             };
-            if let Some(mut b) = self.tiles.remove(&key) {
+            if let Some(mut b) = self.tiles.remove(&tile_key(key)) {
                 recs.append(&mut b);
             }
             if let Some(g) = self.voxel {
@@ -213,15 +239,8 @@ impl Binner {
 }
 
 fn read_spill(path: &Path) -> std::io::Result<Vec<Rec>> {
-    let len = std::fs::metadata(path)?.len() as usize;
-    let mut r = BufReader::with_capacity(1 << 16, File::open(path)?);
-    let mut out = Vec::with_capacity(len / REC_BYTES);
-    let mut rec = [0u8; REC_BYTES];
-    for _ in 0..len / REC_BYTES {
-        r.read_exact(&mut rec)?;
-        out.push(Rec::from_bytes(&rec));
-    }
-    Ok(out)
+    let bytes = std::fs::read(path)?;
+    Ok(bytes.chunks_exact(REC_BYTES).map(Rec::from_bytes).collect())
 }
 
 /// One point per occupied voxel: the centroid, the mean intensity, the first scan; voxels in the
@@ -251,21 +270,36 @@ fn voxelize(recs: Vec<Rec>, grid: VoxelGrid) -> Vec<Rec> {
         .collect()
 }
 
-/// Sorts a tile's points in Morton order of [`CELL_M`] cells; ties keep arrival order (as a
-/// stable sort would). Each point's code is computed once, and the (code, arrival) pairs are
-/// sorted in parallel.
+/// Sorts a tile's points in Morton order of [`CELL_M`] cells; ties keep arrival order (a stable
+/// sort). A tile has [`TILE_M`] / [`CELL_M`] cells a side, so the codes are few (4096), and a
+/// counting sort puts each point in place in two passes.
 fn sort_tile(recs: &mut Vec<Rec>, key: (i32, i32)) {
+    const CELLS: u32 = (TILE_M / CELL_M) as u32;
+    const CODES: usize = (CELLS * CELLS) as usize;
     let (x0, y0) = (key.0 as f64 * TILE_M, key.1 as f64 * TILE_M);
-    let cells = (TILE_M / CELL_M) as i64;
-    let cell =
-        |v: f32, o: f64| (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, cells - 1) as u32;
-    let mut order: Vec<(u64, u32)> = recs
-        .par_iter()
-        .enumerate()
-        .map(|(i, r)| (morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)), i as u32))
+    let cell = |v: f32, o: f64| {
+        (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, CELLS as i64 - 1) as u32
+    };
+    let codes: Vec<u16> = recs
+        .iter()
+        .map(|r| morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)) as u16)
         .collect();
-    order.par_sort_unstable();
-    let sorted: Vec<Rec> = order.iter().map(|&(_, i)| recs[i as usize]).collect();
+    // Where each code's points begin, then the next free place of each code.
+    let mut next = vec![0usize; CODES + 1];
+    for &c in &codes {
+        next[c as usize + 1] += 1;
+    }
+    for i in 1..=CODES {
+        next[i] += next[i - 1];
+    }
+    let Some(&first) = recs.first() else {
+        return;
+    };
+    let mut sorted = vec![first; recs.len()];
+    for (r, &c) in recs.iter().zip(&codes) {
+        sorted[next[c as usize]] = *r;
+        next[c as usize] += 1;
+    }
     *recs = sorted;
 }
 

@@ -11,10 +11,11 @@ pub mod inspect;
 pub mod source;
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use chrono::{DateTime, Utc};
-use lts_core::{Aabb, LocalFrame, Pose, Progress, SessionId, SiteId, Unit};
+use lts_core::{Aabb, LocalFrame, Pose, Progress, SessionId, SessionMap, SiteId, Unit};
 use lts_lake::{CommitReport, Lake, PoseRow, SessionRecord, SkippedScan, SourceFile};
 use rayon::prelude::*;
 
@@ -184,13 +185,28 @@ impl ScanSink for Accumulator<'_> {
             }
         });
         let scan_index = self.poses.len() as u32;
-        let mut local = Vec::with_capacity(s.scan.points.len());
-        for p in &s.scan.points {
-            let w = t * nalgebra::Point3::new(p[0], p[1], p[2]);
-            let w = [w.x, w.y, w.z];
-            self.bbox.grow(w);
-            local.push(frame.to_local(w));
-        }
+        // The points into the world and the site frame, in parallel; the box of the world
+        // coordinates is the same whatever order they are grown in.
+        const PART: usize = 16 * 1024;
+        let mut local = vec![[0f32; 3]; s.scan.points.len()];
+        let bbox = local
+            .par_chunks_mut(PART)
+            .zip(s.scan.points.par_chunks(PART))
+            .map(|(out, points)| {
+                let mut bbox = Aabb::empty();
+                for (o, p) in out.iter_mut().zip(points) {
+                    let w = t * nalgebra::Point3::new(p[0], p[1], p[2]);
+                    let w = [w.x, w.y, w.z];
+                    bbox.grow(w);
+                    *o = frame.to_local(w);
+                }
+                bbox
+            })
+            .reduce(Aabb::empty, |mut a, b| {
+                a.union(&b);
+                a
+            });
+        self.bbox.union(&bbox);
         self.binner
             .add_scan(scan_index, &local, s.scan.intensity.as_deref())?;
         let origin =
@@ -364,11 +380,10 @@ fn read_session<'p>(
         }
         acc.scans.1 = total_clouds;
         progress.phase("reading", Some(total_bytes), Unit::Bytes);
-        for src in &sources {
-            let f = src.run(&mut acc)?;
-            if !f.is_empty() {
-                frame_id = f;
-            }
+        let (read, frame) = run_beside(&sources, acc)?;
+        acc = read;
+        if let Some(f) = frame {
+            frame_id = f;
         }
     } else {
         let poses = match &opts.poses_file {
@@ -441,6 +456,114 @@ fn read_session<'p>(
     })
 }
 
+/// A scan or a cloud left out, on its way from the decoding to the accumulator.
+enum Item {
+    Scan(WorldScan),
+    Unplaced(Unplaced),
+}
+
+/// Hands the sources' scans to the accumulator on another thread, a few at a time.
+struct Forward(std::sync::mpsc::SyncSender<Item>);
+
+impl Forward {
+    fn send(&self, item: Item) -> Result<()> {
+        // The accumulator stopped: its own error is the one reported.
+        self.0
+            .send(item)
+            .map_err(|_| IngestError::input(Path::new("<ingest>"), "the accumulator stopped"))
+    }
+}
+
+impl ScanSink for Forward {
+    fn scan(&mut self, scan: WorldScan) -> Result<()> {
+        self.send(Item::Scan(scan))
+    }
+
+    fn unplaced(&mut self, u: Unplaced) -> Result<()> {
+        self.send(Item::Unplaced(u))
+    }
+}
+
+/// Runs the MCAP `sources` into `acc`: the decoding (chunk decompression, PointCloud2 fields,
+/// poses) on this thread, the placing and binning of the scans on another, at most a few scans
+/// between them, in the order they were read. Returns the accumulator and the last frame id the
+/// sources named. An error of either side stops both.
+fn run_beside<'p>(
+    sources: &[McapSource],
+    acc: Accumulator<'p>,
+) -> Result<(Accumulator<'p>, Option<String>)> {
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(4);
+        let consumer = scope.spawn(move || -> Result<Accumulator<'p>> {
+            let mut acc = acc;
+            for item in rx {
+                match item {
+                    Item::Scan(s) => acc.scan(s)?,
+                    Item::Unplaced(u) => acc.unplaced(u)?,
+                }
+            }
+            Ok(acc)
+        });
+        let mut sink = Forward(tx);
+        let mut frame = None;
+        let mut produced = Ok(());
+        for src in sources {
+            match src.run(&mut sink) {
+                Ok(f) if !f.is_empty() => frame = Some(f),
+                Ok(_) => {}
+                Err(e) => {
+                    produced = Err(e);
+                    break;
+                }
+            }
+        }
+        drop(sink);
+        let acc = consumer
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))?;
+        produced.map(|()| (acc, frame))
+    })
+}
+
+/// Drains `binner` (its tiles loaded, sorted and cut into chunks on a thread of its own) into
+/// `write`, which gets the chunks in order, as many at a time as the thread pool has threads, to
+/// encode them in parallel; the drain runs at most that many chunks ahead. An error of either
+/// side stops both.
+fn drain_beside(binner: Binner, mut write: impl FnMut(&[SessionMap]) -> Result<()>) -> Result<()> {
+    let batch = rayon::current_num_threads().max(1);
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<SessionMap>(batch);
+        let drain = scope.spawn(move || {
+            binner.drain::<IngestError>(|chunk| {
+                tx.send(chunk).map_err(|_| {
+                    IngestError::input(Path::new("<ingest>"), "the points writer stopped")
+                })
+            })
+        });
+        let mut written = Ok(());
+        let mut chunks = Vec::with_capacity(batch);
+        for chunk in rx.iter() {
+            chunks.push(chunk);
+            if chunks.len() == batch {
+                written = write(&chunks);
+                chunks.clear();
+                if written.is_err() {
+                    break;
+                }
+            }
+        }
+        if written.is_ok() && !chunks.is_empty() {
+            written = write(&chunks);
+        }
+        drop(rx);
+        let drained = drain
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        written?;
+        drained.map(|_| ())
+    })
+}
+
 /// Ingests `files` as one session of the lake.
 pub fn ingest(
     lake: &Lake,
@@ -458,37 +581,45 @@ pub fn ingest(
         .into());
     }
     let (site_frame, spill_root) = lake_inputs(lake, opts)?;
+    // The sources are hashed beside the reading (a thread of its own, reading the files a second
+    // time, mostly from the page cache), not after it.
+    let stop_hashing = AtomicBool::new(false);
+    let (read, sources) = std::thread::scope(|scope| {
+        let hashing = scope.spawn(|| hash_sources(files, &kinds, &stop_hashing));
+        let read = read_session(site_frame, spill_root, files, &kinds, opts, progress);
+        if read.is_err() {
+            stop_hashing.store(true, Ordering::Relaxed);
+        }
+        let sources = hashing
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (read, sources)
+    });
     let ReadSession {
         acc,
         frame_id,
         input_points,
         total_bytes,
         _spill,
-    } = read_session(site_frame, spill_root, files, &kinds, opts, progress)?;
-    progress.status("hashing sources");
-    let sources: Vec<SourceFile> = files
-        .par_iter()
-        .zip(kinds.par_iter())
-        .map(|(f, k)| {
-            Ok(SourceFile {
-                path: absolute(f).display().to_string(),
-                size_bytes: std::fs::metadata(f).map(|m| m.len()).unwrap_or(0),
-                sha256: lts_lake::hash::sha256_file(f).map_err(|e| IngestError::Io {
-                    path: f.clone(),
-                    source: e,
-                })?,
-                format: k.name().to_owned(),
-            })
-        })
-        .collect::<Result<_>>()?;
+    } = read?;
+    let sources = sources?;
+    tracing::debug!(
+        seconds = start.elapsed().as_secs_f64(),
+        points = input_points,
+        "ingest: sources read and hashed"
+    );
 
     progress.status("writing points");
     let frame = acc.frame.unwrap_or_else(LocalFrame::identity);
     let spilled_bytes = acc.binner.spilled_bytes;
     let mut writer = lake.points_writer(&opts.site, &opts.session)?;
-    acc.binner
-        .drain::<IngestError>(|chunk| Ok(writer.write_chunk(&chunk)?))?;
+    drain_beside(acc.binner, |chunks| Ok(writer.write_chunks(chunks)?))?;
     let pending = writer.finish();
+    tracing::debug!(
+        seconds = start.elapsed().as_secs_f64(),
+        files = pending.files(),
+        "ingest: points written"
+    );
 
     let recorded_at = match opts.recorded_at {
         Some(t) => t,
@@ -516,6 +647,7 @@ pub fn ingest(
     progress.status("committing");
     let commit = lake.commit_session(record, pending.clone(), &acc.poses, opts.replace)?;
     drop(_spill);
+    tracing::debug!(seconds = start.elapsed().as_secs_f64(), "ingest: committed");
     Ok(IngestSummary {
         site: opts.site.clone(),
         session: opts.session.clone(),
@@ -528,6 +660,35 @@ pub fn ingest(
         spilled_bytes,
         commit,
     })
+}
+
+/// The catalog's record of each source file: its absolute path, size, SHA-256 and format. Given
+/// up once `stop` is set (the reading failed; the error is the reading's). One file after the
+/// other, on the calling thread: it runs beside the reading, which has the thread pool.
+fn hash_sources(
+    files: &[PathBuf],
+    kinds: &[SourceKind],
+    stop: &AtomicBool,
+) -> Result<Vec<SourceFile>> {
+    files
+        .iter()
+        .zip(kinds)
+        .map(|(f, k)| {
+            let io = |e| IngestError::Io {
+                path: f.clone(),
+                source: e,
+            };
+            let sha256 = lts_lake::hash::sha256_file_unless(f, stop)
+                .map_err(io)?
+                .ok_or_else(|| IngestError::input(f, "hashing given up"))?;
+            Ok(SourceFile {
+                path: absolute(f).display().to_string(),
+                size_bytes: std::fs::metadata(f).map(|m| m.len()).unwrap_or(0),
+                sha256,
+                format: k.name().to_owned(),
+            })
+        })
+        .collect()
 }
 
 /// Damaged raw files of one session, as paths inside the points and poses tables.
@@ -558,8 +719,7 @@ pub fn restore(
     if !targets.points.is_empty() {
         progress.status("restoring points");
         let mut writer = lake.points_restorer(&opts.site, &opts.session, targets.points.clone())?;
-        acc.binner
-            .drain::<IngestError>(|chunk| Ok(writer.write_chunk(&chunk)?))?;
+        drain_beside(acc.binner, |chunks| Ok(writer.write_chunks(chunks)?))?;
         restored.extend(writer.finish().restored);
     }
     if !targets.poses.is_empty() {

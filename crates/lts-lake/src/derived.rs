@@ -16,10 +16,6 @@ use crate::files::{self, DataFile};
 use crate::lake::Lake;
 use crate::schema::{LABELS, PREPARED, TableSpec};
 
-fn strings(v: &str, n: usize) -> ArrayRef {
-    Arc::new(StringArray::from_iter_values(std::iter::repeat_n(v, n)))
-}
-
 fn f32s(it: impl Iterator<Item = f32>) -> ArrayRef {
     Arc::new(Float32Array::from_iter_values(it))
 }
@@ -39,8 +35,8 @@ pub(crate) fn prepared_batch(
     RecordBatch::try_new(
         PREPARED.arrow_schema(),
         vec![
-            strings(site.as_str(), n),
-            strings(session.as_str(), n),
+            crate::writer::repeated(site.as_str(), n),
+            crate::writer::repeated(session.as_str(), n),
             f32s(m.xyz.iter().map(|p| p[0])),
             f32s(m.xyz.iter().map(|p| p[1])),
             f32s(m.xyz.iter().map(|p| p[2])),
@@ -74,8 +70,8 @@ pub(crate) fn labels_batch(
     RecordBatch::try_new(
         LABELS.arrow_schema(),
         vec![
-            strings(site.as_str(), n),
-            strings(session.as_str(), n),
+            crate::writer::repeated(site.as_str(), n),
+            crate::writer::repeated(session.as_str(), n),
             f32s(m.xyz.iter().map(|p| p[0])),
             f32s(m.xyz.iter().map(|p| p[1])),
             f32s(m.xyz.iter().map(|p| p[2])),

@@ -2,10 +2,11 @@
 
 use std::sync::Arc;
 
-use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, RecordBatch, StringArray};
+use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, RecordBatch};
 use deltalake::DeltaTable;
 use deltalake::kernel::Add;
 use lts_core::{SessionId, SessionMap, SiteId};
+use rayon::prelude::*;
 
 use crate::error::{LakeError, Result};
 use crate::lake::Lake;
@@ -87,6 +88,27 @@ impl<'a> PointsWriter<'a> {
         Ok(())
     }
 
+    /// [`PointsWriter::write_chunk`] for each of `chunks`, in order, their files encoded in
+    /// parallel: the files and their order are those of writing the chunks one by one.
+    pub fn write_chunks(&mut self, chunks: &[SessionMap]) -> Result<()> {
+        if self.restore.is_some() {
+            return chunks.iter().try_for_each(|c| self.write_chunk(c));
+        }
+        let chunks: Vec<&SessionMap> = chunks.iter().filter(|c| !c.is_empty()).collect();
+        let batches = chunks
+            .par_iter()
+            .map(|c| points_batch(&self.site, &self.session, c))
+            .collect::<Result<Vec<_>>>()?;
+        for chunk in chunks {
+            self.pending.has_intensity |= chunk.intensity.is_some();
+            self.pending.rows += chunk.len() as u64;
+        }
+        let adds = self.lake.block_on(self.writer.write_all(&batches))?;
+        self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();
+        self.pending.adds.extend(adds);
+        Ok(())
+    }
+
     /// The files written so far, to hand to [`Lake::commit_session`].
     pub fn finish(mut self) -> PendingPoints {
         crate::files::in_write_order(&mut self.pending.adds);
@@ -111,14 +133,8 @@ fn points_batch(site: &SiteId, session: &SessionId, chunk: &SessionMap) -> Resul
     RecordBatch::try_new(
         POINTS.arrow_schema(),
         vec![
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
-                site.as_str(),
-                n,
-            ))),
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
-                session.as_str(),
-                n,
-            ))),
+            crate::writer::repeated(site.as_str(), n),
+            crate::writer::repeated(session.as_str(), n),
             col(0),
             col(1),
             col(2),
@@ -204,5 +220,57 @@ impl Lake {
             out.intensity = Some(intensity);
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::checksum;
+
+    fn chunk(n: usize, seed: u32) -> SessionMap {
+        SessionMap {
+            xyz: (0..n)
+                .map(|i| {
+                    let v = (i as u32).wrapping_mul(2_654_435_761) ^ seed;
+                    [(v % 1000) as f32 * 0.01, (v / 1000 % 1000) as f32, i as f32]
+                })
+                .collect(),
+            intensity: Some((0..n).map(|i| (i % 7) as f32).collect()),
+            scan: (0..n).map(|i| (i / 100) as u32).collect(),
+        }
+    }
+
+    #[test]
+    fn chunks_encoded_together_are_the_files_written_one_by_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let site = SiteId::new("s").unwrap();
+        let session = SessionId::new("a").unwrap();
+        let chunks = [
+            chunk(70_000, 1),
+            SessionMap::default(),
+            chunk(5, 2),
+            chunk(3000, 3),
+        ];
+        let files = |lake: &str, together: bool| {
+            let lake = Lake::open(dir.path().join(lake).to_str().unwrap()).unwrap();
+            let mut w = lake.points_writer(&site, &session).unwrap();
+            if together {
+                w.write_chunks(&chunks).unwrap();
+            } else {
+                chunks.iter().for_each(|c| w.write_chunk(c).unwrap());
+            }
+            let p = w.finish();
+            let hashes: Vec<String> = p
+                .adds
+                .iter()
+                .map(|a| checksum::recorded(&a.path).unwrap().to_owned())
+                .collect();
+            (hashes, p.rows, p.bytes, p.has_intensity)
+        };
+        let one_by_one = files("one", false);
+        assert_eq!(one_by_one.0.len(), 3);
+        assert_eq!(one_by_one.1, 73_005);
+        assert_eq!(files("together", true), one_by_one);
     }
 }

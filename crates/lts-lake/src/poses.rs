@@ -2,9 +2,7 @@
 
 use std::sync::Arc;
 
-use arrow::array::{
-    Array, ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch, StringArray,
-};
+use arrow::array::{Array, ArrayRef, Float64Array, Int32Array, Int64Array, RecordBatch};
 use deltalake::kernel::Add;
 use lts_core::{Pose, SessionId, SiteId};
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
@@ -34,14 +32,8 @@ pub(crate) fn batch(site: &SiteId, session: &SessionId, rows: &[PoseRow]) -> Res
     RecordBatch::try_new(
         POSES.arrow_schema(),
         vec![
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
-                site.as_str(),
-                n,
-            ))),
-            Arc::new(StringArray::from_iter_values(std::iter::repeat_n(
-                session.as_str(),
-                n,
-            ))),
+            crate::writer::repeated(site.as_str(), n),
+            crate::writer::repeated(session.as_str(), n),
             Arc::new(Int32Array::from_iter_values(
                 rows.iter().map(|r| r.scan as i32),
             )),

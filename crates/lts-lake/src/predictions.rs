@@ -3,7 +3,7 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float32Array, Int32Array, RecordBatch, StringArray};
+use arrow::array::{ArrayRef, Float32Array, Int32Array, RecordBatch};
 use lts_core::{ModelId, PredictionMap, SessionId, SiteId};
 use serde_json::Value;
 
@@ -24,9 +24,7 @@ pub(crate) fn predictions_batch(
             "prediction columns differ in length",
         ));
     }
-    let s = |v: &str| -> ArrayRef {
-        Arc::new(StringArray::from_iter_values(std::iter::repeat_n(v, n)))
-    };
+    let s = |v: &str| crate::writer::repeated(v, n);
     let f = |it: Vec<f32>| -> ArrayRef { Arc::new(Float32Array::from(it)) };
     RecordBatch::try_new(
         PREDICTIONS.arrow_schema(),

@@ -23,6 +23,7 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::ParquetMetaData;
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::file::statistics::Statistics;
+use rayon::prelude::*;
 use serde_json::{Map, Value};
 
 use crate::checksum;
@@ -74,6 +75,30 @@ pub(crate) fn writer_properties(schema: &Schema, encoding: Encoding) -> WriterPr
     b.build()
 }
 
+/// A string column of `n` rows all `v` (a partition column of one session's batch), built in one
+/// go rather than a row at a time.
+pub(crate) fn repeated(v: &str, n: usize) -> arrow::array::ArrayRef {
+    let offsets = arrow::buffer::OffsetBuffer::<i32>::from_lengths(std::iter::repeat_n(v.len(), n));
+    let values = arrow::buffer::Buffer::from_vec(v.repeat(n).into_bytes());
+    Arc::new(StringArray::new(offsets, values, None))
+}
+
+/// Whether every row of `c` is `v`: each row as long as `v`, and the values `v` over and over.
+fn all_rows_are(c: &StringArray, v: &str) -> bool {
+    let offsets = c.value_offsets();
+    let (Some(&first), Some(&last)) = (offsets.first(), offsets.last()) else {
+        return true;
+    };
+    let len = v.len();
+    if offsets.windows(2).any(|w| (w[1] - w[0]) as usize != len) {
+        return false;
+    }
+    len == 0
+        || c.value_data()[first as usize..last as usize]
+            .chunks_exact(len)
+            .all(|row| row == v.as_bytes())
+}
+
 /// Writes batches of one table as data files that no commit references yet.
 pub(crate) struct DataWriter {
     spec: TableSpec,
@@ -117,9 +142,26 @@ impl DataWriter {
     /// Writes `batch` (the table's columns, partition columns included) as one data file per
     /// partition it holds, rows in order, and returns their add actions.
     pub(crate) async fn write(&self, batch: &RecordBatch) -> Result<Vec<Add>> {
-        let mut adds = Vec::new();
-        for (values, part) in self.split(batch)? {
-            adds.push(self.write_file(&values, &part).await?);
+        self.write_all(std::slice::from_ref(batch)).await
+    }
+
+    /// [`DataWriter::write`] for several batches: their files encoded in parallel, then put in
+    /// order, so that the files and their order are those of writing the batches one by one.
+    pub(crate) async fn write_all(&self, batches: &[RecordBatch]) -> Result<Vec<Add>> {
+        let parts: Vec<(Vec<String>, RecordBatch)> = batches
+            .par_iter()
+            .map(|batch| self.split(batch))
+            .collect::<Result<Vec<_>>>()?
+            .into_iter()
+            .flatten()
+            .collect();
+        let encoded = parts
+            .par_iter()
+            .map(|(_, part)| self.encode(part, Encoding::CURRENT))
+            .collect::<Result<Vec<_>>>()?;
+        let mut adds = Vec::with_capacity(parts.len());
+        for ((values, _), file) in parts.iter().zip(encoded) {
+            adds.push(self.put_file(values, file).await?);
         }
         Ok(adds)
     }
@@ -169,7 +211,7 @@ impl DataWriter {
             return Ok(Vec::new());
         }
         let first = key(0);
-        if (1..n).all(|r| key(r) == first) {
+        if cols.iter().zip(&first).all(|(c, v)| all_rows_are(c, v)) {
             return Ok(vec![(first.iter().map(|s| s.to_string()).collect(), None)]);
         }
         let mut order: Vec<Vec<&str>> = Vec::new();
@@ -280,9 +322,12 @@ impl DataWriter {
         RecordBatch::try_new(batch.schema(), cols).map_err(|e| LakeError::arrow(self.spec.name, e))
     }
 
-    /// Encodes one partition's rows as one Parquet file, puts it and returns its add action.
-    async fn write_file(&self, values: &[String], batch: &RecordBatch) -> Result<Add> {
-        let (buf, sha, meta) = self.encode(batch, Encoding::CURRENT)?;
+    /// Puts one partition's file as [`DataWriter::encode`] made it and returns its add action.
+    async fn put_file(
+        &self,
+        values: &[String],
+        (buf, sha, meta): (Vec<u8>, String, ParquetMetaData),
+    ) -> Result<Add> {
         let dir: Vec<String> = self
             .spec
             .partition_by
@@ -422,6 +467,32 @@ mod tests {
     use super::*;
     use arrow::array::{Float32Array, Int32Array};
     use arrow::datatypes::Field;
+
+    #[test]
+    fn a_repeated_column_is_the_column_built_row_by_row() {
+        for (v, n) in [("site-1", 5), ("", 3), ("x", 0)] {
+            let built = StringArray::from_iter_values(std::iter::repeat_n(v, n));
+            let fast = repeated(v, n);
+            let fast = fast.as_any().downcast_ref::<StringArray>().unwrap();
+            assert_eq!(fast, &built);
+            assert!(all_rows_are(fast, v));
+        }
+    }
+
+    #[test]
+    fn rows_that_differ_are_found() {
+        // Same total bytes, other lengths; same lengths, other bytes; a slice of a longer column.
+        let c = StringArray::from(vec!["ab", "ab", "a", "abb"]);
+        assert!(!all_rows_are(&c, "ab"));
+        let c = StringArray::from(vec!["ab", "ab", "ac"]);
+        assert!(!all_rows_are(&c, "ab"));
+        let c = StringArray::from(vec!["zz", "ab", "ab", "zz"]);
+        assert!(all_rows_are(&c.slice(1, 2), "ab"));
+        assert!(!all_rows_are(&c.slice(1, 3), "ab"));
+        let c = StringArray::from(vec!["", ""]);
+        assert!(all_rows_are(&c, ""));
+        assert!(!all_rows_are(&c, "a"));
+    }
 
     #[test]
     fn stats_cover_every_row_group() {

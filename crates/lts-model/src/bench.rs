@@ -66,15 +66,15 @@ fn infer_lot() -> crate::data::MapInput {
 
 /// Scores a synthetic lot of about `points` points (a 4:3 rectangle at the density of a map
 /// voxelised at 5 cm) with an untrained network of `cfg`, in the configuration's passes and
-/// scoring: the time a session of that size takes.
-pub fn run_session_bench(cfg: &ModelConfig, points: usize) -> Result<SessionBench> {
+/// scoring, on `dev`: the time a session of that size takes.
+pub fn run_session_bench(cfg: &ModelConfig, points: usize, dev: &Device) -> Result<SessionBench> {
     // About 104 points per m^2 of cars and 800 per metre of wall at density 10: solve for
     // the width of a 4:3 lot.
     let (a, b) = (104.0 * 0.75f64, 800.0f64);
     let w = ((-b + (b * b + 4.0 * a * points as f64).sqrt()) / (2.0 * a)).max(10.0) as f32;
     let l = 0.75 * w;
     let map = crate::synthetic::dense_lot(11, w, l, BENCH_DENSITY);
-    let dev = Device::Cpu;
+    let dev = dev.clone();
     let mut ps = ParamStore::new(&dev, 1);
     let net = PointNet2::new(&mut ps, cfg, ModelKind::Regression)?;
     let t = Instant::now();
@@ -103,8 +103,9 @@ pub fn run_model_bench(
     cfg: &ModelConfig,
     batches: usize,
     dump: Option<&Path>,
+    dev: &Device,
 ) -> Result<ModelBench> {
-    let dev = Device::Cpu;
+    let dev = dev.clone();
     let map = crate::synthetic::lot(7, 40.0, 30.0);
     let labels = map.target.clone().unwrap_or_default();
     let ts = tiles(&map, &cfg.submap);
@@ -233,7 +234,7 @@ mod tests {
     fn dump_holds_what_another_framework_needs() -> Result<()> {
         let cfg = ModelConfig::tiny();
         let dir = tempfile::tempdir().map_err(|e| crate::ModelError::Data(e.to_string()))?;
-        let b = run_model_bench(&cfg, 1, Some(dir.path()))?;
+        let b = run_model_bench(&cfg, 1, Some(dir.path()), &Device::Cpu)?;
         assert!(b.train_submaps_per_s > 0.0 && b.infer_points_per_s > 0.0);
         let json = std::fs::read(dir.path().join("config.json"))
             .map_err(|e| crate::ModelError::Data(e.to_string()))?;

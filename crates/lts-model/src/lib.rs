@@ -25,9 +25,27 @@ pub mod predict;
 pub mod synthetic;
 pub mod train;
 
+/// Where the networks run (Candle's device: the CPU, or a CUDA GPU with the `cuda` feature).
+pub use candle_core::Device;
 pub use config::ModelConfig;
 pub use error::{ModelError, Result};
 pub use network::{ModelKind, PointNet2};
+
+/// The first CUDA GPU, or why it cannot be had (here: no GPU could be opened).
+#[cfg(feature = "cuda")]
+pub fn cuda_device() -> std::result::Result<candle_core::Device, String> {
+    candle_core::Device::new_cuda(0).map_err(|e| format!("no CUDA device could be opened: {e}"))
+}
+
+/// The first CUDA GPU, or why it cannot be had (here: this build has no CUDA backend).
+#[cfg(not(feature = "cuda"))]
+pub fn cuda_device() -> std::result::Result<candle_core::Device, String> {
+    Err(
+        "this lts was built without the `cuda` feature (build it with --features \
+         lts-model/cuda, which needs nvcc: pipelines/gpu-bench.sh)"
+            .to_owned(),
+    )
+}
 
 /// The device to run on: the first CUDA GPU when built with the `cuda` feature and one is
 /// present, else the CPU.

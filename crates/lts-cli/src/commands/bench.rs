@@ -46,7 +46,8 @@ pub fn run(ctx: &Context, a: BenchArgs) -> anyhow::Result<()> {
             config,
             batches,
             session_points,
-        } => bench_model(&config, batches, session_points),
+            device,
+        } => bench_model(&config, batches, session_points, device),
         BenchWhat::Shards {
             sessions,
             workers,
@@ -127,9 +128,25 @@ fn last_json_line(stdout: &str) -> Option<&str> {
 
 /// Training and inference throughput of each configuration, measured in the same run; where
 /// PyTorch can be imported, the same network in PyTorch on the same batches beside it.
-fn bench_model(configs: &[String], batches: usize, session_points: usize) -> anyhow::Result<()> {
+fn bench_model(
+    configs: &[String],
+    batches: usize,
+    session_points: usize,
+    device: crate::cli::BenchDevice,
+) -> anyhow::Result<()> {
+    let dev = match device {
+        crate::cli::BenchDevice::Cpu => lts_model::Device::Cpu,
+        crate::cli::BenchDevice::Cuda => {
+            lts_model::cuda_device().map_err(|why| anyhow::anyhow!("--device cuda: {why}"))?
+        }
+    };
     let python = python();
-    let torch = torch_available(&python);
+    // The PyTorch twin runs on the CPU: a ratio is only meaningful against lts on the CPU.
+    let torch = match device {
+        crate::cli::BenchDevice::Cpu => torch_available(&python),
+        crate::cli::BenchDevice::Cuda => Err(String::new()),
+    };
+    println!("device: {dev:?}");
     println!(
         "{:<8} {:>10} {:>6} {:>9} {:>9} {:>10} {:>13} {:>14} {:>14}",
         "config",
@@ -150,7 +167,7 @@ fn bench_model(configs: &[String], batches: usize, session_points: usize) -> any
         let cfg = lts_model::ModelConfig::load(name).with_context(|| format!("--config {name}"))?;
         let dir = tempfile::tempdir().context("temporary folder")?;
         let dump = torch.is_ok().then(|| dir.path());
-        let b = lts_model::bench::run_model_bench(&cfg, batches, dump)?;
+        let b = lts_model::bench::run_model_bench(&cfg, batches, dump, &dev)?;
         passes.push(format!(
             "{name} {} ({})",
             cfg.infer.rotations, cfg.infer.scoring
@@ -175,7 +192,7 @@ fn bench_model(configs: &[String], batches: usize, session_points: usize) -> any
         if session_points > 0 {
             sessions.push((
                 name,
-                lts_model::bench::run_session_bench(&cfg, session_points)?,
+                lts_model::bench::run_session_bench(&cfg, session_points, &dev)?,
             ));
         }
         if torch.is_ok() {
@@ -198,6 +215,9 @@ fn bench_model(configs: &[String], batches: usize, session_points: usize) -> any
         );
     }
     match torch {
+        Err(_) if device == crate::cli::BenchDevice::Cuda => println!(
+            "(PyTorch's twin runs on the CPU, so it is compared with lts on the CPU only: --device cpu.)"
+        ),
         Err(why) => println!(
             "(PyTorch cannot be imported by {python} ({why}), so no same-run PyTorch ratio is printed; set LTS_PYTHON to a Python that has it.)"
         ),

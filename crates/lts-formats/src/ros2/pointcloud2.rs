@@ -182,37 +182,68 @@ pub fn cloud_to_scan(msg: &PointCloud2) -> Result<Scan, CloudError> {
     validate_layout(msg)?;
 
     let (height, width) = (msg.height as usize, msg.width as usize);
-    let n = height.checked_mul(width).ok_or(CloudError::TooLarge {
+    height.checked_mul(width).ok_or(CloudError::TooLarge {
         height: msg.height,
         width: msg.width,
     })?;
-    // The layout checks bound n by data.len() / point_step (point_step >= 1 since x fits in it).
-    let mut points = Vec::with_capacity(n);
-    let mut inten = intensity.map(|_| Vec::with_capacity(n));
-    let (row_step, point_step) = (msg.row_step as usize, msg.point_step as usize);
     let be = msg.is_bigendian;
-    // Rows of no points may be 0 bytes long, so `height` alone is not bounded by the data: a
-    // cloud of 2^32 - 1 empty rows would loop for seconds over nothing.
-    let rows = if width == 0 { 0 } else { height };
-    for row in 0..rows {
-        let row_bytes = &msg.data[row * row_step..row * row_step + width * point_step];
-        for point in row_bytes.chunks_exact(point_step) {
-            let p = [x.get(point, be), y.get(point, be), z.get(point, be)];
-            if !p.iter().all(|v| v.is_finite()) {
-                continue;
-            }
-            points.push(p);
-            if let (Some(r), Some(out)) = (intensity, inten.as_mut()) {
-                out.push(r.get(point, be) as f32);
-            }
-        }
-    }
+    // Most drivers publish little-endian FLOAT32 fields: read those without choosing the
+    // datatype at every point.
+    let all_f32 = !be
+        && [x, y, z]
+            .iter()
+            .chain(intensity.as_ref())
+            .all(|r| r.datatype == PointField::FLOAT32);
+    let (points, inten) = if all_f32 {
+        read_points(msg, (height, width), [x, y, z], intensity, |r, point| {
+            let b = &point[r.offset..r.offset + 4];
+            f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        })
+    } else {
+        read_points(msg, (height, width), [x, y, z], intensity, |r, point| {
+            r.get(point, be)
+        })
+    };
     Ok(Scan {
         stamp_ns: msg.header.stamp.to_ns(),
         frame_id: msg.header.frame_id.clone(),
         points,
         intensity: inten,
     })
+}
+
+/// The finite points of a cloud of `height` x `width` (its layout validated), and their
+/// intensities, each field read by `get`.
+fn read_points(
+    msg: &PointCloud2,
+    (height, width): (usize, usize),
+    [x, y, z]: [Reader; 3],
+    intensity: Option<Reader>,
+    get: impl Fn(&Reader, &[u8]) -> f64,
+) -> (Vec<[f64; 3]>, Option<Vec<f32>>) {
+    // The layout checks bound height x width by data.len() / point_step (point_step >= 1 since
+    // x fits in it).
+    let n = height * width;
+    let mut points = Vec::with_capacity(n);
+    let mut inten = intensity.map(|_| Vec::with_capacity(n));
+    let (row_step, point_step) = (msg.row_step as usize, msg.point_step as usize);
+    // Rows of no points may be 0 bytes long, so `height` alone is not bounded by the data: a
+    // cloud of 2^32 - 1 empty rows would loop for seconds over nothing.
+    let rows = if width == 0 { 0 } else { height };
+    for row in 0..rows {
+        let row_bytes = &msg.data[row * row_step..row * row_step + width * point_step];
+        for point in row_bytes.chunks_exact(point_step) {
+            let p = [get(&x, point), get(&y, point), get(&z, point)];
+            if !p.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            points.push(p);
+            if let (Some(r), Some(out)) = (intensity.as_ref(), inten.as_mut()) {
+                out.push(get(r, point) as f32);
+            }
+        }
+    }
+    (points, inten)
 }
 
 /// Builds the cloud lts writes: fields x, y, z, intensity as FLOAT32 at offsets 0, 4, 8, 12,
