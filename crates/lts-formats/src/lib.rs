@@ -94,6 +94,101 @@ impl FormatError {
 /// Result of this crate.
 pub type Result<T, E = FormatError> = std::result::Result<T, E>;
 
+/// Maps `file` into memory.
+#[allow(unsafe_code)]
+pub(crate) fn map_file(file: &std::fs::File) -> std::io::Result<memmap2::Mmap> {
+    // SAFETY: the file is opened read-only and lts never modifies a recording while reading it;
+    // the map is only read through bounds-checked slices. (Another process truncating the file
+    // meanwhile could still fault the reader; recordings are treated as immutable inputs.)
+    unsafe { memmap2::Mmap::map(file) }
+}
+
+/// The rows of a file read a chunk at a time: which come next.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ChunkRows {
+    next: u64,
+    total: u64,
+    chunk: u64,
+}
+
+impl ChunkRows {
+    /// `total` rows, `chunk` (at least one) at a time.
+    pub(crate) fn new(total: u64, chunk: usize) -> Self {
+        Self {
+            next: 0,
+            total,
+            chunk: chunk.max(1) as u64,
+        }
+    }
+
+    /// The next chunk's first row and row count; `None` after the last.
+    pub(crate) fn take(&mut self) -> Option<(u64, u64)> {
+        let rows = self.chunk.min(self.total - self.next);
+        let first = self.next;
+        self.next += rows;
+        (rows > 0).then_some((first, rows))
+    }
+}
+
+/// A file mapped into memory for a reader of chunks, with its path for errors.
+pub(crate) struct MappedFile {
+    pub(crate) map: memmap2::Mmap,
+    pub(crate) path: PathBuf,
+}
+
+impl std::fmt::Debug for MappedFile {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The bytes are not worth printing.
+        write!(
+            f,
+            "{} ({} bytes mapped)",
+            self.path.display(),
+            self.map.len()
+        )
+    }
+}
+
+impl MappedFile {
+    /// Maps the file at `path`; an empty file is an error saying it is not a `what` (as the
+    /// whole-file parsers say).
+    pub(crate) fn open(path: &Path, what: &str) -> Result<Self> {
+        let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
+        let len = file.metadata().map_err(|e| FormatError::io(path, e))?.len();
+        if len == 0 {
+            let message = format!("empty file, not a {what}");
+            return Err(FormatError::invalid(path, message));
+        }
+        let map = map_file(&file).map_err(|e| FormatError::io(path, e))?;
+        Ok(Self {
+            map,
+            path: path.to_path_buf(),
+        })
+    }
+}
+
+/// The chunks of a reader of chunks put back together (tests): every chunk must carry the same
+/// fields, in the same order.
+#[cfg(test)]
+pub(crate) fn concat(
+    chunks: impl Iterator<Item = Result<lts_core::PointSet>>,
+) -> lts_core::PointSet {
+    let mut all = lts_core::PointSet::default();
+    for (k, c) in chunks.enumerate() {
+        let c = c.unwrap();
+        all.xyz.extend(c.xyz);
+        if k == 0 {
+            all.scalars = c.scalars;
+            continue;
+        }
+        assert_eq!(all.scalars.len(), c.scalars.len());
+        for (a, b) in all.scalars.iter_mut().zip(c.scalars) {
+            assert_eq!((&a.name, a.kind), (&b.name, b.kind));
+            a.values.extend(b.values);
+        }
+    }
+    all
+}
+
 /// Reads a whole file, mapping the error to one that names it.
 pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| FormatError::io(path, e))

@@ -116,15 +116,6 @@ impl fmt::Debug for McapFile {
     }
 }
 
-/// Maps `file` into memory.
-#[allow(unsafe_code)]
-fn map_file(file: &File) -> io::Result<Mmap> {
-    // SAFETY: the file is opened read-only and lts never modifies a recording while reading it;
-    // the map is only read through bounds-checked slices. (Another process truncating the file
-    // meanwhile could still fault the reader; recordings are treated as immutable inputs.)
-    unsafe { Mmap::map(file) }
-}
-
 fn ns_of(t: u64) -> i64 {
     i64::try_from(t).unwrap_or(i64::MAX)
 }
@@ -170,7 +161,7 @@ impl McapFile {
                 format!("not an MCAP file: {len} bytes, shorter than the MCAP magic"),
             ));
         }
-        let map = map_file(&file).map_err(|e| FormatError::io(path, e))?;
+        let map = crate::map_file(&file).map_err(|e| FormatError::io(path, e))?;
         Self::from_data(Data::Mapped(map), path)
     }
 

@@ -80,6 +80,63 @@ pub fn read_pcd(path: &Path) -> Result<Pcd> {
     parse_pcd(&bytes, path)
 }
 
+/// The points of a binary PCD file a chunk at a time, read from a memory map of the file: what a
+/// map of tens of millions of points is read with, in memory that follows the chunk rather than
+/// the file. The header and the data's size are checked as [`read_pcd`] checks them (with the
+/// same errors) before the first chunk; the chunks hold, in order, exactly the points of
+/// [`read_pcd`].
+#[derive(Debug)]
+pub struct PcdChunks {
+    file: crate::MappedFile,
+    header: Header,
+    rows: crate::ChunkRows,
+}
+
+/// [`PcdChunks`] of `path`, `rows` points a chunk; `None` where the file is not read in chunks
+/// (`ascii` and `binary_compressed` data): read it with [`read_pcd`].
+pub fn pcd_chunks(path: &Path, rows: usize) -> Result<Option<PcdChunks>> {
+    let file = crate::MappedFile::open(path, "PCD")?;
+    let header = parse_header(&file.map, path)?;
+    if header.encoding != PcdEncoding::Binary {
+        return Ok(None);
+    }
+    let data = file.map.get(header.data_offset..).unwrap_or_default();
+    check_data_size(&header, data.len() as u64, path, "")?;
+    usize::try_from(header.points)
+        .map_err(|_| FormatError::invalid(path, "PCD POINTS too large for this machine"))?;
+    Ok(Some(PcdChunks {
+        file,
+        rows: crate::ChunkRows::new(header.points, rows),
+        header,
+    }))
+}
+
+impl PcdChunks {
+    /// The header's `VIEWPOINT` (identity when absent), as [`Pcd::viewpoint`].
+    pub fn viewpoint(&self) -> Pose {
+        self.header.viewpoint
+    }
+}
+
+impl Iterator for PcdChunks {
+    type Item = Result<PointSet>;
+
+    fn next(&mut self) -> Option<Result<PointSet>> {
+        let (first, rows) = self.rows.take()?;
+        let data = self.file.map.get(self.header.data_offset..);
+        // Both fit a usize: POINTS does (checked when the chunks were made).
+        let range = (first as usize, rows as usize);
+        let (header, path) = (&self.header, &self.file.path);
+        Some(decode_points(
+            data.unwrap_or_default(),
+            header,
+            false,
+            range,
+            path,
+        ))
+    }
+}
+
 /// Parses the bytes of a PCD file; `path` only names the file in errors.
 pub fn parse_pcd(bytes: &[u8], path: &Path) -> Result<Pcd> {
     if bytes.is_empty() {
@@ -627,6 +684,20 @@ fn build(
 fn decode_binary(data: &[u8], header: &Header, columns: bool, path: &Path) -> Result<PointSet> {
     let n = usize::try_from(header.points)
         .map_err(|_| FormatError::invalid(path, "PCD POINTS too large for this machine"))?;
+    decode_points(data, header, columns, (0, n), path)
+}
+
+/// Points `first..first + rows` of binary data (point after point, or field after field with
+/// `columns`, as `binary_compressed` holds them once decompressed).
+fn decode_points(
+    data: &[u8],
+    header: &Header,
+    columns: bool,
+    (first, rows): (usize, usize),
+    path: &Path,
+) -> Result<PointSet> {
+    let n = usize::try_from(header.points)
+        .map_err(|_| FormatError::invalid(path, "PCD POINTS too large for this machine"))?;
     let fields = &header.fields;
     let psize = point_size(header) as usize;
     let mut offsets = Vec::with_capacity(fields.len());
@@ -651,9 +722,12 @@ fn decode_binary(data: &[u8], header: &Header, columns: bool, path: &Path) -> Re
             .ok_or_else(|| FormatError::invalid(path, format!("PCD data too short at point {p}")))
     };
     let (xyz_idx, scalar_idx) = field_roles(fields);
-    let mut xyz = Vec::with_capacity(n);
-    let mut cols: Vec<Vec<f64>> = scalar_idx.iter().map(|_| Vec::with_capacity(n)).collect();
-    for p in 0..n {
+    let mut xyz = Vec::with_capacity(rows);
+    let mut cols: Vec<Vec<f64>> = scalar_idx
+        .iter()
+        .map(|_| Vec::with_capacity(rows))
+        .collect();
+    for p in first..first + rows {
         let q = [
             value(xyz_idx[0], p)?,
             value(xyz_idx[1], p)?,
@@ -865,6 +939,49 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../fixtures/formats")
             .join(name)
+    }
+
+    #[test]
+    fn chunks_put_together_are_the_whole_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut p = sample(300, 1.0);
+        p.xyz[5][2] = f64::NAN; // dropped by both
+        let mut files = vec![
+            fixture("organised_xyzrgb_binary.pcd"),
+            fixture("xyzi_count_padding_ascii.pcd"),
+            fixture("xyzi_ring_time_binary_compressed.pcd"),
+        ];
+        for encoding in ALL {
+            let f = dir.path().join(format!("{encoding:?}.pcd"));
+            write_pcd(&f, &p, encoding).unwrap();
+            files.push(f);
+        }
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for f in &files {
+            let whole = read_pcd(f).unwrap();
+            for rows in [1, 2, 7, 299, 300, 1000] {
+                let Some(chunks) = pcd_chunks(f, rows).unwrap() else {
+                    let text = String::from_utf8_lossy(&std::fs::read(f).unwrap()).into_owned();
+                    assert!(!text.contains("DATA binary\n"), "{}", f.display());
+                    continue;
+                };
+                assert_eq!(chunks.viewpoint(), whole.viewpoint);
+                let all = crate::concat(chunks);
+                let xyz = |v: &[[f64; 3]]| v.iter().flatten().copied().collect::<Vec<_>>();
+                assert_eq!(bits(&xyz(&all.xyz)), bits(&xyz(&whole.points.xyz)));
+                assert_eq!(all.scalars.len(), whole.points.scalars.len());
+                for (a, b) in all.scalars.iter().zip(&whole.points.scalars) {
+                    assert_eq!((&a.name, a.kind), (&b.name, b.kind));
+                    assert_eq!(bits(&a.values), bits(&b.values), "{}", a.name);
+                }
+            }
+        }
+        // Data shorter than the header says fails before any chunk, as read_pcd fails.
+        let f = dir.path().join("Binary.pcd");
+        let b = std::fs::read(&f).unwrap();
+        std::fs::write(&f, &b[..b.len() - 3]).unwrap();
+        let want = read_pcd(&f).unwrap_err().to_string();
+        assert_eq!(pcd_chunks(&f, 10).unwrap_err().to_string(), want);
     }
 
     /// A point set with one field of every kind, holding edge values of each.

@@ -109,6 +109,17 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointSet> {
     }
     let header = parse_header(bytes, path)?;
     let data = bytes.get(header.data_offset..).unwrap_or_default();
+    let (vi, xyz_idx) = vertex_of(&header, path)?;
+    match header.encoding {
+        PlyEncoding::Ascii => read_ascii(data, &header, vi, xyz_idx, path),
+        PlyEncoding::BinaryLittleEndian => read_binary(data, &header, vi, xyz_idx, false, path),
+        PlyEncoding::BinaryBigEndian => read_binary(data, &header, vi, xyz_idx, true, path),
+    }
+}
+
+/// The vertex element's position among the header's elements, and the positions of its x, y and
+/// z properties.
+fn vertex_of(header: &Header, path: &Path) -> Result<(usize, [usize; 3])> {
     let vi = header
         .elements
         .iter()
@@ -131,10 +142,75 @@ pub fn parse_ply(bytes: &[u8], path: &Path) -> Result<PointSet> {
                 )
             })?;
     }
-    match header.encoding {
-        PlyEncoding::Ascii => read_ascii(data, &header, vi, xyz_idx, path),
-        PlyEncoding::BinaryLittleEndian => read_binary(data, &header, vi, xyz_idx, false, path),
-        PlyEncoding::BinaryBigEndian => read_binary(data, &header, vi, xyz_idx, true, path),
+    Ok((vi, xyz_idx))
+}
+
+/// The vertices of a binary PLY file a chunk of rows at a time, read from a memory map of the
+/// file: what a map of tens of millions of points is read with, in memory that follows the chunk
+/// rather than the file. The file is checked as [`read_ply`] checks it (every element's size, with
+/// the same errors) before the first chunk; the chunks hold, in order, exactly the points
+/// [`read_ply`] returns.
+#[derive(Debug)]
+pub struct PlyChunks {
+    file: crate::MappedFile,
+    vertex: Element,
+    xyz_idx: [usize; 3],
+    big_endian: bool,
+    /// Where the data begins in the map, and where the next row begins in the data.
+    data_offset: usize,
+    pos: usize,
+    rows: crate::ChunkRows,
+}
+
+/// [`PlyChunks`] of `path`, `rows` vertex rows a chunk; `None` where the file is not read in
+/// chunks (ASCII, or vertices with a list property): read it with [`read_ply`].
+pub fn ply_chunks(path: &Path, rows: usize) -> Result<Option<PlyChunks>> {
+    let file = crate::MappedFile::open(path, "PLY")?;
+    let header = parse_header(&file.map, path)?;
+    let big_endian = match header.encoding {
+        PlyEncoding::Ascii => return Ok(None),
+        PlyEncoding::BinaryLittleEndian => false,
+        PlyEncoding::BinaryBigEndian => true,
+    };
+    let (vi, xyz_idx) = vertex_of(&header, path)?;
+    let vertex = header.elements[vi].clone();
+    let vertex_rows = vertex.count;
+    let Some(row_size) = vertex.fixed_row_size() else {
+        return Ok(None);
+    };
+    let data = file.map.get(header.data_offset..).unwrap_or_default();
+    let mut start = 0;
+    walk_binary(data, &header, vi, big_endian, path, |pos, el| {
+        start = *pos;
+        *pos += to_usize(el.count * row_size, path)?;
+        Ok(())
+    })?;
+    Ok(Some(PlyChunks {
+        data_offset: header.data_offset,
+        pos: start,
+        file,
+        vertex,
+        xyz_idx,
+        big_endian,
+        rows: crate::ChunkRows::new(vertex_rows, rows),
+    }))
+}
+
+impl Iterator for PlyChunks {
+    type Item = Result<PointSet>;
+
+    fn next(&mut self) -> Option<Result<PointSet>> {
+        let (first, rows) = self.rows.take()?;
+        let data = self.file.map.get(self.data_offset..).unwrap_or_default();
+        Some(read_binary_vertices(
+            data,
+            &mut self.pos,
+            &self.vertex,
+            self.xyz_idx,
+            self.big_endian,
+            (first, rows),
+            &self.file.path,
+        ))
     }
 }
 
@@ -304,8 +380,29 @@ fn read_binary(
     big_endian: bool,
     path: &Path,
 ) -> Result<PointSet> {
-    let mut pos = 0usize;
     let mut result = None;
+    walk_binary(data, header, vi, big_endian, path, |pos, el| {
+        let all = (0, el.count);
+        result = Some(read_binary_vertices(
+            data, pos, el, xyz_idx, big_endian, all, path,
+        )?);
+        Ok(())
+    })?;
+    result.ok_or_else(|| FormatError::invalid(path, "PLY vertex element not found"))
+}
+
+/// Walks the elements of a binary file in order, checking that the data holds each, skipping
+/// all but the vertex element (`vi`), which `vertex` reads (or skips) from the position it is
+/// given, leaving it after the element.
+fn walk_binary(
+    data: &[u8],
+    header: &Header,
+    vi: usize,
+    big_endian: bool,
+    path: &Path,
+    mut vertex: impl FnMut(&mut usize, &Element) -> Result<()>,
+) -> Result<()> {
+    let mut pos = 0usize;
     for (ei, el) in header.elements.iter().enumerate() {
         let left = data.len() - pos.min(data.len());
         if let Some(row) = el.fixed_row_size() {
@@ -331,9 +428,7 @@ fn read_binary(
             }
         }
         if ei == vi {
-            result = Some(read_binary_vertices(
-                data, &mut pos, el, xyz_idx, big_endian, path,
-            )?);
+            vertex(&mut pos, el)?;
         } else if let Some(row) = el.fixed_row_size() {
             pos += to_usize(el.count * row, path)?;
         } else {
@@ -352,7 +447,7 @@ fn read_binary(
             data.len() - pos
         );
     }
-    result.ok_or_else(|| FormatError::invalid(path, "PLY vertex element not found"))
+    Ok(())
 }
 
 fn too_short_at(path: &Path, el: &Element, row: u64, len: usize) -> FormatError {
@@ -418,21 +513,24 @@ fn build(el: &Element, scalar_idx: &[usize], xyz: Vec<[f64; 3]>, cols: Vec<Vec<f
     PointSet { xyz, scalars }
 }
 
+/// Reads `rows` (the first row's number, how many) rows of the vertex element `el` from `pos`,
+/// leaving `pos` after them.
 fn read_binary_vertices(
     data: &[u8],
     pos: &mut usize,
     el: &Element,
     xyz_idx: [usize; 3],
     big_endian: bool,
+    (first, rows): (u64, u64),
     path: &Path,
 ) -> Result<PointSet> {
     let scalar_idx = scalar_columns(el);
     // The caller checked that the data holds `count` rows of at least `min_row_size` bytes.
-    let cap = to_usize(el.count, path)?;
+    let cap = to_usize(rows, path)?;
     let mut xyz = Vec::with_capacity(cap);
     let mut cols: Vec<Vec<f64>> = scalar_idx.iter().map(|_| Vec::with_capacity(cap)).collect();
     let mut values = vec![0.0f64; el.properties.len()];
-    for r in 0..el.count {
+    for r in first..first + rows {
         for (slot, p) in values.iter_mut().zip(&el.properties) {
             if let Property::Scalar { kind, .. } = p {
                 *slot = data
@@ -733,6 +831,80 @@ mod tests {
                 assert_eq!(r.scalars.len(), want.scalars.len());
             }
         }
+    }
+
+    /// The chunks of `f`, `rows` at a time, put back together (`None`: not read in chunks).
+    fn chunked(f: &Path, rows: usize) -> Option<PointSet> {
+        Some(crate::concat(ply_chunks(f, rows).unwrap()?))
+    }
+
+    #[test]
+    fn chunks_put_together_are_the_whole_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut p = sample(300);
+        p.xyz[17][1] = f64::NAN; // dropped by both
+        let mut files = vec![
+            fixture("xyzi_binary_big_endian.ply"),
+            fixture("vertex_after_face_binary_little_endian.ply"),
+        ];
+        for encoding in ALL {
+            let f = dir.path().join(format!("{encoding:?}.ply"));
+            write_ply(
+                &f,
+                &p,
+                &PlyWriteOptions {
+                    encoding,
+                    xyz_kind: ScalarKind::F32,
+                },
+            )
+            .unwrap();
+            files.push(f);
+        }
+        for f in &files {
+            let whole = read_ply(f).unwrap();
+            let ascii = std::fs::read(f)
+                .unwrap()
+                .windows(12)
+                .any(|w| w == b"format ascii");
+            for rows in [1, 2, 7, 299, 300, 1000] {
+                match chunked(f, rows) {
+                    Some(c) => {
+                        assert!(!ascii);
+                        assert_eq!(c.xyz.len(), whole.xyz.len());
+                        let bits = |v: &[[f64; 3]]| {
+                            v.iter().map(|q| q.map(f64::to_bits)).collect::<Vec<_>>()
+                        };
+                        assert_eq!(bits(&c.xyz), bits(&whole.xyz), "{} by {rows}", f.display());
+                        assert_eq!(c.scalars.len(), whole.scalars.len());
+                        for (a, b) in c.scalars.iter().zip(&whole.scalars) {
+                            assert_eq!((&a.name, a.kind), (&b.name, b.kind));
+                            assert_eq!(a.values.len(), b.values.len());
+                            assert!(
+                                a.values
+                                    .iter()
+                                    .zip(&b.values)
+                                    .all(|(x, y)| x.to_bits() == y.to_bits())
+                            );
+                        }
+                    }
+                    None => assert!(ascii, "{}", f.display()),
+                }
+            }
+        }
+        // A file whose data is shorter than its header says fails before any chunk, as
+        // read_ply fails.
+        let f = dir.path().join("lying.ply");
+        std::fs::write(&f, xyz_binary("100", 2, "")).unwrap();
+        let want = read_ply(&f).unwrap_err().to_string();
+        assert_eq!(ply_chunks(&f, 10).unwrap_err().to_string(), want);
+        let f = dir.path().join("empty.ply");
+        std::fs::write(&f, b"").unwrap();
+        assert!(
+            ply_chunks(&f, 10)
+                .unwrap_err()
+                .to_string()
+                .contains("empty")
+        );
     }
 
     #[test]

@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use chrono::{DateTime, Utc};
-use lts_core::{Aabb, LocalFrame, Pose, Progress, SessionId, SessionMap, SiteId, Unit};
+use lts_core::{Aabb, LocalFrame, Pose, Progress, Scan, SessionId, SessionMap, SiteId, Unit};
 use lts_lake::{CommitReport, Lake, PoseRow, SessionRecord, SkippedScan, SourceFile};
 use rayon::prelude::*;
 
@@ -92,6 +92,9 @@ pub struct IngestOptions {
     pub replace: bool,
     /// Points buffered in memory before the map spills to disk.
     pub memory_budget_points: usize,
+    /// Points of a binary PLY or PCD map read at a time (the file is memory-mapped and read in
+    /// chunks, so that a map of any size is held a chunk at a time).
+    pub map_chunk_points: usize,
 }
 
 impl IngestOptions {
@@ -110,6 +113,7 @@ impl IngestOptions {
                 .ok()
                 .and_then(|s| s.parse().ok())
                 .unwrap_or(2 << 20),
+            map_chunk_points: 1 << 20,
         }
     }
 }
@@ -165,33 +169,39 @@ impl Accumulator<'_> {
     }
 }
 
-impl ScanSink for Accumulator<'_> {
-    fn scan(&mut self, s: WorldScan) -> Result<()> {
-        let t = s.world_from_points;
-        // The site frame is around the first scan's pose; a scan without one (a world-frame
-        // map saved as PLY, PCD or KITTI) gives it around its first finite point instead, so
-        // that f32 keeps sub-millimetre precision with UTM-sized coordinates there too.
-        let frame = *self.frame.get_or_insert_with(|| {
+impl Accumulator<'_> {
+    /// The site frame: the one the site or an earlier scan gave, else one around this scan's
+    /// pose `t`, or, for a scan without one (a world-frame map saved as PLY, PCD or KITTI),
+    /// around its first finite point `first`, so that f32 keeps sub-millimetre precision with
+    /// UTM-sized coordinates there too.
+    fn frame_for(&mut self, t: &Pose, first: Option<[f64; 3]>) -> LocalFrame {
+        *self.frame.get_or_insert_with(|| {
             let unposed = t.translation.vector == nalgebra::Vector3::zeros()
                 && t.rotation == nalgebra::UnitQuaternion::identity();
-            let first = s
-                .scan
-                .points
-                .iter()
-                .find(|p| p.iter().all(|v| v.is_finite()));
             match (unposed, first) {
-                (true, Some(p)) => LocalFrame::around([p[0], p[1], p[2]]),
+                (true, Some(p)) => LocalFrame::around(p),
                 _ => LocalFrame::around(t.translation.vector.into()),
             }
-        });
-        let scan_index = self.poses.len() as u32;
-        // The points into the world and the site frame, in parallel; the box of the world
-        // coordinates is the same whatever order they are grown in.
+        })
+    }
+
+    /// Moves `points` by `t` into the world and the site frame `frame` and bins them as scan
+    /// `scan`, growing the session's box.
+    fn place(
+        &mut self,
+        frame: LocalFrame,
+        t: &Pose,
+        points: &[[f64; 3]],
+        intensity: Option<&[f32]>,
+        scan: u32,
+    ) -> Result<usize> {
+        // In parallel; the box of the world coordinates is the same whatever order they are
+        // grown in.
         const PART: usize = 16 * 1024;
-        let mut local = vec![[0f32; 3]; s.scan.points.len()];
+        let mut local = vec![[0f32; 3]; points.len()];
         let bbox = local
             .par_chunks_mut(PART)
-            .zip(s.scan.points.par_chunks(PART))
+            .zip(points.par_chunks(PART))
             .map(|(out, points)| {
                 let mut bbox = Aabb::empty();
                 for (o, p) in out.iter_mut().zip(points) {
@@ -207,22 +217,72 @@ impl ScanSink for Accumulator<'_> {
                 a
             });
         self.bbox.union(&bbox);
-        self.binner
-            .add_scan(scan_index, &local, s.scan.intensity.as_deref())?;
+        self.binner.add_scan(scan, &local, intensity)?;
+        Ok(local.len())
+    }
+
+    /// Records scan `scan` (its `points` placed): its pose row, the first stamp and sensor
+    /// frame, the progress.
+    fn record(&mut self, scan: u32, s: &Scan, world_from_sensor: Pose, points: usize, bytes: u64) {
+        let frame = self.frame.unwrap_or_else(LocalFrame::identity);
         let origin =
             nalgebra::Translation3::new(-frame.origin[0], -frame.origin[1], -frame.origin[2]);
         self.poses.push(PoseRow {
-            scan: scan_index,
-            stamp_ns: s.scan.stamp_ns,
-            local_from_sensor: origin * s.world_from_sensor,
-            points: local.len() as u64,
+            scan,
+            stamp_ns: s.stamp_ns,
+            local_from_sensor: origin * world_from_sensor,
+            points: points as u64,
         });
-        self.first_stamp.get_or_insert(s.scan.stamp_ns);
+        self.first_stamp.get_or_insert(s.stamp_ns);
         if self.sensor_frame.is_none() {
-            self.sensor_frame = Some(s.scan.frame_id.clone());
+            self.sensor_frame = Some(s.frame_id.clone());
         }
-        self.progress.inc(s.bytes);
+        self.progress.inc(bytes);
         self.count_scan();
+    }
+
+    /// A map read in parts ([`lts_formats::ply::PlyChunks`], [`lts_formats::pcd::PcdChunks`])
+    /// as one scan: the same pose
+    /// row, points, order and frame as [`ScanSink::scan`] of the whole map, a part in memory at
+    /// a time. `header` is the scan without its points (stamp, frame id).
+    fn scan_in_parts(
+        &mut self,
+        parts: impl Iterator<Item = Result<(Vec<[f64; 3]>, Option<Vec<f32>>)>>,
+        header: Scan,
+        world_from_points: Pose,
+        world_from_sensor: Pose,
+        bytes: u64,
+    ) -> Result<()> {
+        let scan = self.poses.len() as u32;
+        let t = world_from_points;
+        let mut points = 0;
+        for part in parts {
+            let (xyz, intensity) = part?;
+            let Some(&first) = xyz.first() else {
+                continue;
+            };
+            let frame = self.frame_for(&t, Some(first));
+            points += self.place(frame, &t, &xyz, intensity.as_deref(), scan)?;
+        }
+        self.frame_for(&t, None);
+        self.record(scan, &header, world_from_sensor, points, bytes);
+        Ok(())
+    }
+}
+
+impl ScanSink for Accumulator<'_> {
+    fn scan(&mut self, s: WorldScan) -> Result<()> {
+        let t = s.world_from_points;
+        let first = s
+            .scan
+            .points
+            .iter()
+            .find(|p| p.iter().all(|v| v.is_finite()))
+            .copied();
+        let frame = self.frame_for(&t, first);
+        let scan = self.poses.len() as u32;
+        let points = self.place(frame, &t, &s.scan.points, s.scan.intensity.as_deref(), scan)?;
+        self.record(scan, &s.scan, s.world_from_sensor, points, s.bytes);
         Ok(())
     }
 
@@ -407,11 +467,43 @@ fn read_session<'p>(
         progress.phase("reading", Some(total_bytes), Unit::Bytes);
         for (k, (f, kind)) in files.iter().zip(kinds).enumerate() {
             let bytes = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
+            let stamp_ns = k as i64 * 100_000_000;
+            // A binary PLY or PCD map a chunk at a time (PLY has no viewpoint: the identity).
+            let chunks: Option<(Box<dyn Iterator<Item = _>>, Pose)> = match kind {
+                SourceKind::Ply => lts_formats::ply::ply_chunks(f, opts.map_chunk_points)?
+                    .map(|c| (Box::new(c) as Box<dyn Iterator<Item = _>>, Pose::identity())),
+                SourceKind::Pcd => {
+                    lts_formats::pcd::pcd_chunks(f, opts.map_chunk_points)?.map(|c| {
+                        let viewpoint = c.viewpoint();
+                        (Box::new(c) as Box<dyn Iterator<Item = _>>, viewpoint)
+                    })
+                }
+                _ => None,
+            };
+            if let Some((chunks, viewpoint)) = chunks {
+                let (world_from_points, world_from_sensor) = match &poses {
+                    Some(p) => (p[k], p[k]),
+                    None => (Pose::identity(), viewpoint),
+                };
+                let parts = chunks.map(|c: lts_formats::Result<lts_core::PointSet>| {
+                    let set = c?;
+                    let intensity = set
+                        .intensity()
+                        .map(|v| v.iter().map(|x| *x as f32).collect::<Vec<f32>>());
+                    Ok((set.xyz, intensity))
+                });
+                let header = Scan {
+                    stamp_ns,
+                    ..Scan::default()
+                };
+                acc.scan_in_parts(parts, header, world_from_points, world_from_sensor, bytes)?;
+                continue;
+            }
             let (mut scan, viewpoint) = match kind {
                 SourceKind::KittiBin => (lts_formats::kitti::read_kitti_bin(f)?, Pose::identity()),
                 other => source::read_point_file(f, *other)?,
             };
-            scan.stamp_ns = k as i64 * 100_000_000;
+            scan.stamp_ns = stamp_ns;
             let (world_from_points, world_from_sensor) = match &poses {
                 Some(p) => (p[k], p[k]),
                 None => (Pose::identity(), viewpoint),
@@ -776,4 +868,90 @@ pub fn read_recording(
         Ok(())
     })?;
     Ok(Recording { frame, map, poses })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lts_core::{NoProgress, PointSet, ScalarKind};
+    use lts_formats::ply::{PlyEncoding, PlyWriteOptions, write_ply};
+
+    #[test]
+    fn a_map_read_in_chunks_is_the_map_read_whole() {
+        // A world-frame map in UTM-sized coordinates, a non-finite point first (the frame comes
+        // from the first finite one), with intensity. The ASCII copy is read whole; the binary one
+        // in chunks of 333 rows (and in one chunk), and the same for PCD: the lake must hold the
+        // same session.
+        let dir = tempfile::tempdir().unwrap();
+        let mut map = PointSet::default();
+        let mut s = 7u64;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (s >> 40) as f64 / (1u64 << 24) as f64
+        };
+        map.xyz.push([f64::NAN, 0.0, 0.0]);
+        for _ in 0..5000 {
+            map.xyz.push([
+                650_000.0 + 80.0 * next(),
+                5_800_000.0 + 60.0 * next(),
+                40.0 + 5.0 * next(),
+            ]);
+        }
+        let intensity = (0..map.xyz.len()).map(|i| (i % 97) as f64).collect();
+        map.set_scalar("intensity", ScalarKind::F32, intensity);
+        let write = |name: &str, encoding| {
+            let f = dir.path().join(name);
+            let opts = PlyWriteOptions {
+                encoding,
+                xyz_kind: ScalarKind::F64,
+            };
+            write_ply(&f, &map, &opts).unwrap();
+            f
+        };
+        let ascii = write("map-ascii.ply", PlyEncoding::Ascii);
+        let binary = write("map-binary.ply", PlyEncoding::BinaryLittleEndian);
+        assert!(lts_formats::ply::ply_chunks(&ascii, 10).unwrap().is_none());
+        let pcd = |name: &str, encoding| {
+            let f = dir.path().join(name);
+            lts_formats::pcd::write_pcd(&f, &map, encoding).unwrap();
+            f
+        };
+        let pcd_ascii = pcd("map-ascii.pcd", lts_formats::pcd::PcdEncoding::Ascii);
+        let pcd_binary = pcd("map-binary.pcd", lts_formats::pcd::PcdEncoding::Binary);
+        assert!(
+            lts_formats::pcd::pcd_chunks(&pcd_ascii, 10)
+                .unwrap()
+                .is_none()
+        );
+
+        let lake = Lake::open(dir.path().join("lake").to_str().unwrap()).unwrap();
+        // A site each: each run chooses the site's frame.
+        let run = |site: &str, file: &Path, chunk: usize| {
+            let site = SiteId::new(site).unwrap();
+            let session = SessionId::new("s0").unwrap();
+            let mut opts = IngestOptions::new(site.clone(), session.clone());
+            opts.map_chunk_points = chunk;
+            opts.memory_budget_points = 1500;
+            let sum = ingest(&lake, &[file.to_path_buf()], &opts, &NoProgress).unwrap();
+            let rec = lake.session(&site, &session).unwrap().unwrap();
+            let points = lake.read_points(&site, &session, None).unwrap();
+            let poses = lake.read_poses(&site, &session, None).unwrap();
+            (
+                sum.points,
+                sum.input_points,
+                rec.origin,
+                rec.bbox,
+                points,
+                poses,
+            )
+        };
+        let whole = run("whole", &ascii, 0);
+        assert_eq!(whole.0, 5000);
+        assert_eq!(run("chunks", &binary, 333), whole);
+        assert_eq!(run("one-chunk", &binary, 1 << 20), whole);
+        assert_eq!(run("pcd-whole", &pcd_ascii, 0), whole);
+        assert_eq!(run("pcd-chunks", &pcd_binary, 333), whole);
+    }
 }
