@@ -103,12 +103,14 @@ pub(crate) fn map_file(file: &std::fs::File) -> std::io::Result<memmap2::Mmap> {
     unsafe { memmap2::Mmap::map(file) }
 }
 
-/// The rows of a file read a chunk at a time: which come next.
+/// The rows of a file read a chunk at a time: which come next. A file of no rows gives one empty
+/// chunk (which still names the fields).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct ChunkRows {
     next: u64,
     total: u64,
     chunk: u64,
+    started: bool,
 }
 
 impl ChunkRows {
@@ -118,6 +120,7 @@ impl ChunkRows {
             next: 0,
             total,
             chunk: chunk.max(1) as u64,
+            started: false,
         }
     }
 
@@ -126,7 +129,8 @@ impl ChunkRows {
         let rows = self.chunk.min(self.total - self.next);
         let first = self.next;
         self.next += rows;
-        (rows > 0).then_some((first, rows))
+        let started = std::mem::replace(&mut self.started, true);
+        (rows > 0 || !started).then_some((first, rows))
     }
 }
 

@@ -860,6 +860,12 @@ mod tests {
             .unwrap();
             files.push(f);
         }
+        // No points, one field: a single empty chunk names it.
+        let mut empty = PointSet::default();
+        empty.set_scalar("intensity", ScalarKind::U8, Vec::new());
+        let f = dir.path().join("empty-map.ply");
+        write_ply(&f, &empty, &PlyWriteOptions::default()).unwrap();
+        files.push(f);
         for f in &files {
             let whole = read_ply(f).unwrap();
             let ascii = std::fs::read(f)

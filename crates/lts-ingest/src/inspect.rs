@@ -221,33 +221,81 @@ fn inspect_mcap(path: &Path, opts: &IngestOptions) -> Result<FileCheck> {
     Ok(out)
 }
 
+/// What [`inspect_points`] needs of a map or scan file: the field names, the viewpoint, the
+/// points' count and box, and each point's distance from the vertical axis of the origin. A map
+/// read in chunks is held a chunk at a time.
+struct PointsSummary {
+    fields: Vec<String>,
+    viewpoint: Option<Pose>,
+    points: u64,
+    bbox: Aabb,
+    ranges: Vec<f64>,
+}
+
+impl PointsSummary {
+    fn of(path: &Path, kind: SourceKind) -> Result<Self> {
+        let mut out = PointsSummary {
+            fields: Vec::new(),
+            viewpoint: None,
+            points: 0,
+            bbox: Aabb::empty(),
+            ranges: Vec::new(),
+        };
+        if let Some((chunks, viewpoint)) = crate::source::map_chunks(path, kind, 1 << 20)? {
+            out.viewpoint = (kind == SourceKind::Pcd).then_some(viewpoint);
+            for (k, chunk) in chunks.enumerate() {
+                let set = chunk?;
+                if k == 0 {
+                    out.fields = set.scalars.iter().map(|s| s.name.clone()).collect();
+                }
+                out.add(&set.xyz);
+            }
+            return Ok(out);
+        }
+        let xyz = match kind {
+            SourceKind::Pcd => {
+                let pcd = lts_formats::pcd::read_pcd(path)?;
+                out.fields = pcd.points.scalars.iter().map(|s| s.name.clone()).collect();
+                out.viewpoint = Some(pcd.viewpoint);
+                pcd.points.xyz
+            }
+            SourceKind::Ply => {
+                let set = lts_formats::ply::read_ply(path)?;
+                out.fields = set.scalars.iter().map(|s| s.name.clone()).collect();
+                set.xyz
+            }
+            _ => {
+                out.fields = vec!["intensity".to_owned()];
+                lts_formats::kitti::read_kitti_bin(path)?.points
+            }
+        };
+        out.add(&xyz);
+        Ok(out)
+    }
+
+    fn add(&mut self, xyz: &[[f64; 3]]) {
+        self.points += xyz.len() as u64;
+        for p in xyz {
+            self.bbox.grow(*p);
+            self.ranges.push(p[0].hypot(p[1]));
+        }
+    }
+}
+
 fn inspect_points(path: &Path, kind: SourceKind) -> Result<FileCheck> {
     let mut out = FileCheck::new(path, kind.name());
     let mut c = Collect::default();
-    let (xyz, fields, viewpoint): (Vec<[f64; 3]>, Vec<String>, Option<Pose>) = match kind {
-        SourceKind::Pcd => {
-            let pcd = lts_formats::pcd::read_pcd(path)?;
-            let names = pcd.points.scalars.iter().map(|s| s.name.clone()).collect();
-            (pcd.points.xyz, names, Some(pcd.viewpoint))
-        }
-        SourceKind::Ply => {
-            let set = lts_formats::ply::read_ply(path)?;
-            let names = set.scalars.iter().map(|s| s.name.clone()).collect();
-            (set.xyz, names, None)
-        }
-        _ => {
-            let scan = lts_formats::kitti::read_kitti_bin(path)?;
-            (scan.points, vec!["intensity".to_owned()], None)
-        }
-    };
+    let PointsSummary {
+        fields,
+        viewpoint,
+        points,
+        bbox,
+        ranges: mut r,
+    } = PointsSummary::of(path, kind)?;
     out.fields = fields;
-    c.counts.push(xyz.len() as u64);
+    c.counts.push(points);
     c.stamps.push(0);
-    let mut b = Aabb::empty();
-    for p in &xyz {
-        b.grow(*p);
-    }
-    c.bbox = Some(b);
+    c.bbox = Some(bbox);
     fill(&mut out, &c);
     out.clouds = 1;
     out.placed = 1;
@@ -255,11 +303,10 @@ fn inspect_points(path: &Path, kind: SourceKind) -> Result<FileCheck> {
     let extent = (out.bbox.max[0] - out.bbox.min[0]).max(out.bbox.max[1] - out.bbox.min[1]);
     let unposed = viewpoint.is_none_or(|v| is_identity(&v));
     let median_range = {
-        let mut r: Vec<f64> = xyz.iter().map(|p| p[0].hypot(p[1])).collect();
         r.sort_unstable_by(f64::total_cmp);
         r.get(r.len() / 2).copied().unwrap_or(0.0)
     };
-    if unposed && (median_range > ONE_SCAN_MEDIAN_RANGE_M || xyz.len() > ONE_SCAN_POINTS) {
+    if unposed && (median_range > ONE_SCAN_MEDIAN_RANGE_M || points > ONE_SCAN_POINTS as u64) {
         out.warnings.push(format!(
             "{} on what looks like a map of many scans ({extent:.0} m across, its points {median_range:.0} m \
              from the viewpoint by median): lts takes it as a map without a viewpoint (coverage \

@@ -468,24 +468,14 @@ fn read_session<'p>(
         for (k, (f, kind)) in files.iter().zip(kinds).enumerate() {
             let bytes = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
             let stamp_ns = k as i64 * 100_000_000;
-            // A binary PLY or PCD map a chunk at a time (PLY has no viewpoint: the identity).
-            let chunks: Option<(Box<dyn Iterator<Item = _>>, Pose)> = match kind {
-                SourceKind::Ply => lts_formats::ply::ply_chunks(f, opts.map_chunk_points)?
-                    .map(|c| (Box::new(c) as Box<dyn Iterator<Item = _>>, Pose::identity())),
-                SourceKind::Pcd => {
-                    lts_formats::pcd::pcd_chunks(f, opts.map_chunk_points)?.map(|c| {
-                        let viewpoint = c.viewpoint();
-                        (Box::new(c) as Box<dyn Iterator<Item = _>>, viewpoint)
-                    })
-                }
-                _ => None,
-            };
-            if let Some((chunks, viewpoint)) = chunks {
+            // A binary PLY or PCD map a chunk at a time.
+            if let Some((chunks, viewpoint)) = source::map_chunks(f, *kind, opts.map_chunk_points)?
+            {
                 let (world_from_points, world_from_sensor) = match &poses {
                     Some(p) => (p[k], p[k]),
                     None => (Pose::identity(), viewpoint),
                 };
-                let parts = chunks.map(|c: lts_formats::Result<lts_core::PointSet>| {
+                let parts = chunks.map(|c| {
                     let set = c?;
                     let intensity = set
                         .intensity()

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use lts_core::pose::PoseMatch;
-use lts_core::{Pose, PoseTrack, Scan};
+use lts_core::{PointSet, Pose, PoseTrack, Scan};
 use lts_formats::mcap_ros2::{McapFile, TopicInfo};
 use lts_formats::ros2::tf::TfBuffer;
 
@@ -329,6 +329,27 @@ impl McapSource {
         }
         Ok(frame)
     }
+}
+
+/// The points of a map file, a chunk at a time, and its viewpoint.
+pub type MapChunks = (
+    Box<dyn Iterator<Item = lts_formats::Result<PointSet>>>,
+    Pose,
+);
+
+/// A binary PLY or PCD map read `rows` points at a time from a memory map, with its viewpoint
+/// (PLY has none: the identity); `None` for the files read whole ([`read_point_file`]: ASCII,
+/// `binary_compressed`, vertices with a list property, KITTI scans).
+pub fn map_chunks(path: &Path, kind: SourceKind, rows: usize) -> Result<Option<MapChunks>> {
+    Ok(match kind {
+        SourceKind::Ply => lts_formats::ply::ply_chunks(path, rows)?
+            .map(|c| (Box::new(c) as Box<dyn Iterator<Item = _>>, Pose::identity())),
+        SourceKind::Pcd => lts_formats::pcd::pcd_chunks(path, rows)?.map(|c| {
+            let viewpoint = c.viewpoint();
+            (Box::new(c) as Box<dyn Iterator<Item = _>>, viewpoint)
+        }),
+        SourceKind::Mcap | SourceKind::KittiBin => None,
+    })
 }
 
 /// Reads a PCD or PLY file as one scan.
