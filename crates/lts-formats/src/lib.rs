@@ -170,6 +170,54 @@ impl MappedFile {
     }
 }
 
+/// Damaged copies of `good` (tests): its truncations every `step` bytes, then `flips` copies with
+/// one byte changed, where and to what drawn by a xorshift from `seed`.
+#[cfg(test)]
+pub(crate) fn damaged(good: &[u8], step: usize, flips: usize, mut seed: u64) -> Vec<Vec<u8>> {
+    let mut out: Vec<Vec<u8>> = (0..good.len())
+        .step_by(step.max(1))
+        .map(|c| good[..c].to_vec())
+        .collect();
+    for _ in 0..flips {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        let mut b = good.to_vec();
+        let i = (seed as usize) % b.len();
+        b[i] = (seed >> 40) as u8;
+        out.push(b);
+    }
+    out
+}
+
+/// Writes each of `variants` to `file` and checks that reading it in chunks (`chunks`, `None`
+/// when not read in chunks) never panics, fails where the whole read (`whole`) fails, and
+/// otherwise gives the same points (tests).
+#[cfg(test)]
+pub(crate) fn chunks_agree(
+    file: &Path,
+    variants: Vec<Vec<u8>>,
+    whole: impl Fn(&Path) -> Result<Vec<[f64; 3]>>,
+    chunks: impl Fn(&Path) -> Result<Option<Box<dyn Iterator<Item = Result<lts_core::PointSet>>>>>,
+) {
+    let bits = |v: &[[f64; 3]]| v.iter().map(|q| q.map(f64::to_bits)).collect::<Vec<_>>();
+    for b in variants {
+        std::fs::write(file, &b).unwrap();
+        let chunked = chunks(file).and_then(|c| match c {
+            Some(c) => c
+                .collect::<Result<Vec<_>>>()
+                .map(|v| Some(concat(v.into_iter().map(Ok)))),
+            None => Ok(None),
+        });
+        match (whole(file), chunked) {
+            (Ok(w), Ok(Some(c))) => assert_eq!(bits(&c.xyz), bits(&w)),
+            (Err(_), Ok(Some(_))) => panic!("chunks read a file the whole read refuses"),
+            (Ok(_), Err(e)) => panic!("chunks refuse a file the whole read reads: {e}"),
+            _ => {}
+        }
+    }
+}
+
 /// The chunks of a reader of chunks put back together (tests): every chunk must carry the same
 /// fields, in the same order.
 #[cfg(test)]

@@ -1314,20 +1314,24 @@ mod tests {
             let f = dir.path().join(format!("{enc:?}.pcd"));
             write_pcd(&f, &sample(20, 1.0), enc).unwrap();
             let good = std::fs::read(&f).unwrap();
-            for cut in 0..good.len() {
-                let _ = parse_pcd(&good[..cut], &f);
-            }
-            let mut seed = 0x9e37_79b9_u64;
-            for _ in 0..2000 {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                let mut b = good.clone();
-                let i = (seed as usize) % b.len();
-                b[i] = (seed >> 40) as u8;
+            for b in crate::damaged(&good, 1, 2000, 0x9e37_79b9) {
                 let _ = parse_pcd(&b, &f);
             }
         }
+    }
+
+    #[test]
+    fn chunks_agree_with_the_whole_read_on_truncated_and_corrupted_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("good.pcd");
+        write_pcd(&f, &sample(20, 1.0), PcdEncoding::Binary).unwrap();
+        let good = std::fs::read(&f).unwrap();
+        crate::chunks_agree(
+            &dir.path().join("damaged.pcd"),
+            crate::damaged(&good, 5, 400, 0x9e37_79b9),
+            |f| read_pcd(f).map(|p| p.points.xyz),
+            |f| Ok(pcd_chunks(f, 3)?.map(|c| Box::new(c) as Box<dyn Iterator<Item = _>>)),
+        );
     }
 
     #[test]

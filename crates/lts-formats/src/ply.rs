@@ -1108,20 +1108,26 @@ mod tests {
                 good.extend_from_slice(&[1, 0, 0, 0, 0, 2, 1, 0, 0, 0, 2, 0, 0, 0]);
                 assert_eq!(parse_ply(&good, &f).unwrap().len(), 10);
             }
-            for cut in 0..good.len() {
-                let _ = parse_ply(&good[..cut], &f);
-            }
-            let mut seed = 0x2545_f491_u64;
-            for _ in 0..3000 {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                let mut b = good.clone();
-                let i = (seed as usize) % b.len();
-                b[i] = (seed >> 40) as u8;
+            for b in crate::damaged(&good, 1, 3000, 0x2545_f491) {
                 let _ = parse_ply(&b, &f);
             }
         }
+    }
+
+    #[test]
+    fn chunks_agree_with_the_whole_read_on_truncated_and_corrupted_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut p = sample(10);
+        p.scalars.truncate(3);
+        let f = dir.path().join("good.ply");
+        write_ply(&f, &p, &PlyWriteOptions::default()).unwrap();
+        let good = std::fs::read(&f).unwrap();
+        crate::chunks_agree(
+            &dir.path().join("damaged.ply"),
+            crate::damaged(&good, 5, 400, 0x2545_f491),
+            |f| read_ply(f).map(|s| s.xyz),
+            |f| Ok(ply_chunks(f, 3)?.map(|c| Box::new(c) as Box<dyn Iterator<Item = _>>)),
+        );
     }
 
     /// An independent reader for the real files (little-endian, float properties only): the
