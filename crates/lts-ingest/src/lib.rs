@@ -167,9 +167,7 @@ impl Accumulator<'_> {
             self.progress.status(&format!("scan {n}"));
         }
     }
-}
 
-impl Accumulator<'_> {
     /// The site frame: the one the site or an earlier scan gave, else one around this scan's
     /// pose `t`, or, for a scan without one (a world-frame map saved as PLY, PCD or KITTI),
     /// around its first finite point `first`, so that f32 keeps sub-millimetre precision with
@@ -242,9 +240,9 @@ impl Accumulator<'_> {
     }
 
     /// A map read in parts ([`lts_formats::ply::PlyChunks`], [`lts_formats::pcd::PcdChunks`])
-    /// as one scan: the same pose
-    /// row, points, order and frame as [`ScanSink::scan`] of the whole map, a part in memory at
-    /// a time. `header` is the scan without its points (stamp, frame id).
+    /// as one scan: the same pose row, points, order and frame as [`ScanSink::scan`] of the
+    /// whole map, a part in memory at a time. `header` is the scan without its points (stamp,
+    /// frame id).
     fn scan_in_parts(
         &mut self,
         parts: impl Iterator<Item = Result<(Vec<[f64; 3]>, Option<Vec<f32>>)>>,
@@ -468,20 +466,17 @@ fn read_session<'p>(
         for (k, (f, kind)) in files.iter().zip(kinds).enumerate() {
             let bytes = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
             let stamp_ns = k as i64 * 100_000_000;
+            // The points moved by the pose file's pose, else by none, the sensor at the
+            // file's viewpoint.
+            let placed = |viewpoint: Pose| match &poses {
+                Some(p) => (p[k], p[k]),
+                None => (Pose::identity(), viewpoint),
+            };
             // A binary PLY or PCD map a chunk at a time.
             if let Some((chunks, viewpoint)) = source::map_chunks(f, *kind, opts.map_chunk_points)?
             {
-                let (world_from_points, world_from_sensor) = match &poses {
-                    Some(p) => (p[k], p[k]),
-                    None => (Pose::identity(), viewpoint),
-                };
-                let parts = chunks.map(|c| {
-                    let set = c?;
-                    let intensity = set
-                        .intensity()
-                        .map(|v| v.iter().map(|x| *x as f32).collect::<Vec<f32>>());
-                    Ok((set.xyz, intensity))
-                });
+                let (world_from_points, world_from_sensor) = placed(viewpoint);
+                let parts = chunks.map(|c| Ok(source::scan_points(c?)));
                 let header = Scan {
                     stamp_ns,
                     ..Scan::default()
@@ -494,10 +489,7 @@ fn read_session<'p>(
                 other => source::read_point_file(f, *other)?,
             };
             scan.stamp_ns = stamp_ns;
-            let (world_from_points, world_from_sensor) = match &poses {
-                Some(p) => (p[k], p[k]),
-                None => (Pose::identity(), viewpoint),
-            };
+            let (world_from_points, world_from_sensor) = placed(viewpoint);
             acc.scan(WorldScan {
                 scan,
                 world_from_points,

@@ -362,16 +362,23 @@ pub fn read_point_file(path: &Path, kind: SourceKind) -> Result<(Scan, Pose)> {
         SourceKind::Ply => (lts_formats::ply::read_ply(path)?, Pose::identity()),
         _ => return Err(IngestError::input(path, "not a PCD or PLY file")),
     };
-    let intensity = set
-        .intensity()
-        .map(|v| v.iter().map(|x| *x as f32).collect::<Vec<f32>>());
+    let (points, intensity) = scan_points(set);
     Ok((
         Scan {
             stamp_ns: 0,
             frame_id: String::new(),
-            points: set.xyz,
+            points,
             intensity,
         },
         viewpoint,
     ))
+}
+
+/// What a scan keeps of a map's points: their coordinates and, where the file has it, their
+/// intensity as f32.
+pub fn scan_points(set: PointSet) -> (Vec<[f64; 3]>, Option<Vec<f32>>) {
+    let intensity = set
+        .intensity()
+        .map(|v| v.iter().map(|x| *x as f32).collect::<Vec<f32>>());
+    (set.xyz, intensity)
 }

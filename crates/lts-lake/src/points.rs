@@ -70,30 +70,12 @@ impl<'a> PointsWriter<'a> {
 
     /// Writes one chunk of points as one data file.
     pub fn write_chunk(&mut self, chunk: &SessionMap) -> Result<()> {
-        if chunk.is_empty() {
-            return Ok(());
-        }
-        let batch = points_batch(&self.site, &self.session, chunk)?;
-        self.pending.has_intensity |= chunk.intensity.is_some();
-        if let Some(targets) = &self.restore {
-            let restored = self.lake.block_on(self.writer.restore(&batch, targets))?;
-            self.pending.rows += chunk.len() as u64;
-            self.pending.restored.extend(restored);
-            return Ok(());
-        }
-        let adds = self.lake.block_on(self.writer.write(&batch))?;
-        self.pending.rows += chunk.len() as u64;
-        self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();
-        self.pending.adds.extend(adds);
-        Ok(())
+        self.write_chunks(std::slice::from_ref(chunk))
     }
 
     /// [`PointsWriter::write_chunk`] for each of `chunks`, in order, their files encoded in
     /// parallel: the files and their order are those of writing the chunks one by one.
     pub fn write_chunks(&mut self, chunks: &[SessionMap]) -> Result<()> {
-        if self.restore.is_some() {
-            return chunks.iter().try_for_each(|c| self.write_chunk(c));
-        }
         let chunks: Vec<&SessionMap> = chunks.iter().filter(|c| !c.is_empty()).collect();
         let batches = chunks
             .par_iter()
@@ -102,6 +84,13 @@ impl<'a> PointsWriter<'a> {
         for chunk in chunks {
             self.pending.has_intensity |= chunk.intensity.is_some();
             self.pending.rows += chunk.len() as u64;
+        }
+        if let Some(targets) = &self.restore {
+            for batch in &batches {
+                let restored = self.lake.block_on(self.writer.restore(batch, targets))?;
+                self.pending.restored.extend(restored);
+            }
+            return Ok(());
         }
         let adds = self.lake.block_on(self.writer.write_all(&batches))?;
         self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();

@@ -141,11 +141,9 @@ fn bench_model(
         }
     };
     let python = python();
-    // The PyTorch twin runs on the CPU: a ratio is only meaningful against lts on the CPU.
-    let torch = match device {
-        crate::cli::BenchDevice::Cpu => torch_available(&python),
-        crate::cli::BenchDevice::Cuda => Err(String::new()),
-    };
+    // The PyTorch twin runs on the CPU: a ratio is only meaningful against lts on the CPU
+    // (`None`: not tried).
+    let torch = (device == crate::cli::BenchDevice::Cpu).then(|| torch_available(&python));
     println!("device: {dev:?}");
     println!(
         "{:<8} {:>10} {:>6} {:>9} {:>9} {:>10} {:>13} {:>14} {:>14}",
@@ -166,7 +164,7 @@ fn bench_model(
     for name in configs {
         let cfg = lts_model::ModelConfig::load(name).with_context(|| format!("--config {name}"))?;
         let dir = tempfile::tempdir().context("temporary folder")?;
-        let dump = torch.is_ok().then(|| dir.path());
+        let dump = matches!(torch, Some(Ok(()))).then(|| dir.path());
         let b = lts_model::bench::run_model_bench(&cfg, batches, dump, &dev)?;
         passes.push(format!(
             "{name} {} ({})",
@@ -195,7 +193,7 @@ fn bench_model(
                 lts_model::bench::run_session_bench(&cfg, session_points, &dev)?,
             ));
         }
-        if torch.is_ok() {
+        if matches!(torch, Some(Ok(()))) {
             compared.push((name, b, run_torch(&python, dir.path(), batches)));
         }
     }
@@ -215,13 +213,13 @@ fn bench_model(
         );
     }
     match torch {
-        Err(_) if device == crate::cli::BenchDevice::Cuda => println!(
+        None => println!(
             "(PyTorch's twin runs on the CPU, so it is compared with lts on the CPU only: --device cpu.)"
         ),
-        Err(why) => println!(
+        Some(Err(why)) => println!(
             "(PyTorch cannot be imported by {python} ({why}), so no same-run PyTorch ratio is printed; set LTS_PYTHON to a Python that has it.)"
         ),
-        Ok(()) => {
+        Some(Ok(())) => {
             for (name, b, t) in compared {
                 match t {
                     Ok(t) => println!(
