@@ -187,6 +187,14 @@ impl PreparedMap {
             .filter(|&i| !self.ground[i] && !self.outlier[i])
             .collect()
     }
+
+    /// Appends the points of `other`.
+    pub fn append(&mut self, other: PreparedMap) {
+        self.xyz.extend(other.xyz);
+        self.ground.extend(other.ground);
+        self.outlier.extend(other.outlier);
+        self.normal.extend(other.normal);
+    }
 }
 
 /// Stability labels of one session's points.
@@ -213,6 +221,28 @@ impl LabelMap {
     /// True when there is no point.
     pub fn is_empty(&self) -> bool {
         self.xyz.is_empty()
+    }
+
+    /// Appends the points of `other`.
+    pub fn append(&mut self, other: LabelMap) {
+        self.xyz.extend(other.xyz);
+        self.label.extend(other.label);
+        self.max_d.extend(other.max_d);
+        self.argmax.extend(other.argmax);
+        self.n_sessions.extend(other.n_sessions);
+    }
+
+    /// Keeps the first `at` points and returns the rest (all of them when `at` is past the end:
+    /// none is left).
+    pub fn split_off(&mut self, at: usize) -> LabelMap {
+        let at = at.min(self.len());
+        LabelMap {
+            xyz: self.xyz.split_off(at),
+            label: self.label.split_off(at),
+            max_d: self.max_d.split_off(at),
+            argmax: self.argmax.split_off(at),
+            n_sessions: self.n_sessions.split_off(at),
+        }
     }
 }
 

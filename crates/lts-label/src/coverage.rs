@@ -34,103 +34,9 @@ impl Coverage {
         dilate: u32,
         sensors: Option<(&[[f32; 3]], f32)>,
     ) -> Self {
-        let mut cell = if cell.is_finite() && cell > 0.0 {
-            cell
-        } else {
-            1.0
-        };
-        let finite = |p: &&[f32; 3]| p[0].is_finite() && p[1].is_finite();
-        type Box2 = ([f32; 2], [f32; 2]);
-        let union = |(l1, h1): Box2, (l2, h2): Box2| -> Box2 {
-            (
-                [l1[0].min(l2[0]), l1[1].min(l2[1])],
-                [h1[0].max(h2[0]), h1[1].max(h2[1])],
-            )
-        };
-        let (lo, hi) = points
-            .par_iter()
-            .filter(finite)
-            .map(|p| ([p[0], p[1]], [p[0], p[1]]))
-            .reduce(|| ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]), union);
-        if lo[0] > hi[0] {
-            return Self {
-                origin: [0.0; 2],
-                cell,
-                inv: 1.0 / cell,
-                nx: 0,
-                ny: 0,
-                bits: Vec::new(),
-            };
-        }
-        let d = dilate as f32;
-        let (nx, ny, origin) = loop {
-            let origin = [lo[0] - d * cell, lo[1] - d * cell];
-            let nx = ((hi[0] - origin[0]) / cell).floor() as u64 + 1 + dilate as u64;
-            let ny = ((hi[1] - origin[1]) / cell).floor() as u64 + 1 + dilate as u64;
-            if nx * ny <= MAX_CELLS {
-                break (nx as usize, ny as usize, origin);
-            }
-            cell *= 2.0;
-        };
-        let mut cov = Self {
-            origin,
-            cell,
-            inv: 1.0 / cell,
-            nx,
-            ny,
-            bits: vec![0u64; (nx * ny).div_ceil(64)],
-        };
-        // Observed cells; on grids of up to MAX_PAR_WORDS words, marked per chunk of points in
-        // parallel and merged.
-        let words = cov.bits.len();
-        let mark = |mut seen: Vec<u64>, chunk: &[[f32; 3]]| {
-            for p in chunk.iter().filter(finite) {
-                if let Some(i) = cov.index(p[0], p[1]) {
-                    seen[i / 64] |= 1 << (i % 64);
-                }
-            }
-            seen
-        };
-        let seen = if words <= MAX_PAR_WORDS {
-            points
-                .par_chunks(CHUNK)
-                .fold(|| vec![0u64; words], mark)
-                .reduce(
-                    || vec![0u64; words],
-                    |mut a, b| {
-                        for (a, b) in a.iter_mut().zip(b) {
-                            *a |= b;
-                        }
-                        a
-                    },
-                )
-        } else {
-            mark(vec![0u64; words], points)
-        };
-        // Dilate: mark the (2d+1)^2 neighbourhood of every observed cell.
-        let r = dilate as isize;
-        for (w, word) in seen.iter().enumerate() {
-            let mut m = *word;
-            while m != 0 {
-                let b = m.trailing_zeros() as usize;
-                m &= m - 1;
-                let i = w * 64 + b;
-                let (cx, cy) = ((i % nx) as isize, (i / nx) as isize);
-                for dy in -r..=r {
-                    for dx in -r..=r {
-                        let (x, y) = (cx + dx, cy + dy);
-                        if x >= 0 && y >= 0 && (x as usize) < nx && (y as usize) < ny {
-                            let j = y as usize * nx + x as usize;
-                            cov.bits[j / 64] |= 1 << (j % 64);
-                        }
-                    }
-                }
-            }
-        }
-        if let Some((pos, range)) = sensors {
-            cov.restrict_to_range(pos, range);
-        }
-        cov
+        let mut b = CoverageBuilder::new(finite_box(points), cell, dilate);
+        b.mark(points);
+        b.finish(sensors)
     }
 
     /// Keeps only cells whose centre is within `range` (x, y) of one of `positions`.
@@ -198,6 +104,164 @@ impl Coverage {
     /// The cell edge in metres (the requested one unless the area forced a coarser grid).
     pub fn cell_size(&self) -> f32 {
         self.cell
+    }
+}
+
+/// The x, y bounds of the finite points of `points` (`None` when there is none): what a
+/// [`CoverageBuilder`] is sized by.
+pub fn finite_box(points: &[[f32; 3]]) -> Option<Box2> {
+    points
+        .par_iter()
+        .filter(|p| finite(p))
+        .map(|p| ([p[0], p[1]], [p[0], p[1]]))
+        .reduce_with(union)
+}
+
+/// An x, y bounding box: least and greatest corner.
+pub type Box2 = ([f32; 2], [f32; 2]);
+
+/// The smallest box holding both.
+pub fn union((l1, h1): Box2, (l2, h2): Box2) -> Box2 {
+    (
+        [l1[0].min(l2[0]), l1[1].min(l2[1])],
+        [h1[0].max(h2[0]), h1[1].max(h2[1])],
+    )
+}
+
+fn finite(p: &[f32; 3]) -> bool {
+    p[0].is_finite() && p[1].is_finite()
+}
+
+/// A [`Coverage`] built from points given in parts: sized by the finite points' box (from
+/// [`finite_box`] and [`union`] over the parts), then every part marked, then finished. The
+/// result is [`Coverage::from_points`] of all the parts, whatever the parts.
+pub struct CoverageBuilder {
+    cov: Coverage,
+    dilate: u32,
+    seen: Vec<u64>,
+}
+
+impl CoverageBuilder {
+    /// An empty grid over `bounds` (none: a coverage of nothing), cells of `cell` metres (1 m
+    /// when not positive; doubled until the grid has at most 2^30 cells), to be dilated by
+    /// `dilate` cells.
+    pub fn new(bounds: Option<Box2>, cell: f32, dilate: u32) -> Self {
+        let mut cell = if cell.is_finite() && cell > 0.0 {
+            cell
+        } else {
+            1.0
+        };
+        let Some((lo, hi)) = bounds else {
+            let cov = Coverage {
+                origin: [0.0; 2],
+                cell,
+                inv: 1.0 / cell,
+                nx: 0,
+                ny: 0,
+                bits: Vec::new(),
+            };
+            return Self {
+                cov,
+                dilate,
+                seen: Vec::new(),
+            };
+        };
+        let d = dilate as f32;
+        let (nx, ny, origin) = loop {
+            let origin = [lo[0] - d * cell, lo[1] - d * cell];
+            let nx = ((hi[0] - origin[0]) / cell).floor() as u64 + 1 + dilate as u64;
+            let ny = ((hi[1] - origin[1]) / cell).floor() as u64 + 1 + dilate as u64;
+            if nx * ny <= MAX_CELLS {
+                break (nx as usize, ny as usize, origin);
+            }
+            cell *= 2.0;
+        };
+        let words = (nx * ny).div_ceil(64);
+        Self {
+            cov: Coverage {
+                origin,
+                cell,
+                inv: 1.0 / cell,
+                nx,
+                ny,
+                bits: vec![0u64; words],
+            },
+            dilate,
+            seen: vec![0u64; words],
+        }
+    }
+
+    /// Marks the cells of the finite points of `points` as observed (on grids of up to
+    /// `MAX_PAR_WORDS` words, per chunk of points in parallel, then merged).
+    pub fn mark(&mut self, points: &[[f32; 3]]) {
+        let cov = &self.cov;
+        let words = cov.bits.len();
+        if words == 0 {
+            return;
+        }
+        let mark = |mut seen: Vec<u64>, chunk: &[[f32; 3]]| {
+            for p in chunk.iter().filter(|p| finite(p)) {
+                if let Some(i) = cov.index(p[0], p[1]) {
+                    seen[i / 64] |= 1 << (i % 64);
+                }
+            }
+            seen
+        };
+        if words <= MAX_PAR_WORDS {
+            let part = points
+                .par_chunks(CHUNK)
+                .fold(|| vec![0u64; words], mark)
+                .reduce(
+                    || vec![0u64; words],
+                    |mut a, b| {
+                        for (a, b) in a.iter_mut().zip(b) {
+                            *a |= b;
+                        }
+                        a
+                    },
+                );
+            for (a, b) in self.seen.iter_mut().zip(part) {
+                *a |= b;
+            }
+        } else {
+            let seen = std::mem::take(&mut self.seen);
+            self.seen = mark(seen, points);
+        }
+    }
+
+    /// The coverage: every observed cell dilated, then, when `sensors` is given as (positions,
+    /// range), only the cells whose centre lies within `range` (x, y) of a position.
+    pub fn finish(self, sensors: Option<(&[[f32; 3]], f32)>) -> Coverage {
+        let CoverageBuilder {
+            mut cov,
+            dilate,
+            seen,
+        } = self;
+        let (nx, ny) = (cov.nx, cov.ny);
+        // Dilate: mark the (2d+1)^2 neighbourhood of every observed cell.
+        let r = dilate as isize;
+        for (w, word) in seen.iter().enumerate() {
+            let mut m = *word;
+            while m != 0 {
+                let b = m.trailing_zeros() as usize;
+                m &= m - 1;
+                let i = w * 64 + b;
+                let (cx, cy) = ((i % nx) as isize, (i / nx) as isize);
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let (x, y) = (cx + dx, cy + dy);
+                        if x >= 0 && y >= 0 && (x as usize) < nx && (y as usize) < ny {
+                            let j = y as usize * nx + x as usize;
+                            cov.bits[j / 64] |= 1 << (j % 64);
+                        }
+                    }
+                }
+            }
+        }
+        if let Some((pos, range)) = sensors {
+            cov.restrict_to_range(pos, range);
+        }
+        cov
     }
 }
 

@@ -6,9 +6,11 @@ use std::collections::HashMap;
 use lts_core::{LabelMap, SessionId, SiteId};
 use lts_lake::stages::{LabelStage, PrepStage, RegisterStage};
 use lts_lake::{Lake, SessionRecord};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::coverage::Box2;
 use crate::labels::{
     LabelParams, PreparedSession, SessionInput, SessionLabels, label_all_prepared,
 };
@@ -128,30 +130,47 @@ pub(crate) fn to_reference(t: &lts_core::Pose, p: [f32; 3]) -> [f32; 3] {
     [q.x as f32, q.y as f32, q.z as f32]
 }
 
-/// Session `r`'s inputs in the reference frame, from its prepared points `m`.
-fn input_from(
+/// The points of prepared points `m` in the reference frame (`t`, reference from session): the
+/// kept ones (off-ground, non-outlier: what is labelled) and the observed ones (every
+/// non-outlier, ground included: where the session saw something).
+fn reference_points(t: &lts_core::Pose, m: &lts_core::PreparedMap) -> ReferencePoints {
+    let to_ref = |i: usize| to_reference(t, m.xyz[i]);
+    let kept = m.kept().into_par_iter().map(to_ref).collect();
+    let observed: Vec<usize> = (0..m.len()).filter(|&i| !m.outlier[i]).collect();
+    let observed = observed.into_par_iter().map(to_ref).collect();
+    ReferencePoints {
+        kept,
+        observed,
+        read: m.len(),
+    }
+}
+
+/// Some of a session's points in the reference frame (see [`RunSessions::chunks`]).
+pub(crate) struct ReferencePoints {
+    /// Off-ground, non-outlier points: what is labelled, and the nearest-neighbour targets.
+    pub(crate) kept: Vec<[f32; 3]>,
+    /// Every non-outlier point, ground included.
+    pub(crate) observed: Vec<[f32; 3]>,
+    /// Prepared points read for these (outliers included).
+    pub(crate) read: usize,
+}
+
+/// Session `r`'s sensor positions in the reference frame (`reg`), before [`viewpoints`]. A PLY
+/// file has no viewpoint: ingest records the world origin as its sensor pose, which is no
+/// viewpoint at all (unless poses were given with --poses), and is left out.
+fn sensor_positions(
     lake: &Lake,
     r: &SessionRecord,
     reg: &RegisterStage,
-    sensor_range_m: f32,
-    m: &lts_core::PreparedMap,
-) -> Result<Input, LabelStageError> {
+) -> Result<Vec<[f32; 3]>, LabelStageError> {
     let t = reg.pose();
-    let to_ref = |i: usize| to_reference(&t, m.xyz[i]);
-    let points: Vec<[f32; 3]> = m.kept().into_iter().map(to_ref).collect();
-    let observed = (0..m.len())
-        .filter(|&i| !m.outlier[i])
-        .map(to_ref)
-        .collect();
-    // A PLY file has no viewpoint: ingest records the world origin as its sensor pose, which
-    // is no viewpoint at all (unless poses were given with --poses).
     let origin = r.local_frame().origin;
     let ply = !r.sources.is_empty() && r.sources.iter().all(|s| s.format == "ply");
     let no_viewpoint = |p: &lts_core::Pose| {
         let w = p.translation.vector + nalgebra::Vector3::new(origin[0], origin[1], origin[2]);
         ply && w.norm() < 1e-6 && p.rotation.angle() < 1e-9
     };
-    let sensors: Vec<[f32; 3]> = lake
+    Ok(lake
         .read_poses(&r.site, &r.session, None)?
         .iter()
         .filter(|p| !no_viewpoint(&p.local_from_sensor))
@@ -160,11 +179,26 @@ fn input_from(
             let v = q.translation.vector;
             [v.x as f32, v.y as f32, v.z as f32]
         })
-        .collect();
-    let sensors = viewpoints(sensors, &points, sensor_range_m);
+        .collect())
+}
+
+/// Session `r`'s inputs in the reference frame, from its prepared points `m`.
+fn input_from(
+    lake: &Lake,
+    r: &SessionRecord,
+    reg: &RegisterStage,
+    sensor_range_m: f32,
+    m: &lts_core::PreparedMap,
+) -> Result<Input, LabelStageError> {
+    let ReferencePoints { kept, observed, .. } = reference_points(&reg.pose(), m);
+    let sensors = viewpoints(
+        sensor_positions(lake, r, reg)?,
+        extend_box(None, &kept),
+        sensor_range_m,
+    );
     Ok(Input {
         id: r.session.clone(),
-        points,
+        points: kept,
         observed,
         sensors,
     })
@@ -180,22 +214,29 @@ fn load_input(
     input_from(lake, r, reg, sensor_range_m, &m)
 }
 
-/// The previous run for `site`: its sessions (in index order), fingerprints and parameters.
-/// The sensor positions that can have seen `points`: those within `range` (in x, y) of the
-/// points' bounding box. A map saved without a viewpoint (a world-frame PLY, a PCD with
-/// `VIEWPOINT 0 0 0`) has its "sensor" at the world origin, kilometres away: such positions
-/// are not viewpoints, and without any the coverage is the points' own, with no range limit.
-fn viewpoints(sensors: Vec<[f32; 3]>, points: &[[f32; 3]], range: f32) -> Vec<[f32; 3]> {
-    let Some(first) = points.first() else {
-        return sensors;
-    };
-    let (mut lo, mut hi) = ([first[0], first[1]], [first[0], first[1]]);
+/// `bounds` (x, y) grown by the points of `points` in order, NaN coordinates skipped after the
+/// first point's: the box [`viewpoints`] measures distances to, the same whether the points
+/// come at once or in parts.
+pub(crate) fn extend_box(mut bounds: Option<Box2>, points: &[[f32; 3]]) -> Option<Box2> {
     for p in points {
+        let (lo, hi) = bounds.get_or_insert(([p[0], p[1]], [p[0], p[1]]));
         for a in 0..2 {
             lo[a] = lo[a].min(p[a]);
             hi[a] = hi[a].max(p[a]);
         }
     }
+    bounds
+}
+
+/// The sensor positions that can have seen the points bounded by `bounds` (x, y; from
+/// [`extend_box`], `None` for no points): those within `range` of the box. A map saved without
+/// a viewpoint (a world-frame PLY, a PCD with `VIEWPOINT 0 0 0`) has its "sensor" at the world
+/// origin, kilometres away: such positions are not viewpoints, and without any the coverage is
+/// the points' own, with no range limit.
+fn viewpoints(sensors: Vec<[f32; 3]>, bounds: Option<Box2>, range: f32) -> Vec<[f32; 3]> {
+    let Some((lo, hi)) = bounds else {
+        return sensors;
+    };
     let seen = |s: &[f32; 3]| {
         let dx = (lo[0] - s[0]).max(s[0] - hi[0]).max(0.0);
         let dy = (lo[1] - s[1]).max(s[1] - hi[1]).max(0.0);
@@ -219,6 +260,7 @@ struct Previous {
     params: Value,
 }
 
+/// The previous run for `site`: its sessions (in index order), fingerprints and parameters.
 fn previous_run(lake: &Lake, site: &SiteId) -> Result<Option<Previous>, LabelStageError> {
     let commits = lake.label_commits()?;
     let last = commits
@@ -279,6 +321,39 @@ impl RunSessions {
     ) -> Result<Input, LabelStageError> {
         let (r, _, g) = &self.ready[k];
         load_input(lake, r, g, params.sensor_range_m)
+    }
+
+    /// Session `k`'s points in the reference frame, a chunk of whole row groups of at most
+    /// `rows` prepared points (at least one row group) at a time, in the order [`Self::load`]
+    /// gives them.
+    pub(crate) fn chunks<'a>(
+        &self,
+        lake: &'a Lake,
+        k: usize,
+        rows: usize,
+    ) -> Result<impl Iterator<Item = Result<ReferencePoints, LabelStageError>> + 'a, LabelStageError>
+    {
+        let (r, _, g) = &self.ready[k];
+        let t = g.pose();
+        let chunks = lake.prepared_chunks(&r.site, &r.session, rows)?;
+        Ok(chunks.map(move |m| Ok(reference_points(&t, &m?))))
+    }
+
+    /// Session `k`'s viewpoints in the reference frame, given the box of its kept points
+    /// ([`extend_box`]), as [`Self::load`] finds them.
+    pub(crate) fn viewpoints(
+        &self,
+        lake: &Lake,
+        k: usize,
+        bounds: Option<Box2>,
+        params: &LabelParams,
+    ) -> Result<Vec<[f32; 3]>, LabelStageError> {
+        let (r, _, g) = &self.ready[k];
+        Ok(viewpoints(
+            sensor_positions(lake, r, g)?,
+            bounds,
+            params.sensor_range_m,
+        ))
     }
 
     /// Reads session `k`'s inputs in the reference frame through its row groups, and what each
@@ -520,7 +595,7 @@ fn commit_run(
 
 /// Writes the labels of a run one session at a time, so that one session is in memory at once:
 /// session `k`'s inputs are read, `state(k, n)` gives the state of its `n` labelled points, its
-/// labels file is written; then one commit of the labels table and the label stage of every
+/// labels files are written; then one commit of the labels table and the label stage of every
 /// session in the sessions table.
 pub(crate) fn publish_sessions<E: From<LabelStageError>>(
     lake: &Lake,
@@ -575,8 +650,8 @@ pub fn label_site(
 }
 
 /// [`label_site`] with the tiles of `options`, reporting to `progress`. The site is labelled
-/// tile by tile ([`crate::tiled`]): memory follows the largest session and one tile's
-/// neighbourhood across the sessions, not the archive; the labels are those of the whole-site
+/// tile by tile ([`crate::tiled`]): memory follows a chunk of a session and one tile's
+/// neighbourhood across the sessions, not the sessions' size or the archive's; the labels are those of the whole-site
 /// computation, bit for bit.
 pub fn label_site_tiled(
     lake: &Lake,

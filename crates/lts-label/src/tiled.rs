@@ -1,53 +1,59 @@
-//! Labelling a site tile by tile, in memory that follows the tile and the largest session rather
-//! than the archive.
+//! Labelling a site tile by tile, in memory that follows the tile and the chunk of a session
+//! read at once rather than the sessions or the archive.
 //!
 //! Three passes:
-//! 1. **Sessions, one at a time**: a session's prepared points are read, moved into the reference
-//!    frame, its coverage computed (kept: a bit per 2-D cell), and its points written to a spill
-//!    file of its own, grouped by tile: each tile's block holds every point of the session inside
-//!    the tile grown by the distance cap plus 1 cm (the sharded job's scheme, [`crate::shard`]),
-//!    in the session's order, with the point's index and, for an incremental run, its stored
-//!    state. Then the session is dropped.
+//! 1. **Sessions, one at a time, a chunk at a time**: a session's prepared points are read a few
+//!    row groups at a time ([`lts_lake::Lake::prepared_chunks`]), moved into the reference
+//!    frame, and written to a spill file of the session's own, grouped by tile: each tile's
+//!    block holds every point of the session inside the tile grown by the distance cap plus
+//!    1 cm (the sharded job's scheme, [`crate::shard`]), in the session's order, with the point's
+//!    index and, for an incremental run, its stored state (read in step,
+//!    [`lts_lake::Lake::labels_chunks`]). The points it observed go, as x and y, to a second
+//!    file, from which its coverage (a bit per 2-D cell) is marked once the whole session's box
+//!    is known; the coverage is kept, the rest dropped.
 //! 2. **Tiles, one at a time**: every session's block of the tile is read; each session's points
 //!    inside the tile proper are the queries, the other sessions' blocks the targets (every
 //!    nearest neighbour within the cap of a point of the tile lies in its grown box), each
 //!    target's index built once for the tile. Full: every session against every other one.
 //!    Incremental: the stored sessions' points against the added sessions only, the added ones
-//!    against all. The results go to a second spill file per session.
-//! 3. **Sessions again**: each session's results are put back in its own order and written as its
-//!    labels file; one commit publishes them all.
+//!    against all. The results go to a third file per session, each point at its index.
+//! 3. **Sessions again**: each session's results are read back in its own order a labels file
+//!    at a time ([`lts_lake::LABELS_FILE_ROWS`] points) and written; one commit publishes them.
 //!
 //! A point's distance to session j is the exact capped nearest-neighbour distance, whatever the
 //! index holds beyond the cap, so the labels equal the whole-site computation bit for bit.
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
+use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 
 use lts_core::{LabelMap, SessionId, SiteId};
 use lts_lake::Lake;
 use rayon::prelude::*;
 
-use crate::coverage::Coverage;
-use crate::labels::{
-    LabelParams, SessionInput, SessionLabels, label_value, merge_distances, observed_coverage,
-};
+use crate::coverage::{Box2, Coverage, CoverageBuilder, finite_box, union};
+use crate::labels::{LabelParams, SessionLabels, label_value, merge_distances};
 use crate::nn::GridIndex;
-use crate::stage::{LabelMode, LabelStageError, RunSessions};
+use crate::stage::{LabelMode, LabelStageError, RunSessions, extend_box};
 
 /// Bytes of one spilled point: x, y, z, its index in the session, max_d, argmax, n_sessions.
 const REC: usize = 4 * 3 + 4 + 4 + 4 + 2;
 
-/// How a site is cut into tiles.
+/// How a site is cut into tiles, and how much of a session is read at once.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TileOptions {
     /// Tile edge, metres, in the reference frame's x and y.
     pub tile_size_m: f32,
+    /// Prepared points of a session read at once (whole row groups: at least one, 64 k points).
+    pub chunk_points: usize,
 }
 
 impl Default for TileOptions {
     fn default() -> Self {
-        Self { tile_size_m: 50.0 }
+        Self {
+            tile_size_m: 50.0,
+            chunk_points: 1 << 20,
+        }
     }
 }
 
@@ -58,11 +64,13 @@ pub struct TileStats {
     pub tiles: usize,
     /// Tile edge, metres.
     pub tile_size_m: f32,
-    /// Most points one tile held at once, over all sessions' grown blocks: with the largest
-    /// session, what the run's memory follows.
+    /// Most points one tile held at once, over all sessions' grown blocks.
     pub most_tile_points: u64,
-    /// Points of the largest session.
+    /// Labelled points (off-ground, non-outlier) of the largest session.
     pub largest_session_points: u64,
+    /// Most prepared points of a session held at once (a chunk): with the tile's points, what
+    /// the run's memory follows.
+    pub most_chunk_points: u64,
 }
 
 /// One spilled point.
@@ -124,11 +132,16 @@ pub(crate) fn in_grown(p: [f32; 3], t: [i64; 2], size: f32, m: f32) -> bool {
     p[0] >= x0 - m && p[0] <= x0 + size + m && p[1] >= y0 - m && p[1] <= y0 + size + m
 }
 
-/// One session's points grouped by grown tile, in an anonymous temporary file.
+/// One session's points grouped by grown tile, in an anonymous temporary file, written a chunk
+/// of the session at a time.
 struct Spill {
     file: File,
-    /// Per tile: first record and number of records.
-    blocks: BTreeMap<[i64; 2], (u64, u64)>,
+    /// Per tile: its runs of records (first record, number of records), in the session's order.
+    blocks: BTreeMap<[i64; 2], Vec<(u64, u64)>>,
+    /// Records written.
+    records: u64,
+    /// Points appended: the index of the next one in the session.
+    points: u64,
 }
 
 impl Spill {
@@ -136,17 +149,29 @@ impl Spill {
         Ok(Spill {
             file: tempfile::tempfile().map_err(spill_error)?,
             blocks: BTreeMap::new(),
+            records: 0,
+            points: 0,
         })
     }
 
-    /// Writes `points` (with `state`, when given, as their stored labels) grouped by every tile
-    /// whose grown box holds them, in the session's order within a tile.
-    fn write(
+    /// Appends the session's next points, `points` (with `state`, when given, as their stored
+    /// labels), under every tile whose grown box holds them, in the session's order within a
+    /// tile.
+    fn append(
+        &mut self,
         points: &[[f32; 3]],
         state: Option<&SessionLabels>,
         size: f32,
         margin: f32,
-    ) -> Result<Spill, LabelStageError> {
+    ) -> Result<(), LabelStageError> {
+        let first = u32::try_from(self.points + points.len() as u64)
+            .map(|_| self.points as u32)
+            .map_err(|_| {
+                LabelStageError::Spill(format!(
+                    "a session of more than {} points cannot be labelled",
+                    u32::MAX
+                ))
+            })?;
         let mut pairs: Vec<([i64; 2], u32)> = points
             .par_iter()
             .enumerate()
@@ -167,24 +192,27 @@ impl Spill {
                 a
             });
         pairs.par_sort_unstable();
-        let mut spill = Spill::empty()?;
-        let mut out = BufWriter::with_capacity(1 << 20, &spill.file);
+        let mut out = BufWriter::with_capacity(1 << 20, &self.file);
         let mut buf = Vec::with_capacity(REC);
         for (n, &(t, i)) in pairs.iter().enumerate() {
-            let e = spill.blocks.entry(t).or_insert((n as u64, 0));
-            e.1 += 1;
+            let at = self.records + n as u64;
+            let runs = self.blocks.entry(t).or_default();
+            match runs.last_mut() {
+                Some(run) if run.0 + run.1 == at => run.1 += 1,
+                _ => runs.push((at, 1)),
+            }
             let i_us = i as usize;
             let rec = match state {
                 Some(s) => Rec {
                     p: points[i_us],
-                    idx: i,
+                    idx: first + i,
                     max_d: s.max_d[i_us],
                     argmax: s.argmax[i_us],
                     n: s.n_sessions[i_us],
                 },
                 None => Rec {
                     p: points[i_us],
-                    idx: i,
+                    idx: first + i,
                     max_d: 0.0,
                     argmax: -1,
                     n: 0,
@@ -195,98 +223,211 @@ impl Spill {
             out.write_all(&buf).map_err(spill_error)?;
         }
         out.flush().map_err(spill_error)?;
-        drop(out);
-        Ok(spill)
+        self.records += pairs.len() as u64;
+        self.points += points.len() as u64;
+        Ok(())
     }
 
     /// The records of tile `t`'s block (none when the session has no point near it).
     fn read(&mut self, t: [i64; 2]) -> Result<Vec<Rec>, LabelStageError> {
-        let Some(&(first, count)) = self.blocks.get(&t) else {
+        let Some(runs) = self.blocks.get(&t) else {
             return Ok(Vec::new());
         };
-        self.read_range(first, count)
-    }
-
-    fn read_range(&mut self, first: u64, count: u64) -> Result<Vec<Rec>, LabelStageError> {
-        let mut bytes = vec![0u8; count as usize * REC];
-        self.file
-            .seek(SeekFrom::Start(first * REC as u64))
-            .map_err(spill_error)?;
-        self.file.read_exact(&mut bytes).map_err(spill_error)?;
+        let total: u64 = runs.iter().map(|r| r.1).sum();
+        let mut bytes = vec![0u8; total as usize * REC];
+        let mut at = 0;
+        for &(first, count) in runs {
+            let len = count as usize * REC;
+            self.file
+                .seek(SeekFrom::Start(first * REC as u64))
+                .map_err(spill_error)?;
+            self.file
+                .read_exact(&mut bytes[at..at + len])
+                .map_err(spill_error)?;
+            at += len;
+        }
         Ok(bytes.chunks_exact(REC).map(Rec::get).collect())
     }
 }
 
-/// Results of one session, appended tile after tile.
-struct Results {
+/// The x, y of a session's observed points, in an anonymous temporary file: its coverage is
+/// marked from them once the session's box is known.
+struct Observed {
     out: BufWriter<File>,
-    records: u64,
+    points: u64,
 }
 
-impl Results {
-    fn new() -> Result<Results, LabelStageError> {
-        Ok(Results {
+impl Observed {
+    fn new() -> Result<Observed, LabelStageError> {
+        Ok(Observed {
             out: BufWriter::with_capacity(1 << 20, tempfile::tempfile().map_err(spill_error)?),
-            records: 0,
+            points: 0,
         })
     }
 
-    fn append(&mut self, query: &[Rec], state: &SessionLabels) -> Result<(), LabelStageError> {
-        let mut buf = Vec::with_capacity(query.len() * REC);
-        for (i, q) in query.iter().enumerate() {
-            Rec {
-                p: q.p,
-                idx: q.idx,
-                max_d: state.max_d[i],
-                argmax: state.argmax[i],
-                n: state.n_sessions[i],
-            }
-            .put(&mut buf);
+    fn append(&mut self, points: &[[f32; 3]]) -> Result<(), LabelStageError> {
+        let mut buf = Vec::with_capacity(points.len() * 8);
+        for p in points {
+            buf.extend_from_slice(&p[0].to_le_bytes());
+            buf.extend_from_slice(&p[1].to_le_bytes());
         }
         self.out.write_all(&buf).map_err(spill_error)?;
-        self.records += query.len() as u64;
+        self.points += points.len() as u64;
         Ok(())
     }
 
-    /// The session's labels in its own order: `n` points, each exactly once.
-    fn into_map(self, n: usize, lambda: f32, id: &SessionId) -> Result<LabelMap, LabelStageError> {
+    /// Marks every point written into `coverage`, `chunk` points at a time.
+    fn mark(self, coverage: &mut CoverageBuilder, chunk: usize) -> Result<(), LabelStageError> {
         let mut file = self
             .out
             .into_inner()
             .map_err(|e| spill_error(e.into_error()))?;
         file.seek(SeekFrom::Start(0)).map_err(spill_error)?;
-        let mut m = LabelMap {
-            xyz: vec![[0.0; 3]; n],
-            label: vec![0.0; n],
-            max_d: vec![0.0; n],
-            argmax: vec![-1; n],
-            n_sessions: vec![0; n],
-        };
-        let mut seen = vec![false; n];
-        let mut reader = std::io::BufReader::with_capacity(1 << 20, file);
-        let mut b = [0u8; REC];
-        for _ in 0..self.records {
-            reader.read_exact(&mut b).map_err(spill_error)?;
-            let r = Rec::get(&b);
-            let i = r.idx as usize;
-            if i >= n || seen[i] {
+        let mut reader = BufReader::with_capacity(1 << 20, file);
+        let chunk = chunk.max(1) as u64;
+        let mut left = self.points;
+        let mut bytes = Vec::new();
+        while left > 0 {
+            let n = left.min(chunk) as usize;
+            bytes.resize(n * 8, 0);
+            reader.read_exact(&mut bytes).map_err(spill_error)?;
+            let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+            let pts: Vec<[f32; 3]> = bytes
+                .chunks_exact(8)
+                .map(|b| [f(&b[..4]), f(&b[4..]), 0.0])
+                .collect();
+            coverage.mark(&pts);
+            left -= n as u64;
+        }
+        Ok(())
+    }
+}
+
+/// Bytes of one result: x, y, z, max_d, argmax, n_sessions, and a byte set once written.
+const RESULT: usize = 4 * 3 + 4 + 4 + 2 + 1;
+
+/// Results of one session, each point's at its index in an anonymous temporary file.
+struct Results {
+    file: File,
+    /// The session's points.
+    n: u64,
+    /// Results written.
+    written: u64,
+}
+
+impl Results {
+    fn new(n: u64) -> Result<Results, LabelStageError> {
+        let file = tempfile::tempfile().map_err(spill_error)?;
+        file.set_len(n * RESULT as u64).map_err(spill_error)?;
+        Ok(Results {
+            file,
+            n,
+            written: 0,
+        })
+    }
+
+    /// Writes the results of `query` (whose states `state` holds, in order), a run of
+    /// consecutive indices at a time.
+    fn put(
+        &mut self,
+        query: &[Rec],
+        state: &SessionLabels,
+        id: &SessionId,
+    ) -> Result<(), LabelStageError> {
+        let mut buf = Vec::new();
+        let mut i = 0;
+        while i < query.len() {
+            let start = query[i].idx as u64;
+            if start >= self.n {
                 return Err(LabelStageError::Spill(format!(
-                    "session {id}: point {i} labelled twice or out of range"
+                    "session {id}: point {start} of {} labelled",
+                    self.n
                 )));
             }
-            seen[i] = true;
-            m.xyz[i] = r.p;
-            m.label[i] = label_value(r.max_d, lambda);
-            m.max_d[i] = r.max_d;
-            m.argmax[i] = r.argmax;
-            m.n_sessions[i] = r.n;
+            let mut j = i;
+            buf.clear();
+            while j < query.len() && query[j].idx as u64 == start + (j - i) as u64 {
+                let q = &query[j];
+                for v in q.p {
+                    buf.extend_from_slice(&v.to_le_bytes());
+                }
+                buf.extend_from_slice(&state.max_d[j].to_le_bytes());
+                buf.extend_from_slice(&state.argmax[j].to_le_bytes());
+                buf.extend_from_slice(&state.n_sessions[j].to_le_bytes());
+                buf.push(1);
+                j += 1;
+            }
+            if start + (j - i) as u64 > self.n {
+                return Err(LabelStageError::Spill(format!(
+                    "session {id}: points past its {} labelled",
+                    self.n
+                )));
+            }
+            self.file
+                .seek(SeekFrom::Start(start * RESULT as u64))
+                .map_err(spill_error)?;
+            self.file.write_all(&buf).map_err(spill_error)?;
+            i = j;
         }
-        if seen.iter().any(|s| !s) {
+        self.written += query.len() as u64;
+        Ok(())
+    }
+
+    /// The session's labels in its own order, `part` points at a time, each given to `f`.
+    /// Every point must have been labelled exactly once: as many results as points, none
+    /// missing.
+    fn for_each_part(
+        self,
+        part: usize,
+        lambda: f32,
+        id: &SessionId,
+        f: &mut dyn FnMut(&LabelMap) -> Result<(), LabelStageError>,
+    ) -> Result<(), LabelStageError> {
+        if self.written != self.n {
             return Err(LabelStageError::Spill(format!(
-                "session {id}: points no tile labelled"
+                "session {id}: {} results for {} points",
+                self.written, self.n
             )));
         }
-        Ok(m)
+        let mut file = self.file;
+        file.seek(SeekFrom::Start(0)).map_err(spill_error)?;
+        let mut reader = BufReader::with_capacity(1 << 20, file);
+        let part = part.max(1) as u64;
+        let (mut done, mut bytes) = (0u64, Vec::new());
+        while done < self.n {
+            let n = part.min(self.n - done) as usize;
+            bytes.resize(n * RESULT, 0);
+            reader.read_exact(&mut bytes).map_err(spill_error)?;
+            let mut m = LabelMap {
+                xyz: Vec::with_capacity(n),
+                label: Vec::with_capacity(n),
+                max_d: Vec::with_capacity(n),
+                argmax: Vec::with_capacity(n),
+                n_sessions: Vec::with_capacity(n),
+            };
+            for (i, b) in bytes.chunks_exact(RESULT).enumerate() {
+                if b[RESULT - 1] != 1 {
+                    return Err(LabelStageError::Spill(format!(
+                        "session {id}: point {} was labelled by no tile",
+                        done + i as u64
+                    )));
+                }
+                let f4 = |o: usize| [b[o], b[o + 1], b[o + 2], b[o + 3]];
+                let max_d = f32::from_le_bytes(f4(12));
+                m.xyz.push([
+                    f32::from_le_bytes(f4(0)),
+                    f32::from_le_bytes(f4(4)),
+                    f32::from_le_bytes(f4(8)),
+                ]);
+                m.label.push(label_value(max_d, lambda));
+                m.max_d.push(max_d);
+                m.argmax.push(i32::from_le_bytes(f4(16)));
+                m.n_sessions.push(u16::from_le_bytes([b[20], b[21]]));
+            }
+            f(&m)?;
+            done += n as u64;
+        }
+        Ok(())
     }
 }
 
@@ -335,47 +476,80 @@ pub(crate) fn label_tiled(
     let n = ids.len();
     let mut n_old = run.reusable();
 
-    // Pass 1: each session, alone, into its spill file.
+    // Pass 1: each session, alone and a chunk at a time, into its spill file.
     progress.phase("sessions", Some(n as u64), lts_core::Unit::Items);
     let mut spilled: Vec<Spilled> = Vec::with_capacity(n);
+    let mut most_chunk_points = 0u64;
     for k in 0..n {
-        let input = run.load(lake, k, params)?;
-        let stored = match n_old {
-            Some(n0) if k < n0 => {
-                let m = lake.read_labels(site, &ids[k], &ids[..n0], None)?;
-                if m.len() == input.points.len() {
+        let mut stored = match n_old {
+            Some(n0) if k < n0 => Some(lake.labels_chunks(site, &ids[k], &ids[..n0])?),
+            _ => None,
+        };
+        let stored_rows = stored.as_ref().map_or(0, |s| s.rows());
+        let (mut taken, mut mismatch) = (0u64, false);
+        let (mut kept_box, mut seen_box): (Option<Box2>, Option<Box2>) = (None, None);
+        let mut spill = Spill::empty()?;
+        let mut observed = Observed::new()?;
+        for chunk in run.chunks(lake, k, options.chunk_points)? {
+            let chunk = chunk?;
+            most_chunk_points = most_chunk_points.max(chunk.read as u64);
+            kept_box = extend_box(kept_box, &chunk.kept);
+            seen_box = match (seen_box, finite_box(&chunk.observed)) {
+                (Some(a), Some(b)) => Some(union(a, b)),
+                (a, b) => a.or(b),
+            };
+            let want = chunk.kept.len() as u64;
+            let state = match stored.as_mut() {
+                Some(s) if taken + want <= s.rows() => {
+                    taken += want;
+                    let m = s.take(chunk.kept.len())?;
                     Some(SessionLabels {
                         max_d: m.max_d,
                         argmax: m.argmax,
                         n_sessions: m.n_sessions,
                     })
-                } else {
-                    tracing::warn!(
-                        "session {}: {} stored labels for {} points; recomputing everything",
-                        ids[k],
-                        m.len(),
-                        input.points.len()
-                    );
-                    n_old = None;
+                }
+                Some(_) => {
+                    mismatch = true;
+                    stored = None;
                     None
                 }
-            }
-            _ => None,
-        };
-        let s = SessionInput {
-            id: input.id.as_str(),
-            points: &input.points,
-            coverage_points: &input.points,
-            sensor_positions: &input.sensors,
-        };
-        let (coverage, spill) = rayon::join(
-            || observed_coverage(&s, &input.observed, params),
-            || Spill::write(&input.points, stored.as_ref(), size, margin),
+                None => None,
+            };
+            let (a, b) = rayon::join(
+                || spill.append(&chunk.kept, state.as_ref(), size, margin),
+                || observed.append(&chunk.observed),
+            );
+            a?;
+            b?;
+        }
+        if let Some(s) = &stored
+            && taken != s.rows()
+        {
+            mismatch = true;
+        }
+        if mismatch {
+            tracing::warn!(
+                "session {}: {stored_rows} stored labels for {} points; recomputing everything",
+                ids[k],
+                spill.points
+            );
+            n_old = None;
+        }
+        let sensors = run.viewpoints(lake, k, kept_box, params)?;
+        let mut coverage = CoverageBuilder::new(
+            seen_box,
+            params.coverage_cell_m,
+            params.coverage_dilate_cells,
         );
+        observed.mark(&mut coverage, options.chunk_points)?;
+        let coverage =
+            coverage.finish((!sensors.is_empty()).then_some((&sensors[..], params.sensor_range_m)));
+        let points = spill.points as usize;
         spilled.push(Spilled {
-            spill: spill?,
+            spill,
             coverage,
-            points: input.points.len(),
+            points,
         });
         progress.position(k as u64 + 1);
     }
@@ -394,9 +568,13 @@ pub(crate) fn label_tiled(
     let mut stats = TileStats {
         tile_size_m: size,
         largest_session_points: spilled.iter().map(|s| s.points as u64).max().unwrap_or(0),
+        most_chunk_points,
         ..TileStats::default()
     };
-    let mut results: Vec<Results> = (0..n).map(|_| Results::new()).collect::<Result<_, _>>()?;
+    let mut results: Vec<Results> = spilled
+        .iter()
+        .map(|s| Results::new(s.points as u64))
+        .collect::<Result<_, _>>()?;
     progress.phase("tiles", Some(tiles.len() as u64), lts_core::Unit::Items);
     for (done, &t) in tiles.iter().enumerate() {
         let blocks: Vec<Vec<Rec>> = spilled
@@ -460,20 +638,24 @@ pub(crate) fn label_tiled(
                     merge_distances(&mut state, index, &spilled[j].coverage, &pts, j as i32);
                 }
             }
-            results[k].append(query, &state)?;
+            results[k].put(query, &state, &ids[k])?;
         }
         progress.position(done as u64 + 1);
     }
     let counts: Vec<usize> = spilled.iter().map(|s| s.points).collect();
     drop(spilled);
 
-    // Pass 3: each session's labels, in its own order, into its labels file.
+    // Pass 3: each session's labels, in its own order, into its labels files.
     progress.phase("labels", Some(n as u64), lts_core::Unit::Items);
     let mut points = Vec::with_capacity(n);
     for (k, r) in results.into_iter().enumerate() {
-        let map = r.into_map(counts[k], params.lambda, &ids[k])?;
-        points.push(map.len() as u64);
-        writer.write(k, &map)?;
+        r.for_each_part(
+            lts_lake::LABELS_FILE_ROWS,
+            params.lambda,
+            &ids[k],
+            &mut |part| Ok(writer.write(k, part)?),
+        )?;
+        points.push(counts[k] as u64);
         progress.position(k as u64 + 1);
     }
     progress.finish();
@@ -496,12 +678,19 @@ mod tests {
     use crate::testutil::{add_session, bits, map_bits};
 
     fn run(lake: &Lake, site: &SiteId, full: bool, tile: f32) -> LabelReport {
+        run_chunked(lake, site, full, tile, TileOptions::default().chunk_points)
+    }
+
+    fn run_chunked(lake: &Lake, site: &SiteId, full: bool, tile: f32, chunk: usize) -> LabelReport {
         label_site_tiled(
             lake,
             site,
             &LabelParams::default(),
             full,
-            &TileOptions { tile_size_m: tile },
+            &TileOptions {
+                tile_size_m: tile,
+                chunk_points: chunk,
+            },
             &lts_core::NoProgress,
         )
         .expect("labels")
@@ -563,28 +752,83 @@ mod tests {
             &site,
             &LabelParams::default(),
             true,
-            &TileOptions { tile_size_m: 1.5 },
+            &TileOptions {
+                tile_size_m: 1.5,
+                ..TileOptions::default()
+            },
             &lts_core::NoProgress,
         )
         .expect_err("too small");
         assert!(err.to_string().contains("tile size 1.5 m"), "{err}");
     }
 
+    /// A site of `copies` x `copies` lots 20 m apart: sessions of several row groups.
+    fn grid(copies: usize) -> Vec<[f32; 2]> {
+        (0..copies * copies)
+            .map(|i| [(i % copies) as f32 * 20.0, (i / copies) as f32 * 20.0])
+            .collect()
+    }
+
     #[test]
-    fn a_tile_holds_as_many_points_when_the_site_grows_fourfold() {
+    fn sessions_read_a_row_group_at_a_time_give_the_same_labels() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
+        let site = SiteId::new("lots").expect("site");
+        let copies = grid(6);
+        let mut ids: Vec<SessionId> = (0..3)
+            .map(|k| add_session(&lake, &site, k, &copies))
+            .collect();
+        let rows = lts_lake::ROW_GROUP_ROWS;
+        let groups = lake.prepared_row_groups(&site, &ids[0]).expect("groups");
+        assert!(groups.len() >= 2, "{} row groups", groups.len());
+
+        // One row group at a time against the whole session at once.
+        let small = run_chunked(&lake, &site, true, 30.0, 1);
+        let t = small.tiles.expect("tiles");
+        assert!(
+            t.most_chunk_points <= rows as u64,
+            "{} points read at once",
+            t.most_chunk_points
+        );
+        let whole = run_chunked(&lake, &site, true, 30.0, usize::MAX);
+        let largest = ids
+            .iter()
+            .map(|s| lake.prepared_chunks(&site, s, 1).expect("chunks").rows())
+            .max();
+        assert_eq!(
+            whole.tiles.expect("tiles").most_chunk_points,
+            largest.expect("sessions")
+        );
+        let small_bits = bits(&lake, &site, &ids, small.labels_version);
+        assert_eq!(small_bits, bits(&lake, &site, &ids, whole.labels_version));
+        assert_eq!(small_bits, whole_site(&lake, &site));
+
+        // A month more, its stored labels read in step with the points.
+        ids.push(add_session(&lake, &site, 3, &copies));
+        let inc = run_chunked(&lake, &site, false, 30.0, 1);
+        assert_eq!(inc.mode, LabelMode::Incremental);
+        assert_eq!(
+            bits(&lake, &site, &ids, inc.labels_version),
+            whole_site(&lake, &site)
+        );
+    }
+
+    #[test]
+    fn what_is_held_at_once_stays_the_same_when_the_site_grows_fourfold() {
         let dir = tempfile::tempdir().expect("tempdir");
         let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
         let (one, four) = (
             SiteId::new("one").expect("site"),
             SiteId::new("four").expect("site"),
         );
-        let copies = [[0.0, 0.0], [20.0, 0.0], [0.0, 20.0], [20.0, 20.0]];
         for k in 0..3 {
-            add_session(&lake, &one, k, &copies[..1]);
-            add_session(&lake, &four, k, &copies);
+            add_session(&lake, &one, k, &grid(5));
+            add_session(&lake, &four, k, &grid(10));
         }
-        let a = run(&lake, &one, true, 5.0).tiles.expect("tiles");
-        let b = run(&lake, &four, true, 5.0).tiles.expect("tiles");
+        let a = run_chunked(&lake, &one, true, 5.0, 1).tiles.expect("tiles");
+        let b = run_chunked(&lake, &four, true, 5.0, 1)
+            .tiles
+            .expect("tiles");
         assert_eq!(b.largest_session_points, 4 * a.largest_session_points);
         assert!(
             b.tiles >= 4 * a.tiles - 4,
@@ -592,6 +836,10 @@ mod tests {
             b.tiles,
             a.tiles
         );
+        // A session is read a row group at a time on both sites.
+        assert!(a.largest_session_points > lts_lake::ROW_GROUP_ROWS as u64);
+        assert_eq!(a.most_chunk_points, lts_lake::ROW_GROUP_ROWS as u64);
+        assert_eq!(b.most_chunk_points, a.most_chunk_points);
         // The tile's working set (every session's grown block) stays that of the small site.
         assert!(
             b.most_tile_points as f64 <= 1.02 * a.most_tile_points as f64,

@@ -86,6 +86,59 @@ pub(crate) fn labels_batch(
     .map_err(|e| LakeError::arrow(LABELS.name, e))
 }
 
+/// Rows of one data file of the labels table: a session's labels are cut into files of this many
+/// points (the last one shorter), so that a session can be written, and read back, in parts.
+pub const LABELS_FILE_ROWS: usize = 1 << 20;
+
+/// A session's labels as the batches of its data files, [`LABELS_FILE_ROWS`] rows each (one
+/// empty batch for a session of no points).
+pub(crate) fn labels_files(
+    site: &SiteId,
+    session: &SessionId,
+    m: &LabelMap,
+    ids: &[SessionId],
+) -> Result<Vec<RecordBatch>> {
+    let whole = labels_batch(site, session, m, ids)?;
+    let n = whole.num_rows();
+    if n <= LABELS_FILE_ROWS {
+        return Ok(vec![whole]);
+    }
+    Ok((0..n)
+        .step_by(LABELS_FILE_ROWS)
+        .map(|at| whole.slice(at, LABELS_FILE_ROWS.min(n - at)))
+        .collect())
+}
+
+/// Appends the rows of a batch of the labels table (from `file`) to `m`; `ids[j]` names session
+/// index `j` of its `argmax` (-1 for a session not among them).
+pub(crate) fn label_rows(
+    file: &DataFile,
+    b: &RecordBatch,
+    ids: &[SessionId],
+    m: &mut LabelMap,
+) -> Result<()> {
+    let f = |n: &str| column::<Float32Array>(&LABELS, file, b, n);
+    let (x, y, z, l, d) = (f("x")?, f("y")?, f("z")?, f("label")?, f("max_d")?);
+    let who = column::<StringArray>(&LABELS, file, b, "max_session")?;
+    let ns = column::<Int32Array>(&LABELS, file, b, "n_sessions")?;
+    for r in 0..b.num_rows() {
+        m.xyz.push([x.value(r), y.value(r), z.value(r)]);
+        m.label.push(l.value(r));
+        m.max_d.push(d.value(r));
+        m.argmax.push(if who.is_null(r) {
+            -1
+        } else {
+            ids.iter()
+                .position(|s| s.as_str() == who.value(r))
+                .map(|p| p as i32)
+                .unwrap_or(-1)
+        });
+        m.n_sessions
+            .push(ns.value(r).clamp(0, u16::MAX as i32) as u16);
+    }
+    Ok(())
+}
+
 /// Appends the rows of a batch of the prepared table (from `file`) to `m`.
 pub(crate) fn prepared_rows(file: &str, b: &RecordBatch, m: &mut PreparedMap) -> Result<()> {
     let missing = |name: &str| LakeError::DataFile {
@@ -129,9 +182,9 @@ pub(crate) fn column<'b, T: 'static>(
         })
 }
 
-/// Writes the labels of a site's sessions as data files, one session at a time, and publishes
-/// them in one commit that replaces the site's earlier labels: only one session's labels need be
-/// in memory at once. Files written and not committed (an error, a crash) belong to no table
+/// Writes the labels of a site's sessions as data files, one session (or one part of a session)
+/// at a time, and publishes them in one commit that replaces the site's earlier labels: only
+/// what one call is given need be in memory at once. Files written and not committed (an error, a crash) belong to no table
 /// version; `lts vacuum` removes them.
 pub struct LabelsWriter<'a> {
     lake: &'a Lake,
@@ -142,8 +195,11 @@ pub struct LabelsWriter<'a> {
 }
 
 impl LabelsWriter<'_> {
-    /// Writes the labels of session index `k` (one data file, as [`Lake::write_labels`] writes
-    /// it: [`Lake::restore_labels`] rebuilds the same bytes).
+    /// Writes the labels of session index `k`'s next `m.len()` points: a data file per
+    /// [`LABELS_FILE_ROWS`] points, as [`Lake::write_labels`] writes them
+    /// ([`Lake::restore_labels`] rebuilds the same bytes). A session written in several calls
+    /// gets the files of one call with all its points when every call but the last gives a
+    /// multiple of [`LABELS_FILE_ROWS`] points.
     pub fn write(&mut self, k: usize, m: &LabelMap) -> Result<()> {
         let session = self.ids.get(k).ok_or_else(|| {
             LakeError::corrupt(
@@ -151,8 +207,8 @@ impl LabelsWriter<'_> {
                 format!("session index {k} of {} sessions", self.ids.len()),
             )
         })?;
-        let batch = labels_batch(&self.site, session, m, &self.ids)?;
-        let adds = self.lake.block_on(self.writer.write(&batch))?;
+        let parts = labels_files(&self.site, session, m, &self.ids)?;
+        let adds = self.lake.block_on(self.writer.write_all(&parts))?;
         self.adds.extend(adds);
         Ok(())
     }
@@ -390,25 +446,7 @@ impl Lake {
         let mut m = LabelMap::default();
         for (file, batches) in &decoded {
             for b in batches {
-                let f = |n: &str| column::<Float32Array>(&LABELS, file, b, n);
-                let (x, y, z, l, d) = (f("x")?, f("y")?, f("z")?, f("label")?, f("max_d")?);
-                let who = column::<StringArray>(&LABELS, file, b, "max_session")?;
-                let ns = column::<Int32Array>(&LABELS, file, b, "n_sessions")?;
-                for r in 0..b.num_rows() {
-                    m.xyz.push([x.value(r), y.value(r), z.value(r)]);
-                    m.label.push(l.value(r));
-                    m.max_d.push(d.value(r));
-                    m.argmax.push(if who.is_null(r) {
-                        -1
-                    } else {
-                        ids.iter()
-                            .position(|s| s.as_str() == who.value(r))
-                            .map(|p| p as i32)
-                            .unwrap_or(-1)
-                    });
-                    m.n_sessions
-                        .push(ns.value(r).clamp(0, u16::MAX as i32) as u16);
-                }
+                label_rows(file, b, ids, &mut m)?;
             }
         }
         Ok(m)

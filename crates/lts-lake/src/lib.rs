@@ -21,6 +21,7 @@
 //! The schemas are in [`schema`] and, for people, in `schemas/*.json`.
 
 pub mod checksum;
+mod chunks;
 mod derived;
 mod error;
 mod files;
@@ -45,7 +46,8 @@ mod vacuum;
 mod verify;
 mod writer;
 
-pub use derived::LabelsWriter;
+pub use chunks::{LabelChunks, PreparedChunks};
+pub use derived::{LABELS_FILE_ROWS, LabelsWriter};
 pub use error::{LakeError, Result};
 pub use files::TableFiles;
 pub use history::{HistoryQuery, HistoryRow};
@@ -59,3 +61,4 @@ pub use row_groups::RowGroup;
 pub use sessions::{SessionRecord, SkippedScan, SourceFile};
 pub use vacuum::VacuumReport;
 pub use verify::{DamagedFile, VerifyDepth, VerifyReport};
+pub use writer::ROW_GROUP_ROWS;

@@ -68,11 +68,15 @@ impl Lake {
         maps: &[LabelMap],
         targets: &[String],
     ) -> Result<Vec<String>> {
-        let batches = ids
-            .iter()
-            .zip(maps)
-            .map(|(s, m)| crate::derived::labels_batch(site, s, m, ids))
-            .collect::<Result<Vec<_>>>()?;
+        // A session's files as they are written now, and, for a session of more points than
+        // one file holds, its one file as lts wrote labels before they were cut into files.
+        let mut batches = Vec::new();
+        for (s, m) in ids.iter().zip(maps) {
+            batches.extend(crate::derived::labels_files(site, s, m, ids)?);
+            if m.len() > crate::derived::LABELS_FILE_ROWS {
+                batches.push(crate::derived::labels_batch(site, s, m, ids)?);
+            }
+        }
         self.restore_batches(&LABELS, &batches, targets)
     }
 

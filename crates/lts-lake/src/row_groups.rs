@@ -46,9 +46,10 @@ pub struct RowGroup {
 }
 
 /// Some byte ranges of one file, enough to decode the row groups they hold.
-struct Segments {
-    len: u64,
-    parts: Vec<(u64, Bytes)>,
+#[derive(Clone)]
+pub(crate) struct Segments {
+    pub(crate) len: u64,
+    pub(crate) parts: Vec<(u64, Bytes)>,
 }
 
 impl Segments {
@@ -87,40 +88,50 @@ impl ChunkReader for Segments {
     }
 }
 
-fn file_error(f: &str, e: impl std::fmt::Display) -> LakeError {
+/// A data file of `table` that could not be read.
+pub(crate) fn table_file_error(table: &str, f: &str, e: impl std::fmt::Display) -> LakeError {
     LakeError::DataFile {
-        table: PREPARED.name.to_owned(),
+        table: table.to_owned(),
         file: f.to_owned(),
         message: e.to_string(),
     }
 }
 
-fn object_path(f: &str) -> Result<object_store::path::Path> {
-    object_store::path::Path::parse(f).map_err(|e| file_error(f, e))
+fn file_error(f: &str, e: impl std::fmt::Display) -> LakeError {
+    table_file_error(PREPARED.name, f, e)
 }
 
-/// The file's Parquet metadata, read from its footer alone.
-async fn footer(store: Arc<dyn ObjectStore>, f: &DataFile) -> Result<ArrowReaderMetadata> {
-    let mut reader =
-        ParquetObjectReader::new(store, object_path(&f.path)?).with_file_size(f.size.max(0) as u64);
+pub(crate) fn object_path(table: &str, f: &str) -> Result<object_store::path::Path> {
+    object_store::path::Path::parse(f).map_err(|e| table_file_error(table, f, e))
+}
+
+/// The Parquet metadata of a file of `table`, read from its footer alone.
+pub(crate) async fn footer(
+    table: &str,
+    store: Arc<dyn ObjectStore>,
+    f: &DataFile,
+) -> Result<ArrowReaderMetadata> {
+    let mut reader = ParquetObjectReader::new(store, object_path(table, &f.path)?)
+        .with_file_size(f.size.max(0) as u64);
     ArrowReaderMetadata::load_async(&mut reader, ArrowReaderOptions::new())
         .await
-        .map_err(|e| file_error(&f.path, e))
+        .map_err(|e| table_file_error(table, &f.path, e))
 }
 
-/// Refuses the file when its bytes do not have the SHA-256 its name records; streams them
-/// through the hash, keeping none.
-async fn check_streamed(store: &dyn ObjectStore, file: &str) -> Result<()> {
+/// Refuses a file of `table` when its bytes do not have the SHA-256 its name records; streams
+/// them through the hash, keeping none.
+pub(crate) async fn check_streamed(table: &str, store: &dyn ObjectStore, file: &str) -> Result<()> {
     let Some(want) = checksum::recorded(file) else {
         return Ok(());
     };
+    let err = |e: object_store::Error| table_file_error(table, file, e);
     let mut stream = store
-        .get(&object_path(file)?)
+        .get(&object_path(table, file)?)
         .await
-        .map_err(|e| file_error(file, e))?
+        .map_err(err)?
         .into_stream();
     let mut h = Sha256::new();
-    while let Some(chunk) = stream.try_next().await.map_err(|e| file_error(file, e))? {
+    while let Some(chunk) = stream.try_next().await.map_err(err)? {
         h.update(&chunk);
     }
     let got = crate::hash::hex(&h.finalize());
@@ -128,7 +139,7 @@ async fn check_streamed(store: &dyn ObjectStore, file: &str) -> Result<()> {
         Ok(())
     } else {
         Err(LakeError::Damaged {
-            table: PREPARED.name.to_owned(),
+            table: table.to_owned(),
             file: file.to_owned(),
             message: format!("its SHA-256 is {got}, it was written as {want}"),
         })
@@ -166,7 +177,7 @@ impl Lake {
             let store = table.object_store();
             let mut out = Vec::new();
             for f in &list {
-                let meta = footer(store.clone(), f).await?;
+                let meta = footer(PREPARED.name, store.clone(), f).await?;
                 let schema = meta.metadata().file_metadata().schema_descr();
                 let column = |name: &str| {
                     schema
@@ -223,17 +234,17 @@ impl Lake {
                                 format!("not a file of session {site}/{session}'s prepared points"),
                             )
                         })?;
-                        let meta = footer(store.clone(), f).await?;
+                        let meta = footer(PREPARED.name, store.clone(), f).await?;
                         let asked = groups.iter().filter(|x| x.file == f.path).count();
                         let whole = if asked >= meta.metadata().num_row_groups() {
-                            let path = object_path(&f.path)?;
+                            let path = object_path(PREPARED.name, &f.path)?;
                             let bytes = async { store.get(&path).await?.bytes().await }
                                 .await
                                 .map_err(|e| file_error(&f.path, e))?;
                             checksum::check(PREPARED.name, &f.path, &bytes)?;
                             Some(bytes)
                         } else {
-                            check_streamed(store.as_ref(), &f.path).await?;
+                            check_streamed(PREPARED.name, store.as_ref(), &f.path).await?;
                             None
                         };
                         files.push((f.clone(), meta, whole));
@@ -255,7 +266,7 @@ impl Lake {
                                 (s.min(at), e.max(at + n))
                             });
                         let bytes = store
-                            .get_range(&object_path(&f.path)?, start..end.max(start))
+                            .get_range(&object_path(PREPARED.name, &f.path)?, start..end.max(start))
                             .await
                             .map_err(|e| file_error(&f.path, e))?;
                         (start, bytes)
@@ -303,20 +314,17 @@ impl Lake {
             .collect::<Result<_>>()?;
         let mut all = PreparedMap::default();
         for m in decoded {
-            all.xyz.extend(m.xyz);
-            all.ground.extend(m.ground);
-            all.outlier.extend(m.outlier);
-            all.normal.extend(m.normal);
+            all.append(m);
         }
         Ok(all)
     }
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn session_of(n: usize) -> PreparedMap {
+    pub(crate) fn session_of(n: usize) -> PreparedMap {
         // Points along a line, in order: each row group a stretch of it.
         PreparedMap {
             xyz: (0..n)

@@ -31,6 +31,7 @@ pub fn run(ctx: &Context, a: LabelArgs) -> anyhow::Result<()> {
         full: a.full,
         tiles: lts_label::tiled::TileOptions {
             tile_size_m: a.tile_size,
+            ..Default::default()
         },
     };
     let rep = label(&lake, &plan, &Bar::new(ctx.quiet))?;

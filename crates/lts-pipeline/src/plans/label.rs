@@ -82,8 +82,8 @@ pub fn summary(rep: &LabelReport, decay: &str, seconds: Option<f64>) -> String {
             )
         },
         rep.tiles.map_or(String::new(), |t| format!(
-            ", {} tiles of {} m (at most {} points at once)",
-            t.tiles, t.tile_size_m, t.most_tile_points
+            ", {} tiles of {} m (at most {} points of a tile and {} of a session read at once)",
+            t.tiles, t.tile_size_m, t.most_tile_points, t.most_chunk_points
         )),
         rep.labels_version
     )
