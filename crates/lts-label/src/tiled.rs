@@ -814,6 +814,57 @@ mod tests {
     }
 
     #[test]
+    fn stored_labels_of_other_points_than_the_session_make_the_run_full() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
+        let site = SiteId::new("lots").expect("site");
+        let copies = grid(3);
+        let mut ids: Vec<SessionId> = (0..3)
+            .map(|k| add_session(&lake, &site, k, &copies))
+            .collect();
+        run_chunked(&lake, &site, true, 30.0, 1);
+        ids.push(add_session(&lake, &site, 3, &copies));
+        // The stored labels of the first session lose their last point, or gain one, and are
+        // committed again with the run's own record, as if nothing had changed.
+        let stored: Vec<LabelMap> = ids[..3]
+            .iter()
+            .map(|s| lake.read_labels(&site, s, &ids[..3], None).expect("labels"))
+            .collect();
+        let (_, meta) = lake
+            .label_commits()
+            .expect("commits")
+            .pop()
+            .expect("a labels commit");
+        let meta: std::collections::HashMap<String, serde_json::Value> = meta.into_iter().collect();
+        // Unchanged, they are reused; a point fewer or more, the run is a full one.
+        for change in [None, Some(-1), Some(1)] {
+            let mut maps = stored.clone();
+            let n = maps[0].len();
+            match change {
+                Some(-1) => drop(maps[0].split_off(n - 1)),
+                Some(_) => {
+                    let extra = maps[0].clone().split_off(n - 1);
+                    maps[0].append(extra);
+                }
+                None => {}
+            }
+            lake.write_labels(&site, &ids[..3], &maps, &meta)
+                .expect("write");
+            let rep = run_chunked(&lake, &site, false, 30.0, 1);
+            let want = match change {
+                None => LabelMode::Incremental,
+                Some(_) => LabelMode::Full,
+            };
+            assert_eq!(rep.mode, want, "{change:?} points");
+            assert_eq!(
+                bits(&lake, &site, &ids, rep.labels_version),
+                whole_site(&lake, &site),
+                "{change:?} points"
+            );
+        }
+    }
+
+    #[test]
     fn what_is_held_at_once_stays_the_same_when_the_site_grows_fourfold() {
         let dir = tempfile::tempdir().expect("tempdir");
         let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
