@@ -303,8 +303,9 @@ impl Observed {
     }
 }
 
-/// Bytes of one result: x, y, z, max_d, argmax, n_sessions, and a byte set once written.
-const RESULT: usize = 4 * 3 + 4 + 4 + 2 + 1;
+/// Bytes of one result: the point's record ([`Rec`], with its labels' state) and a byte set once
+/// written.
+const RESULT: usize = REC + 1;
 
 /// Results of one session, each point's at its index in an anonymous temporary file.
 struct Results {
@@ -347,13 +348,13 @@ impl Results {
             let mut j = i;
             buf.clear();
             while j < query.len() && query[j].idx as u64 == start + (j - i) as u64 {
-                let q = &query[j];
-                for v in q.p {
-                    buf.extend_from_slice(&v.to_le_bytes());
+                Rec {
+                    max_d: state.max_d[j],
+                    argmax: state.argmax[j],
+                    n: state.n_sessions[j],
+                    ..query[j]
                 }
-                buf.extend_from_slice(&state.max_d[j].to_le_bytes());
-                buf.extend_from_slice(&state.argmax[j].to_le_bytes());
-                buf.extend_from_slice(&state.n_sessions[j].to_le_bytes());
+                .put(&mut buf);
                 buf.push(1);
                 j += 1;
             }
@@ -406,23 +407,24 @@ impl Results {
                 n_sessions: Vec::with_capacity(n),
             };
             for (i, b) in bytes.chunks_exact(RESULT).enumerate() {
-                if b[RESULT - 1] != 1 {
+                let at = done + i as u64;
+                if b[REC] != 1 {
                     return Err(LabelStageError::Spill(format!(
-                        "session {id}: point {} was labelled by no tile",
-                        done + i as u64
+                        "session {id}: point {at} was labelled by no tile"
                     )));
                 }
-                let f4 = |o: usize| [b[o], b[o + 1], b[o + 2], b[o + 3]];
-                let max_d = f32::from_le_bytes(f4(12));
-                m.xyz.push([
-                    f32::from_le_bytes(f4(0)),
-                    f32::from_le_bytes(f4(4)),
-                    f32::from_le_bytes(f4(8)),
-                ]);
-                m.label.push(label_value(max_d, lambda));
-                m.max_d.push(max_d);
-                m.argmax.push(i32::from_le_bytes(f4(16)));
-                m.n_sessions.push(u16::from_le_bytes([b[20], b[21]]));
+                let r = Rec::get(&b[..REC]);
+                if r.idx as u64 != at {
+                    return Err(LabelStageError::Spill(format!(
+                        "session {id}: the result of point {} found at {at}",
+                        r.idx
+                    )));
+                }
+                m.xyz.push(r.p);
+                m.label.push(label_value(r.max_d, lambda));
+                m.max_d.push(r.max_d);
+                m.argmax.push(r.argmax);
+                m.n_sessions.push(r.n);
             }
             f(&m)?;
             done += n as u64;
@@ -769,15 +771,24 @@ mod tests {
             .collect()
     }
 
+    /// A lake in `dir` whose site "lots" has three sessions of the lots at `copies`.
+    fn three_sessions(
+        dir: &std::path::Path,
+        copies: &[[f32; 2]],
+    ) -> (Lake, SiteId, Vec<SessionId>) {
+        let lake = Lake::open(dir.join("lake").to_str().expect("utf-8")).expect("lake");
+        let site = SiteId::new("lots").expect("site");
+        let ids = (0..3)
+            .map(|k| add_session(&lake, &site, k, copies))
+            .collect();
+        (lake, site, ids)
+    }
+
     #[test]
     fn sessions_read_a_row_group_at_a_time_give_the_same_labels() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
-        let site = SiteId::new("lots").expect("site");
         let copies = grid(6);
-        let mut ids: Vec<SessionId> = (0..3)
-            .map(|k| add_session(&lake, &site, k, &copies))
-            .collect();
+        let (lake, site, mut ids) = three_sessions(dir.path(), &copies);
         let rows = lts_lake::ROW_GROUP_ROWS;
         let groups = lake.prepared_row_groups(&site, &ids[0]).expect("groups");
         assert!(groups.len() >= 2, "{} row groups", groups.len());
@@ -816,12 +827,8 @@ mod tests {
     #[test]
     fn stored_labels_of_other_points_than_the_session_make_the_run_full() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let lake = Lake::open(dir.path().join("lake").to_str().expect("utf-8")).expect("lake");
-        let site = SiteId::new("lots").expect("site");
         let copies = grid(3);
-        let mut ids: Vec<SessionId> = (0..3)
-            .map(|k| add_session(&lake, &site, k, &copies))
-            .collect();
+        let (lake, site, mut ids) = three_sessions(dir.path(), &copies);
         run_chunked(&lake, &site, true, 30.0, 1);
         ids.push(add_session(&lake, &site, 3, &copies));
         // The stored labels of the first session lose their last point, or gain one, and are

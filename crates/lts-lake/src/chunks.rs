@@ -60,15 +60,12 @@ impl<'a> SessionRows<'a> {
     ) -> Result<Self> {
         let (store, files) = lake.block_on(async {
             let table = lake.load(spec, version).await?;
-            let mut list = files::list_files(
+            let list = files::list_in_write_order(
                 spec.name,
                 &table,
                 &[("site", site.as_str()), ("session", session.as_str())],
             )
             .await?;
-            list.sort_by(|a, b| {
-                (a.modification_time, &a.path).cmp(&(b.modification_time, &b.path))
-            });
             let store = table.object_store();
             let mut files = VecDeque::with_capacity(list.len());
             for f in list {

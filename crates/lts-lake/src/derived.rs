@@ -338,8 +338,7 @@ impl Lake {
     }
 
     /// The decoded data files of `spec` whose partition values match `filters`, in the order
-    /// they were written ([`files::in_write_order`]; by path between equal times, so files
-    /// written before that are in a fixed order too).
+    /// they were written ([`files::write_order`]).
     pub(crate) async fn read_partition(
         &self,
         spec: &TableSpec,
@@ -347,13 +346,9 @@ impl Lake {
         version: Option<i64>,
     ) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
         let table = self.load(spec, version).await?;
-        let list = files::list_files(spec.name, &table, filters).await?;
+        let list = files::list_in_write_order(spec.name, &table, filters).await?;
         let fetched = files::fetch(spec.name, &table, &list).await?;
-        let mut decoded = files::decode(spec.name, fetched)?;
-        decoded.sort_by(|a, b| {
-            (a.0.modification_time, &a.0.path).cmp(&(b.0.modification_time, &b.0.path))
-        });
-        Ok(decoded)
+        files::decode(spec.name, fetched)
     }
 
     /// Stores the prepared points of a session (replacing earlier ones) in one commit.

@@ -41,6 +41,24 @@ pub(crate) fn in_write_order(adds: &mut [deltalake::kernel::Add]) {
     }
 }
 
+/// The order in which lts wrote a partition's files: by logged modification time
+/// ([`in_write_order`]), by path between equal times (files written before those times were
+/// kept strictly increasing are in a fixed order too).
+pub(crate) fn write_order(a: &DataFile, b: &DataFile) -> std::cmp::Ordering {
+    (a.modification_time, &a.path).cmp(&(b.modification_time, &b.path))
+}
+
+/// The data files of `table` whose partition values match `filters`, in [`write_order`].
+pub(crate) async fn list_in_write_order(
+    name: &str,
+    table: &DeltaTable,
+    filters: &[(&str, &str)],
+) -> Result<Vec<DataFile>> {
+    let mut list = list_files(name, table, filters).await?;
+    list.sort_by(write_order);
+    Ok(list)
+}
+
 /// Parses `a=1/b=2/file` into `{a: 1, b: 2}`.
 pub(crate) fn partition_of(path: &str) -> BTreeMap<String, String> {
     path.split('/')

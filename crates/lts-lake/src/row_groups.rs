@@ -165,15 +165,12 @@ impl Lake {
     pub fn prepared_row_groups(&self, site: &SiteId, session: &SessionId) -> Result<Vec<RowGroup>> {
         self.block_on(async {
             let table = self.load(&PREPARED, None).await?;
-            let mut list = files::list_files(
+            let list = files::list_in_write_order(
                 PREPARED.name,
                 &table,
                 &[("site", site.as_str()), ("session", session.as_str())],
             )
             .await?;
-            list.sort_by(|a, b| {
-                (a.modification_time, &a.path).cmp(&(b.modification_time, &b.path))
-            });
             let store = table.object_store();
             let mut out = Vec::new();
             for f in &list {
