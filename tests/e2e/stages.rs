@@ -359,6 +359,118 @@ fn sessions_in_independent_frames_register_as_small_offsets_do() {
         (137.0, [-55.0, 35.0, -1.5]),
         (179.0, [60.0, 50.0, 2.0]),
     ];
+    let pose = |k: usize| -> nalgebra::Isometry3<f64> {
+        if k == 0 {
+            return nalgebra::Isometry3::identity();
+        }
+        let (yaw, t) = moves[k - 1];
+        nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(t[0], t[1], t[2]),
+            nalgebra::Vector3::z() * yaw.to_radians(),
+        )
+    };
+    let names = moves.map(|(yaw, _)| format!("turned {yaw} deg"));
+    register_as_small_offsets(&pose, &names);
+}
+
+/// Frames whose z is not up (a LiDAR-only odometry's map in its first scan's frame, a handheld
+/// run without gravity): the same maps tilted by 8-35 degrees about axes in the plane, on top of
+/// the turns and moves above, the reference tilted too, register as well as with their small
+/// offsets and give the same labels: prep finds each frame's tilt from its ground and levels it
+/// for the ground filter and the global search.
+#[test]
+fn sessions_in_tilted_frames_register_as_small_offsets_do() {
+    let moves = [
+        (0.0f64, 12.0, [1.0, 0.3, 0.0], [0.0, 0.0, 0.0]),
+        (90.0, 20.0, [1.0, 0.0, 0.0], [40.0, -25.0, 1.0]),
+        (137.0, 35.0, [1.0, 1.0, 0.0], [-55.0, 35.0, -1.5]),
+        (179.0, 8.0, [0.0, 1.0, 0.0], [60.0, 50.0, 2.0]),
+    ];
+    let pose = |k: usize| -> nalgebra::Isometry3<f64> {
+        let (yaw, tilt, axis, t) = moves[k];
+        let tilt = nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(nalgebra::Vector3::new(axis[0], axis[1], axis[2])),
+            f64::to_radians(tilt),
+        );
+        let yaw = nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Vector3::z_axis(),
+            f64::to_radians(yaw),
+        );
+        nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(t[0], t[1], t[2]), tilt * yaw)
+    };
+    let names = [1, 2, 3].map(|k| {
+        let (yaw, tilt, _, _) = moves[k];
+        format!("turned {yaw} deg and tilted {tilt} deg")
+    });
+    let turned = register_as_small_offsets(&pose, &names);
+    // Each frame's tilt was found and recorded, and `lts check` says so.
+    let site = SiteId::new("lot").unwrap();
+    let lake = turned.open_lake();
+    for (k, (_, tilt, _, _)) in moves.iter().enumerate() {
+        let id = SessionId::new(format!("s{k:02}")).unwrap();
+        let prep: lts_lake::stages::PrepStage = lake
+            .session(&site, &id)
+            .unwrap()
+            .unwrap()
+            .stage("prep")
+            .unwrap();
+        let up = prep.level_up.expect("a tilted frame is levelled");
+        let found = up[2].acos().to_degrees();
+        assert!(
+            (found - tilt).abs() < 0.2,
+            "{id}: found {found}, tilted {tilt}"
+        );
+    }
+    let check = turned.ok(&["check", "--site", "lot"]);
+    assert!(check.contains("frame tilted 35.0 deg"), "{check}");
+    // The network reads each session in the reference's frame levelled, as it learnt upright
+    // submaps: the ground of the map it is given is level, and 12 degrees off without that.
+    let ground_tilt_deg = |ground: &[[f32; 3]]| -> f64 {
+        let n = ground.len() as f64;
+        let mean = ground.iter().fold(nalgebra::Vector3::zeros(), |m, p| {
+            m + nalgebra::Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])) / n
+        });
+        let cov = ground.iter().fold(nalgebra::Matrix3::zeros(), |c, p| {
+            let d =
+                nalgebra::Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])) - mean;
+            c + d * d.transpose()
+        });
+        let eig = cov.symmetric_eigen();
+        let k = eig.eigenvalues.imin();
+        eig.eigenvectors
+            .column(k)
+            .z
+            .abs()
+            .clamp(0.0, 1.0)
+            .acos()
+            .to_degrees()
+    };
+    for id in ["s00", "s02"] {
+        let id = SessionId::new(id).unwrap();
+        let map = lts_model::dataset::load_session(&lake, &site, &id, true).unwrap();
+        let (as_read, levelling) =
+            lts_model::dataset::read_session(&lake, &site, &id, true).unwrap();
+        assert!(levelling.is_some(), "{id}");
+        let (level, off) = (
+            ground_tilt_deg(&map.ground),
+            ground_tilt_deg(&as_read.ground),
+        );
+        assert!(
+            level < 0.3 && (off - 12.0).abs() < 0.3,
+            "{id}: {level} levelled, {off} as read"
+        );
+        assert_eq!(map.target, as_read.target);
+    }
+}
+
+/// Simulates four sessions, ingests them as they are and moved by `pose(k)` (into two lakes),
+/// prepares, registers and labels both, and checks that each moved session's registration
+/// (named by `names[k - 1]`) is the small-offset one moved along, and its labels' ROC AUC the
+/// same; returns the moved sessions' environment.
+fn register_as_small_offsets(
+    pose: &dyn Fn(usize) -> nalgebra::Isometry3<f64>,
+    names: &[String; 3],
+) -> Env {
     let small = Env::new();
     let sim = small.path("sim");
     let cfg = small.path("config.json");
@@ -378,16 +490,6 @@ fn sessions_in_independent_frames_register_as_small_offsets_do() {
         "--no-images",
     ]);
     let turned = Env::new();
-    let pose = |k: usize| -> nalgebra::Isometry3<f64> {
-        if k == 0 {
-            return nalgebra::Isometry3::identity();
-        }
-        let (yaw, t) = moves[k - 1];
-        nalgebra::Isometry3::new(
-            nalgebra::Vector3::new(t[0], t[1], t[2]),
-            nalgebra::Vector3::z() * yaw.to_radians(),
-        )
-    };
     let moved_ply = |src: &std::path::Path, dst: &std::path::Path, m: &nalgebra::Isometry3<f64>| {
         let mut set = lts_formats::ply::read_ply(src).unwrap();
         for p in &mut set.xyz {
@@ -454,7 +556,7 @@ fn sessions_in_independent_frames_register_as_small_offsets_do() {
                 * r.pose()
                 * nalgebra::Isometry3::from_parts(o.inverse(), Default::default())
         };
-        let want = world(&fa, &ra) * pose(k).inverse();
+        let want = pose(0) * world(&fa, &ra) * pose(k).inverse();
         let got = world(&fb, &rb);
         let moved_c = pose(k) * nalgebra::Point3::new(c[0], c[1], c[2]);
         let err_m = (got * moved_c - want * moved_c).norm();
@@ -462,8 +564,8 @@ fn sessions_in_independent_frames_register_as_small_offsets_do() {
             .angle()
             .to_degrees();
         eprintln!(
-            "{id}: turned {} deg: {err_m:.4} m, {err_deg:.4} deg from the small-offset registration",
-            moves[k - 1].0
+            "{id}: {}: {err_m:.4} m, {err_deg:.4} deg from the small-offset registration",
+            names[k - 1]
         );
         assert!(
             err_m < 0.03 && err_deg < 0.1,
@@ -494,7 +596,11 @@ fn sessions_in_independent_frames_register_as_small_offsets_do() {
             auc(&small, &sim.join(format!("{id}.truth.ply"))),
             auc(&turned, &turned.path(&format!("{id}.truth.ply"))),
         );
-        eprintln!("{id}: labels ROC AUC {x:.4} with small offsets, {y:.4} turned");
+        eprintln!(
+            "{id}: labels ROC AUC {x:.4} with small offsets, {y:.4} {}",
+            names[k - 1]
+        );
         assert!((x - y).abs() <= 0.005, "{id}: {x} against {y}");
     }
+    turned
 }

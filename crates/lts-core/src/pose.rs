@@ -77,6 +77,28 @@ pub fn pose_to_3x4(p: &Pose) -> [f64; 12] {
     ]
 }
 
+/// `points` moved by `pose` (in f64, stored back as f32).
+pub fn transform_points(pose: &Pose, points: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    points
+        .iter()
+        .map(|p| {
+            let q = pose * nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect()
+}
+
+/// The pose that levels a frame whose ground's unit vertical is `up`: the smallest rotation
+/// turning `up` onto z, about the frame's origin (for an `up` of exactly -z, half a turn about
+/// x). `levelled_from_frame * p_frame = p_levelled`.
+pub fn levelling(up: [f64; 3]) -> Pose {
+    let up = Vector3::new(up[0], up[1], up[2]);
+    let turn = UnitQuaternion::rotation_between(&up, &Vector3::z()).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    });
+    Pose::from_parts(Translation3::identity(), turn)
+}
+
 /// Interpolates between two poses: linear in translation, spherical in rotation; `s` in [0, 1].
 pub fn interpolate(a: &Pose, b: &Pose, s: f64) -> Pose {
     let t: Vector3<f64> = a.translation.vector.lerp(&b.translation.vector, s);

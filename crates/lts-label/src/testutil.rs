@@ -78,6 +78,7 @@ pub fn add_session(lake: &Lake, site: &SiteId, k: usize, copies: &[[f32; 2]]) ->
                 params: serde_json::Value::Null,
                 density: lts_core::density::Density::of(&prepared.xyz),
                 chosen: Default::default(),
+                level_up: None,
             },
         );
         r.set_stage(

@@ -29,6 +29,10 @@ pub struct PrepStage {
     /// `sor.k`).
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub chosen: std::collections::BTreeMap<String, f64>,
+    /// The ground's unit vertical in the session's frame, when that frame's z was tilted from
+    /// it and prep worked on the session levelled (registration levels it too).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level_up: Option<[f64; 3]>,
 }
 
 /// `stages.register`: the session's transform to the site's reference session.

@@ -1,10 +1,10 @@
 //! The network's maps read from the lake: a session's off-ground, non-outlier points in the
-//! reference session's frame, their normals rotated with them, the ground points, and the
-//! labels where the session is labelled.
+//! reference session's frame (levelled where prep found that frame tilted), their normals
+//! rotated with them, the ground points, and the labels where the session is labelled.
 
 use lts_core::{Pose, SessionId, SiteId};
 use lts_lake::Lake;
-use lts_lake::stages::RegisterStage;
+use lts_lake::stages::{PrepStage, RegisterStage};
 use nalgebra::{Point3, Vector3};
 
 use crate::data::MapInput;
@@ -15,19 +15,56 @@ const GROUND_STRIDE: usize = 4;
 
 /// Reads one prepared session as a map; with `labels`, its labels too (an error when it has
 /// none). The registration's transform takes it to the reference frame (identity for the
-/// reference session, or with a warning for a session that was never registered).
+/// reference session, or with a warning for a session that was never registered), levelled
+/// where prep found that frame tilted ([`read_session`], [`level_map`]): the network learns
+/// and scores upright submaps.
 pub fn load_session(
     lake: &Lake,
     site: &SiteId,
     session: &SessionId,
     labels: bool,
 ) -> Result<MapInput> {
+    let (map, levelling) = read_session(lake, site, session, labels)?;
+    Ok(match levelling {
+        Some(l) => level_map(&map, &l),
+        None => map,
+    })
+}
+
+/// A map turned by `levelling` (its points, normals and ground points).
+pub fn level_map(map: &MapInput, levelling: &Pose) -> MapInput {
+    use lts_core::pose::transform_points;
+    let turn = Pose::from_parts(nalgebra::Translation3::identity(), levelling.rotation);
+    MapInput {
+        name: map.name.clone(),
+        xyz: transform_points(levelling, &map.xyz),
+        normal: transform_points(&turn, &map.normal),
+        ground: transform_points(levelling, &map.ground),
+        target: map.target.clone(),
+    }
+}
+
+/// [`load_session`] without the levelling: the map in the reference frame, and the pose that
+/// levels that frame when prep found it tilted (the reference's vertical for a registered
+/// session, the session's own otherwise).
+pub fn read_session(
+    lake: &Lake,
+    site: &SiteId,
+    session: &SessionId,
+    labels: bool,
+) -> Result<(MapInput, Option<Pose>)> {
     let name = format!("{site}/{session}");
     let record = lake
         .session(site, session)?
         .ok_or_else(|| ModelError::Data(format!("{name}: no such session in the lake")))?;
-    let pose: Pose = match record.stage::<RegisterStage>("register") {
-        Some(r) if r.converged => r.pose(),
+    let up_of = |r: &lts_lake::SessionRecord| r.stage::<PrepStage>("prep").and_then(|p| p.level_up);
+    let (pose, up): (Pose, Option<[f64; 3]>) = match record.stage::<RegisterStage>("register") {
+        Some(r) if r.converged => {
+            let reference = SessionId::new(&r.reference)
+                .ok()
+                .and_then(|id| lake.session(site, &id).ok().flatten());
+            (r.pose(), reference.as_ref().and_then(up_of))
+        }
         Some(_) => {
             return Err(ModelError::Data(format!(
                 "{name}: its registration failed; register it again before using it"
@@ -35,7 +72,7 @@ pub fn load_session(
         }
         None => {
             tracing::warn!("{name}: not registered; its own frame is used");
-            Pose::identity()
+            (Pose::identity(), up_of(&record))
         }
     };
     let prepared = lake.read_prepared(site, session)?;
@@ -61,7 +98,7 @@ pub fn load_session(
         }
         map.target = Some(l.label);
     }
-    Ok(map)
+    Ok((map, up.map(lts_core::pose::levelling)))
 }
 
 /// A prepared map as the network reads it, moved by `pose` (into the reference frame): the

@@ -60,6 +60,10 @@ pub struct Derived {
     pub density: Option<Density>,
     /// Every parameter chosen from it, by its configuration key.
     pub chosen: BTreeMap<String, f64>,
+    /// The ground's vertical, when the frame's z was tilted from it and the cloud was prepared
+    /// levelled ([`crate::level`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub level: Option<crate::level::Level>,
 }
 
 impl Derived {
@@ -79,10 +83,17 @@ impl Derived {
             .map_or("too few points to measure".to_owned(), |d| {
                 format!("spacing {:.1} cm", d.spacing_m * 100.0)
             });
-        if choices.is_empty() {
+        let chosen = if choices.is_empty() {
             format!("{spacing}; every parameter given")
         } else {
             format!("{spacing}: {} (from the data)", choices.join(", "))
+        };
+        match &self.level {
+            Some(l) => format!(
+                "{chosen}; the ground tilted {:.1} deg from the frame's z: prepared levelled",
+                l.tilt_deg
+            ),
+            None => chosen,
         }
     }
 }
@@ -107,6 +118,7 @@ impl crate::stage::PrepConfig {
             Derived {
                 density: density.copied(),
                 chosen,
+                level: None,
             },
         )
     }

@@ -5,7 +5,8 @@
 //! yaw + translation search over 2-D occupancy images, for sessions that start far apart.
 //! [`register_with_fallback`]: ICP from the recording's own guess, or from the global search's
 //! when the recording's frame lays little of the session on the reference ([`overlay`]), the
-//! other start when the first result is poor.
+//! other start when the first result is poor. [`register_levelled`]: the same for clouds whose
+//! frames' z is not up, turned level first ([`crate::level`]).
 
 use nalgebra::{Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use rayon::prelude::*;
@@ -15,6 +16,7 @@ use lts_core::Pose;
 use lts_core::voxel::KeyHasher;
 
 use crate::knn::Tree;
+use crate::level::{levelling_of, rotate};
 use crate::normals::{covariance, pca_normal};
 use crate::voxel::downsample;
 use crate::{PrepError, Result, check_finite};
@@ -1293,6 +1295,39 @@ pub fn register_with_fallback(
         _ => first,
     };
     Ok(better)
+}
+
+/// [`register_with_fallback`] for clouds whose frames' z is not up: each is turned level by
+/// the ground's vertical that prep found in it (`None`: its z is up), registered so, and the
+/// result given back between the clouds' own frames. Only a levelled pair meets the global
+/// search's and the overlay's assumptions (a turn about the vertical, the ground lowest).
+pub fn register_levelled(
+    reference: &[[f32; 3]],
+    reference_up: Option<[f64; 3]>,
+    session: &[[f32; 3]],
+    session_up: Option<[f64; 3]>,
+    initial: Pose,
+    icp: &IcpParams,
+    global: &GlobalParams,
+) -> Result<Registration> {
+    if reference_up.is_none() && session_up.is_none() {
+        return register_with_fallback(reference, session, initial, icp, global);
+    }
+    let turn = |up: Option<[f64; 3]>| up.map_or_else(UnitQuaternion::identity, levelling_of);
+    let (turn_ref, turn_ses) = (turn(reference_up), turn(session_up));
+    let level_ref = Pose::from_parts(Translation3::identity(), turn_ref);
+    let level_ses = Pose::from_parts(Translation3::identity(), turn_ses);
+    let reg = register_with_fallback(
+        &rotate(reference, &turn_ref),
+        &rotate(session, &turn_ses),
+        level_ref * initial * level_ses.inverse(),
+        icp,
+        global,
+    )?;
+    Ok(Registration {
+        reference_from_session: level_ref.inverse() * reg.reference_from_session * level_ses,
+        ..reg
+    })
 }
 
 #[cfg(test)]

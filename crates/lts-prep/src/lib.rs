@@ -4,6 +4,7 @@
 //! - [`csf`]: Cloth Simulation Filter (Zhang et al. 2016), a ground / off-ground flag per point.
 //! - [`ground`]: CSF followed by an upright-surface check: the ground flag lts stores.
 //! - [`sor`]: statistical outlier removal (mean distance to the k nearest neighbours).
+//! - [`level`]: the ground's vertical in a frame whose z is not up, and the levelling.
 //! - [`normals`]: PCA normals over k nearest neighbours or a radius, consistently oriented.
 //! - [`icp`]: coarse-to-fine point-to-plane ICP (and GICP) on SE(3), a global yaw + translation
 //!   search for sessions that start far apart, and [`icp::register_with_fallback`].
@@ -20,6 +21,7 @@ mod grid_knn;
 pub mod ground;
 pub mod icp;
 mod knn;
+pub mod level;
 pub mod normals;
 pub mod shard;
 pub mod sor;

@@ -222,9 +222,8 @@ pub fn commit_prep(lake: &Lake, job: &JobId) -> Result<PrepJobReport, PrepJobErr
         match decode(&files, &plan, task) {
             Ok(map) => {
                 // What the worker chose is a function of the points and the parameters: the
-                // same density, measured again here.
-                let density = lts_core::density::Density::of(&map.xyz);
-                let (_, derived) = plan.params.resolve(density.as_ref());
+                // same tilt and density, measured again here.
+                let derived = crate::stage::derived_of(&map.xyz, &plan.params);
                 let prepared = Prepared { map, derived };
                 maps.push((task.session.clone(), prepared, task.points_version))
             }

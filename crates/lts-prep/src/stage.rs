@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::derived::{Derived, SOR_K};
 use crate::ground::{GroundParams, ground_filter, ground_filter_in};
-use crate::icp::{GlobalParams, IcpParams, Registration, Start, register_with_fallback, residual};
+use crate::icp::{GlobalParams, IcpParams, Registration, Start, register_levelled, residual};
+use crate::level::{LevelParams, ground_up, rotate};
 use crate::normals::NormalParams;
 use crate::sor::{SorParams, sor_outliers};
 
@@ -41,6 +42,9 @@ pub struct PrepConfig {
     pub sor: SorParams,
     /// Normals.
     pub normals: NormalParams,
+    /// The levelling of frames whose z is not up.
+    #[serde(default, skip_serializing_if = "LevelParams::is_default")]
+    pub level: LevelParams,
 }
 
 /// Parameters of `lts register`.
@@ -106,12 +110,57 @@ pub fn needs_prep(r: &SessionRecord, cfg: &PrepConfig) -> bool {
 /// when given, else upwards), the ground (CSF plus the upright-normal check), SOR outliers among
 /// the off-ground points. What [`prep_session`] does to a session, for clouds that are not in
 /// the lake.
+///
+/// A cloud whose ground is tilted more than `cfg.level.min_tilt_deg` from its frame's z
+/// ([`crate::level`]) is prepared turned level, and its normals turned back: the ground, the
+/// outliers and the normals are the session's own, in its own frame, and the levelling is
+/// recorded in [`Derived::level`].
 pub fn prepare_points(
     xyz: Vec<[f32; 3]>,
     sensor: Option<&[[f32; 3]]>,
     cfg: &PrepConfig,
 ) -> Result<Prepared, crate::error::PrepError> {
     crate::check_finite(&xyz)?;
+    let Some(level) = tilt_of(&xyz, cfg) else {
+        return prepare_upright(xyz, sensor, cfg);
+    };
+    let turn = level.levelling();
+    tracing::info!(
+        tilt_deg = level.tilt_deg,
+        "the ground is tilted from the frame's z: prepared levelled"
+    );
+    let levelled = rotate(&xyz, &turn);
+    let sensor = sensor.map(|s| rotate(s, &turn));
+    let mut out = prepare_upright(levelled, sensor.as_deref(), cfg)?;
+    out.map.normal = rotate(&out.map.normal, &turn.inverse());
+    out.map.xyz = xyz;
+    out.derived.level = Some(level);
+    Ok(out)
+}
+
+/// The ground's vertical of `xyz` when it is tilted enough from z for prep to level the cloud.
+fn tilt_of(xyz: &[[f32; 3]], cfg: &PrepConfig) -> Option<crate::level::Level> {
+    ground_up(xyz, &cfg.level).filter(|l| l.tilt_deg > cfg.level.min_tilt_deg)
+}
+
+/// What [`prepare_points`] chose from `xyz` under `cfg` (a function of the points and the
+/// parameters), measured again: for a sharded job's commit, whose workers send back maps.
+pub(crate) fn derived_of(xyz: &[[f32; 3]], cfg: &PrepConfig) -> Derived {
+    let level = tilt_of(xyz, cfg);
+    let density = match &level {
+        Some(l) => lts_core::density::Density::of(&rotate(xyz, &l.levelling())),
+        None => lts_core::density::Density::of(xyz),
+    };
+    let (_, derived) = cfg.resolve(density.as_ref());
+    Derived { level, ..derived }
+}
+
+/// [`prepare_points`] for a cloud whose z is up.
+fn prepare_upright(
+    xyz: Vec<[f32; 3]>,
+    sensor: Option<&[[f32; 3]]>,
+    cfg: &PrepConfig,
+) -> Result<Prepared, crate::error::PrepError> {
     let start = std::time::Instant::now();
     // One tree over every point, for the density and the normals.
     let tree = if xyz.len() >= 2 {
@@ -244,6 +293,7 @@ pub fn publish_prep(
                 params: serde_json::to_value(cfg).unwrap_or_default(),
                 density: p.derived.density,
                 chosen: p.derived.chosen.clone(),
+                level_up: p.derived.level.map(|l| l.up),
             };
             r.set_stage("prep", &stage);
             // Registration and labels rest on the prepared points: they must be redone.
@@ -323,6 +373,15 @@ pub fn reference_of(
     }
 }
 
+/// What registration needs of the reference session.
+struct Reference<'a> {
+    session: &'a SessionId,
+    /// Its registration points.
+    points: &'a [[f32; 3]],
+    /// Its ground's vertical, when prep found its frame tilted.
+    up: Option<[f64; 3]>,
+}
+
 /// The registration of one session to the reference's points (a failure recorded, not
 /// returned: one session that cannot be registered does not stop the others).
 fn register_one(
@@ -330,10 +389,11 @@ fn register_one(
     site: &SiteId,
     r: &SessionRecord,
     prep: &PrepStage,
-    ref_pts: &[[f32; 3]],
-    reference: &SessionId,
+    reference: &Reference<'_>,
     cfg: &RegisterConfig,
 ) -> Result<RegisterStage, StageError> {
+    let (ref_pts, ref_up) = (reference.points, reference.up);
+    let reference = reference.session;
     let pts = registration_points(&lake.read_prepared(site, &r.session)?);
     // The recordings' own poses put every session in the shared site frame already: the
     // initial guess is the identity there.
@@ -350,7 +410,15 @@ fn register_one(
             }
         })
     } else {
-        register_with_fallback(ref_pts, &pts, Pose::identity(), &cfg.icp, &cfg.global)
+        register_levelled(
+            ref_pts,
+            ref_up,
+            &pts,
+            prep.level_up,
+            Pose::identity(),
+            &cfg.icp,
+            &cfg.global,
+        )
     };
     let method = if cfg.trust_poses { "trusted" } else { "icp" };
     let stage = |reg: &Registration, method: &str, reason: Option<String>| RegisterStage {
@@ -435,6 +503,11 @@ pub fn register_site(
         ))
     })?;
     let ref_pts = registration_points(&lake.read_prepared(site, &reference.session)?);
+    let reference_input = Reference {
+        session: &reference.session,
+        points: &ref_pts,
+        up: ref_prep.level_up,
+    };
     let mut reports = Vec::new();
     for r in &records {
         let Some(prep) = r.stage::<PrepStage>("prep") else {
@@ -470,7 +543,7 @@ pub fn register_site(
                 pyramid_m: Vec::new(),
             }
         } else {
-            register_one(lake, site, r, &prep, &ref_pts, &reference.session, cfg)?
+            register_one(lake, site, r, &prep, &reference_input, cfg)?
         };
         if let Some(why) = &stage.reason {
             tracing::warn!(

@@ -6,7 +6,6 @@
 
 use lts_core::Pose;
 use lts_core::rng::SplitMix64;
-use nalgebra::Point3;
 
 /// A sampled scene.
 #[derive(Debug, Clone, Default)]
@@ -202,13 +201,7 @@ fn inside_any(shapes: &[Shape], x: f64, y: f64) -> bool {
     })
 }
 
-/// Applies a pose to f32 points (in f64).
+/// Applies a pose to f32 points (in f64): [`lts_core::pose::transform_points`].
 pub fn transform(pose: &Pose, points: &[[f32; 3]]) -> Vec<[f32; 3]> {
-    points
-        .iter()
-        .map(|p| {
-            let q = pose * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-            [q.x as f32, q.y as f32, q.z as f32]
-        })
-        .collect()
+    lts_core::pose::transform_points(pose, points)
 }

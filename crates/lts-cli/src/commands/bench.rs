@@ -454,6 +454,82 @@ fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyho
     let far_err_deg = (far_reg.reference_from_session.rotation.inverse() * want.rotation)
         .angle()
         .to_degrees();
+    // And tilted 20 degrees on top, as a LiDAR-only odometry's frame is: levelled by the
+    // ground's vertical that prep finds (timed apart), then registered as above.
+    let tilt = nalgebra::UnitQuaternion::from_axis_angle(
+        &nalgebra::Unit::new_normalize(nalgebra::Vector3::new(1.0, 0.4, 0.0)),
+        20f64.to_radians(),
+    );
+    let tilted_move = Pose::from_parts(moved.translation, tilt * moved.rotation);
+    let tilted: Vec<[f32; 3]> = session
+        .iter()
+        .map(|q| {
+            let m = tilted_move
+                * nalgebra::Point3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]));
+            [m.x as f32, m.y as f32, m.z as f32]
+        })
+        .collect();
+    let level_params = lts_prep::level::LevelParams::default();
+    let t = Instant::now();
+    let level_up = |cloud: &[[f32; 3]]| {
+        lts_prep::level::ground_up(cloud, &level_params)
+            .filter(|l| l.tilt_deg > level_params.min_tilt_deg)
+            .map(|l| l.up)
+    };
+    let (ref_up, tilted_up) = (level_up(&reference), level_up(&tilted));
+    let level_s = t.elapsed().as_secs_f64() / 2.0;
+    let t = Instant::now();
+    let tilted_reg = lts_prep::icp::register_levelled(
+        &reference,
+        ref_up,
+        &tilted,
+        tilted_up,
+        Pose::identity(),
+        &IcpParams::default(),
+        &GlobalParams::default(),
+    )?;
+    let tilted_s = t.elapsed().as_secs_f64();
+    // The same without the levelling, as lts registered such a session before it.
+    let t = Instant::now();
+    let unlevelled_reg = register_with_fallback(
+        &reference,
+        &tilted,
+        Pose::identity(),
+        &IcpParams::default(),
+        &GlobalParams::default(),
+    )?;
+    let unlevelled_s = t.elapsed().as_secs_f64();
+    let tilted_want = reg.reference_from_session * tilted_move.inverse();
+    let tilted_centre = tilted_move * (moved.inverse() * centre);
+    let off_by = |r: &lts_prep::icp::Registration| {
+        (
+            (r.reference_from_session * tilted_centre - tilted_want * tilted_centre).norm(),
+            (r.reference_from_session.rotation.inverse() * tilted_want.rotation)
+                .angle()
+                .to_degrees(),
+        )
+    };
+    let (tilted_err_m, tilted_err_deg) = off_by(&tilted_reg);
+    let (unlevelled_err_m, unlevelled_err_deg) = off_by(&unlevelled_reg);
+    // What the levelling is for: the ground. The tilted session prepared levelled and as it is,
+    // each against the upright session's ground flags.
+    let prep_cfg = lts_prep::stage::PrepConfig::default();
+    let no_level = lts_prep::stage::PrepConfig {
+        level: lts_prep::level::LevelParams {
+            max_tilt_deg: 0.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let upright = lts_prep::stage::prepare_points(session.clone(), None, &prep_cfg)?;
+    let same_ground = |cfg: &lts_prep::stage::PrepConfig| -> anyhow::Result<f64> {
+        let p = lts_prep::stage::prepare_points(tilted.clone(), None, cfg)?;
+        let same = (p.map.ground.iter().zip(&upright.map.ground))
+            .filter(|(a, b)| a == b)
+            .count();
+        Ok(same as f64 / session.len().max(1) as f64)
+    };
+    let (levelled_same, unlevelled_same) = (same_ground(&prep_cfg)?, same_ground(&no_level)?);
     lts_label::bench::write_npy_f32(&dir.join("ref.npy"), &reference)?;
     lts_label::bench::write_npy_f32(&dir.join("ses.npy"), &session)?;
     let py = std::process::Command::new("python3")
@@ -528,6 +604,43 @@ fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyho
             lts_prep::icp::Start::GlobalSearch => "global search's guess",
         },
         if far_reg.converged {
+            ""
+        } else {
+            " (did not converge)"
+        }
+    );
+    println!(
+        "{:<44} {:>8.2} s   {:.2}x the small offset; {:.3} m, {:.3} deg from the small-offset result; frame tilt found {}, {:.2} s a cloud{}",
+        "registration, as above and tilted 20 deg",
+        tilted_s,
+        tilted_s / icp_s.max(1e-9),
+        tilted_err_m,
+        tilted_err_deg,
+        tilted_up.map_or("none".to_owned(), |u| format!(
+            "{:.2} deg",
+            u[2].clamp(-1.0, 1.0).acos().to_degrees()
+        )),
+        level_s,
+        if tilted_reg.converged {
+            ""
+        } else {
+            " (did not converge)"
+        }
+    );
+    println!(
+        "{:<44} {:>7.2} %   {:.2} % without the levelling",
+        "ground flags of the tilted session as upright",
+        100.0 * levelled_same,
+        100.0 * unlevelled_same
+    );
+    println!(
+        "{:<44} {:>8.2} s   {:.2}x the small offset; {:.3} m, {:.3} deg from the small-offset result{}",
+        "registration, tilted, without the levelling",
+        unlevelled_s,
+        unlevelled_s / icp_s.max(1e-9),
+        unlevelled_err_m,
+        unlevelled_err_deg,
+        if unlevelled_reg.converged {
             ""
         } else {
             " (did not converge)"

@@ -35,7 +35,13 @@ pub fn run(ctx: &Context, a: CheckArgs) -> anyhow::Result<()> {
             let spacing = s
                 .spacing_m
                 .map_or(String::new(), |d| format!(", spacing {:.1} cm", d * 100.0));
-            println!("{site}/{}: {} points{spacing}, {reg}", s.session, s.points);
+            let tilt = s.tilt_deg.map_or(String::new(), |t| {
+                format!(", frame tilted {t:.1} deg from the ground's vertical (levelled)")
+            });
+            println!(
+                "{site}/{}: {} points{spacing}{tilt}, {reg}",
+                s.session, s.points
+            );
             if let Some(why) = &s.reason {
                 println!("  {why}");
             }

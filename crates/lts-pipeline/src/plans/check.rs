@@ -54,6 +54,10 @@ pub struct SessionCheck {
     pub spacing_m: Option<f64>,
     /// The parameters prep chose from its points, by configuration key.
     pub chosen: std::collections::BTreeMap<String, f64>,
+    /// How far its frame's z is tilted from the ground's vertical (degrees), when prep found it
+    /// tilted and prepared (and registration registers) it levelled.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tilt_deg: Option<f64>,
     /// The reference it was registered to, when it was.
     pub reference: Option<String>,
     /// How (`icp`, `trusted`, `reference`, `failed`).
@@ -89,6 +93,10 @@ pub fn check_site(lake: &Lake, site: &SiteId) -> anyhow::Result<Vec<SessionCheck
                 points: r.num_points,
                 prepared: prep.is_some(),
                 spacing_m: prep.as_ref().and_then(|p| p.density).map(|d| d.spacing_m),
+                tilt_deg: prep
+                    .as_ref()
+                    .and_then(|p| p.level_up)
+                    .map(|u| u[2].clamp(-1.0, 1.0).acos().to_degrees()),
                 chosen: prep.map(|p| p.chosen).unwrap_or_default(),
                 reference: reg.as_ref().map(|g| g.reference.clone()),
                 method: reg.as_ref().map(|g| g.method.clone()),

@@ -127,7 +127,11 @@ pub fn prediction_meta(
 /// make it a session of a new site: the same readers, frame, point order, sensor poses for the
 /// normals and preparation, so that a session's own recording is scored as the session is
 /// (MCAP, PLY, PCD, KITTI .bin).
-pub fn load_file(path: &Path) -> anyhow::Result<(MapInput, lts_core::LocalFrame)> {
+/// With the map, its frame and, when prep found the recording's frame tilted, the pose that
+/// levels it (the network scores it levelled, as a session of the lake).
+pub fn load_file(
+    path: &Path,
+) -> anyhow::Result<(MapInput, lts_core::LocalFrame, Option<lts_core::Pose>)> {
     let opts = lts_ingest::IngestOptions::new(SiteId::new("input")?, SessionId::new("input")?);
     let rec = lts_ingest::read_recording(&[path.to_path_buf()], &opts, &lts_core::NoProgress)
         .with_context(|| format!("reading {}", path.display()))?;
@@ -146,7 +150,11 @@ pub fn load_file(path: &Path) -> anyhow::Result<(MapInput, lts_core::LocalFrame)
         &prepared.map,
         &lts_core::Pose::identity(),
     );
-    Ok((map, rec.frame))
+    let levelling = prepared
+        .derived
+        .level
+        .map(|l| lts_core::pose::levelling(l.up));
+    Ok((map, rec.frame, levelling))
 }
 
 /// Every point's mean score over `models` (each with its own rotations and scoring unless the
@@ -200,21 +208,24 @@ pub fn predict(
         );
     }
     let start = std::time::Instant::now();
-    let (map, frame, session) = match &plan.input {
+    let (map, frame, session, levelling) = match &plan.input {
         PredictInput::Session { site, session } => {
-            let map = lts_model::dataset::load_session(lake, site, session, false)?;
+            let (map, levelling) = lts_model::dataset::read_session(lake, site, session, false)?;
             let rec = lake
                 .session(site, session)?
                 .with_context(|| format!("{site}/{session}: not a session of the lake"))?;
-            (map, rec.local_frame(), Some((site, session)))
+            (map, rec.local_frame(), Some((site, session)), levelling)
         }
         PredictInput::File(path) => {
-            let (map, frame) = load_file(path)?;
-            (map, frame, None)
+            let (map, frame, levelling) = load_file(path)?;
+            (map, frame, None, levelling)
         }
     };
     let infer = model.infer(plan.rotations, plan.scoring);
-    let scored = mean_scores(&models, &map, plan, progress);
+    // Scored levelled where the frame is tilted; the scores go out with the points as read.
+    let levelled = levelling.map(|l| lts_model::dataset::level_map(&map, &l));
+    let scored = mean_scores(&models, levelled.as_ref().unwrap_or(&map), plan, progress);
+    drop(levelled);
     progress.finish();
     let (score, votes) = scored?;
     let points = score.len();

@@ -276,8 +276,12 @@ fn restore_predictions(
     };
     let trained = lts_model::model_dir::TrainedModel::load(&dir, &lts_model::device())?;
     let infer = trained.infer(rotations, Some(scoring));
-    let map = lts_model::dataset::load_session(lake, site, session, false)?;
-    let (score, votes) = trained.predict(&map, batch, &infer, progress)?;
+    // As `lts predict` scored it: levelled where the frame is tilted, stored as read.
+    let (map, levelling) = lts_model::dataset::read_session(lake, site, session, false)?;
+    let levelled = levelling.map(|l| lts_model::dataset::level_map(&map, &l));
+    let (score, votes) =
+        trained.predict(levelled.as_ref().unwrap_or(&map), batch, &infer, progress)?;
+    drop(levelled);
     progress.finish();
     let pm = lts_core::PredictionMap {
         xyz: map.xyz,

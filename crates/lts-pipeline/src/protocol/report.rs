@@ -415,7 +415,8 @@ fn scores_of(
     trained_on_it: bool,
 ) -> anyhow::Result<(PredictionRow, MapScores)> {
     let sid = SessionId::new(session)?;
-    let map = lts_model::dataset::load_session(lake, &area.site, &sid, true)?;
+    // The points as the predictions table stores them (not levelled).
+    let (map, _) = lts_model::dataset::read_session(lake, &area.site, &sid, true)?;
     let labels = map.target.clone().unwrap_or_default();
     let truth = truth_of_points(lake, area, session, &map.xyz)?.dynamic;
     let mut res = Vec::new();
