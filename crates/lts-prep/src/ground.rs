@@ -53,28 +53,31 @@ pub fn ground_filter(
     }
     crate::check_finite(points)?;
     let tree = Tree::new(points)?;
-    ground_filter_in(points, &tree, sensor, p, normals)
+    ground_filter_in(points, tree, sensor, p, normals)
 }
 
 /// [`ground_filter`] with the k-d tree over `points` already built (prep builds it once, for
-/// the density and the normals); `points` must hold more than `normals.k` points.
+/// the density and the normals); `points` must hold more than `normals.k` points. The normals
+/// come first and the tree is dropped before the cloth is hung, so that the two are never in
+/// memory together (the flags are the same in either order).
 pub(crate) fn ground_filter_in(
     points: &[[f32; 3]],
-    tree: &Tree,
+    tree: Tree,
     sensor: Option<&[[f32; 3]]>,
     p: &GroundParams,
     normals: &NormalParams,
 ) -> Result<(Vec<bool>, Vec<[f32; 3]>)> {
     let start = std::time::Instant::now();
     debug_assert!(points.len() > normals.k);
-    let mut ground = csf_ground(points, &p.csf)?;
-    let csf_s = start.elapsed().as_secs_f64();
     check_normal_inputs(points, sensor, normals)?;
-    let n = normals_in(points, tree, sensor, normals);
+    let n = normals_in(points, &tree, sensor, normals);
+    drop(tree);
+    let normals_s = start.elapsed().as_secs_f64();
+    let mut ground = csf_ground(points, &p.csf)?;
     tracing::debug!(
         points = points.len(),
-        csf_s,
-        normals_s = start.elapsed().as_secs_f64() - csf_s,
+        normals_s,
+        csf_s = start.elapsed().as_secs_f64() - normals_s,
         "ground filter"
     );
     refine_by_normals(&mut ground, &n, p.min_normal_z);

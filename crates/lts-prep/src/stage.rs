@@ -172,13 +172,13 @@ fn prepare_upright(
         .as_ref()
         .and_then(|t| lts_core::density::Density::with_tree(&xyz, t));
     let (cfg, derived) = cfg.resolve(density.as_ref());
-    let (ground, normal) = match &tree {
+    // The tree goes with the normals, before the cloth is hung.
+    let (ground, normal) = match tree {
         Some(t) if xyz.len() > cfg.normals.k => {
             ground_filter_in(&xyz, t, sensor, &cfg.ground, &cfg.normals)?
         }
         _ => ground_filter(&xyz, sensor, &cfg.ground, &cfg.normals)?,
     };
-    drop(tree);
     let ground_s = start.elapsed().as_secs_f64();
     let k_needed = cfg.sor.k.unwrap_or(SOR_K).max(cfg.normals.k);
     // Outliers among the off-ground points: the ground is not labelled.
@@ -244,18 +244,28 @@ pub fn prepare_session_map(
     poses: &[lts_lake::PoseRow],
     cfg: &PrepConfig,
 ) -> Result<Prepared, crate::error::PrepError> {
-    let sensor_of = |i: usize| -> [f32; 3] {
-        poses
-            .get(map.scan[i] as usize)
-            .map(|p| {
-                let t = p.local_from_sensor.translation.vector;
-                [t.x as f32, t.y as f32, t.z as f32]
+    // Only the points and their scans are needed (the intensities are not kept in memory).
+    let lts_core::SessionMap { xyz, scan, .. } = map;
+    // Normals of every point (the ground check needs them), oriented towards the sensor of its
+    // scan; a point whose scan has no pose, upwards (a sensor 10 m above it). With no pose at
+    // all (a map, as SLAM tools export them) that is the orientation without sensors, which
+    // then saves a position per point.
+    let posed = scan.iter().any(|&s| (s as usize) < poses.len());
+    let sensor: Option<Vec<[f32; 3]>> = posed.then(|| {
+        xyz.iter()
+            .zip(&scan)
+            .map(|(q, &s)| {
+                poses
+                    .get(s as usize)
+                    .map_or([q[0], q[1], q[2] + 10.0], |p| {
+                        let t = p.local_from_sensor.translation.vector;
+                        [t.x as f32, t.y as f32, t.z as f32]
+                    })
             })
-            .unwrap_or([map.xyz[i][0], map.xyz[i][1], map.xyz[i][2] + 10.0])
-    };
-    // Normals of every point (the ground check needs them), oriented towards the sensor.
-    let sensor: Vec<[f32; 3]> = (0..map.len()).map(sensor_of).collect();
-    prepare_points(map.xyz, Some(&sensor), cfg)
+            .collect()
+    });
+    drop(scan);
+    prepare_points(xyz, sensor.as_deref(), cfg)
 }
 
 /// Writes the prepared maps of sessions of `site` (each with the points version it was computed
