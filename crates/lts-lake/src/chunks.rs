@@ -380,6 +380,44 @@ mod tests {
         }
     }
 
+    #[test]
+    fn a_prepared_file_written_a_part_at_a_time_is_the_one_written_at_once() {
+        let (site, session) = ids();
+        let map = session_of(3 * ROW_GROUP_ROWS + 77);
+        let file_of = |part_rows: usize| -> (String, i64) {
+            let dir = tempfile::tempdir().expect("tempdir");
+            let lake = Lake::open(dir.path().to_str().expect("utf-8")).expect("lake");
+            lake.write_prepared_parts(&site, &[(session.clone(), &map)], part_rows)
+                .expect("write");
+            assert_eq!(lake.read_prepared(&site, &session).expect("read"), map);
+            let files = lake
+                .block_on(async {
+                    let t = lake.load(&crate::schema::PREPARED, None).await?;
+                    files::list_files(crate::schema::PREPARED.name, &t, &[]).await
+                })
+                .expect("files");
+            assert_eq!(files.len(), 1, "{part_rows} rows a part");
+            let sha = checksum::recorded(&files[0].path).unwrap_or_default();
+            (sha.to_owned(), files[0].size)
+        };
+        // One part, and parts of one and of two row groups: the same file (its name ends in
+        // its SHA-256), which is also what one batch of the whole session encodes to.
+        let whole = file_of(64 * ROW_GROUP_ROWS);
+        assert_eq!(file_of(ROW_GROUP_ROWS), whole);
+        assert_eq!(file_of(2 * ROW_GROUP_ROWS), whole);
+        let dir = tempfile::tempdir().expect("tempdir");
+        let lake = Lake::open(dir.path().to_str().expect("utf-8")).expect("lake");
+        let table = lake
+            .block_on(lake.load(&crate::schema::PREPARED, None))
+            .expect("table");
+        let w = crate::writer::DataWriter::for_table(&crate::schema::PREPARED, &table);
+        let batch = crate::derived::prepared_batch(&site, &session, &map).expect("batch");
+        let (bytes, sha, _) = w
+            .encode(&batch, crate::writer::Encoding::CURRENT)
+            .expect("encode");
+        assert_eq!((sha, bytes.len() as i64), whole);
+    }
+
     fn labels_of(n: usize) -> LabelMap {
         LabelMap {
             xyz: (0..n).map(|i| [i as f32, -(i as f32), 0.5]).collect(),

@@ -25,6 +25,20 @@ pub(crate) fn prepared_batch(
     session: &SessionId,
     m: &PreparedMap,
 ) -> Result<RecordBatch> {
+    prepared_rows_batch(site, session, m, 0..m.len())
+}
+
+/// Rows of a prepared file written a part at a time: a multiple of the row group's rows, so
+/// that the file is the one a single batch gives ([`crate::writer::DataWriter::encode_parts`]).
+pub(crate) const PREPARED_PART_ROWS: usize = 16 * crate::writer::ROW_GROUP_ROWS;
+
+/// The prepared table's batch of the rows `rows` of `m`.
+pub(crate) fn prepared_rows_batch(
+    site: &SiteId,
+    session: &SessionId,
+    m: &PreparedMap,
+    rows: std::ops::Range<usize>,
+) -> Result<RecordBatch> {
     let n = m.len();
     if m.ground.len() != n || m.outlier.len() != n || m.normal.len() != n {
         return Err(LakeError::corrupt(
@@ -32,19 +46,21 @@ pub(crate) fn prepared_batch(
             "prepared columns differ in length",
         ));
     }
+    let (xyz, normal) = (&m.xyz[rows.clone()], &m.normal[rows.clone()]);
+    let len = rows.len();
     RecordBatch::try_new(
         PREPARED.arrow_schema(),
         vec![
-            crate::writer::repeated(site.as_str(), n),
-            crate::writer::repeated(session.as_str(), n),
-            f32s(m.xyz.iter().map(|p| p[0])),
-            f32s(m.xyz.iter().map(|p| p[1])),
-            f32s(m.xyz.iter().map(|p| p[2])),
-            Arc::new(BooleanArray::from(m.ground.clone())),
-            Arc::new(BooleanArray::from(m.outlier.clone())),
-            f32s(m.normal.iter().map(|p| p[0])),
-            f32s(m.normal.iter().map(|p| p[1])),
-            f32s(m.normal.iter().map(|p| p[2])),
+            crate::writer::repeated(site.as_str(), len),
+            crate::writer::repeated(session.as_str(), len),
+            f32s(xyz.iter().map(|p| p[0])),
+            f32s(xyz.iter().map(|p| p[1])),
+            f32s(xyz.iter().map(|p| p[2])),
+            Arc::new(BooleanArray::from(m.ground[rows.clone()].to_vec())),
+            Arc::new(BooleanArray::from(m.outlier[rows].to_vec())),
+            f32s(normal.iter().map(|p| p[0])),
+            f32s(normal.iter().map(|p| p[1])),
+            f32s(normal.iter().map(|p| p[2])),
         ],
     )
     .map_err(|e| LakeError::arrow(PREPARED.name, e))
@@ -247,31 +263,17 @@ impl Lake {
         Ok(adds)
     }
 
-    /// Replaces, in one commit, the files of `spec` for the given sessions of `site` by the
-    /// files of `batches`.
-    fn replace_sessions(
-        &self,
-        spec: &TableSpec,
-        site: &SiteId,
-        sessions: &[SessionId],
-        batches: Vec<RecordBatch>,
-        operation: &str,
-        meta: &HashMap<String, Value>,
-    ) -> Result<i64> {
-        let doomed = |f: &DataFile| {
+    /// Whether a data file holds one of `sessions` of `site` (the files a stage's run replaces).
+    fn of_sessions<'a>(
+        site: &'a SiteId,
+        sessions: &'a [SessionId],
+    ) -> impl Fn(&DataFile) -> bool + 'a {
+        move |f: &DataFile| {
             f.partition.get("site").map(String::as_str) == Some(site.as_str())
                 && f.partition
                     .get("session")
                     .is_some_and(|s| sessions.iter().any(|x| x.as_str() == s))
-        };
-        self.replace_files(
-            spec,
-            doomed,
-            format!("site = '{site}'"),
-            batches,
-            operation,
-            meta,
-        )
+        }
     }
 
     /// Replaces, in one commit, the files of `spec` that `doomed` selects by the files of
@@ -368,10 +370,19 @@ impl Lake {
         site: &SiteId,
         maps: &[(SessionId, &PreparedMap)],
     ) -> Result<i64> {
-        let batches = maps
-            .iter()
-            .map(|(s, m)| prepared_batch(site, s, m))
-            .collect::<Result<Vec<_>>>()?;
+        self.write_prepared_parts(site, maps, PREPARED_PART_ROWS)
+    }
+
+    /// [`Lake::write_prepared_many`] with each session's file encoded `part_rows` rows at a
+    /// time (a multiple of the row group's rows): the columns of one part are built at a time,
+    /// not those of a whole session beside its prepared map.
+    pub(crate) fn write_prepared_parts(
+        &self,
+        site: &SiteId,
+        maps: &[(SessionId, &PreparedMap)],
+        part_rows: usize,
+    ) -> Result<i64> {
+        debug_assert!(part_rows > 0 && part_rows.is_multiple_of(crate::writer::ROW_GROUP_ROWS));
         let sessions: Vec<SessionId> = maps.iter().map(|(s, _)| s.clone()).collect();
         let mut meta = HashMap::new();
         meta.insert(
@@ -384,7 +395,34 @@ impl Lake {
                     .join(","),
             ),
         );
-        self.replace_sessions(&PREPARED, site, &sessions, batches, "prep", &meta)
+        self.block_on(async {
+            let table = self.load(&PREPARED, None).await?;
+            let w = crate::writer::DataWriter::for_table(&PREPARED, &table);
+            let mut adds = Vec::with_capacity(maps.len());
+            for (session, m) in maps.iter().filter(|(_, m)| !m.is_empty()) {
+                let starts = (0..m.len()).step_by(part_rows);
+                let parts = starts.map(|a| {
+                    prepared_rows_batch(
+                        site,
+                        session,
+                        m,
+                        a..a.saturating_add(part_rows).min(m.len()),
+                    )
+                });
+                let values = [site.to_string(), session.to_string()];
+                adds.push(w.write_parts(&values, parts).await?);
+            }
+            files::in_write_order(&mut adds);
+            self.commit_replacing(
+                &PREPARED,
+                Self::of_sessions(site, &sessions),
+                format!("site = '{site}'"),
+                &adds,
+                "prep",
+                &meta,
+            )
+            .await
+        })
     }
 
     /// Reads the prepared points of a session (empty when it was not prepared).

@@ -241,14 +241,19 @@ impl DataWriter {
         batch: &RecordBatch,
         encoding: Encoding,
     ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
+        self.encode_parts(std::iter::once(Ok(batch.clone())), encoding)
+    }
+
+    /// [`DataWriter::encode`] of the rows of `parts` (batches of the table's columns, of one
+    /// partition), one after the other: only one part's columns are built at a time. With
+    /// parts of a multiple of [`ROW_GROUP_ROWS`] rows (the last one excepted), the file is the
+    /// same byte for byte as one batch of all the rows gives.
+    pub(crate) fn encode_parts(
+        &self,
+        parts: impl Iterator<Item = Result<RecordBatch>>,
+        encoding: Encoding,
+    ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
         let name = self.spec.name;
-        let cols = self
-            .file_idx
-            .iter()
-            .map(|&i| batch.column(i).clone())
-            .collect::<Vec<_>>();
-        let file_batch = RecordBatch::try_new(self.file_schema.clone(), cols)
-            .map_err(|e| LakeError::arrow(name, e))?;
         let mut buf = Vec::new();
         let parquet_err = |e: parquet::errors::ParquetError| LakeError::Corrupt {
             table: name.to_owned(),
@@ -260,10 +265,31 @@ impl DataWriter {
             Some(writer_properties(&self.file_schema, encoding)),
         )
         .map_err(parquet_err)?;
-        w.write(&file_batch).map_err(parquet_err)?;
+        for batch in parts {
+            let batch = batch?;
+            let cols = self
+                .file_idx
+                .iter()
+                .map(|&i| batch.column(i).clone())
+                .collect::<Vec<_>>();
+            let file_batch = RecordBatch::try_new(self.file_schema.clone(), cols)
+                .map_err(|e| LakeError::arrow(name, e))?;
+            w.write(&file_batch).map_err(parquet_err)?;
+        }
         let meta = w.close().map_err(parquet_err)?;
         let sha = crate::hash::sha256(&buf);
         Ok((buf, sha, meta))
+    }
+
+    /// Writes one data file of the partition `values` from `parts` ([`DataWriter::encode_parts`])
+    /// and returns its add action.
+    pub(crate) async fn write_parts(
+        &self,
+        values: &[String],
+        parts: impl Iterator<Item = Result<RecordBatch>>,
+    ) -> Result<Add> {
+        let file = self.encode_parts(parts, Encoding::CURRENT)?;
+        self.put_file(values, file).await
     }
 
     /// Puts `bytes` at `path` (relative to the table root).
