@@ -33,7 +33,7 @@ pub struct LevelParams {
 impl Default for LevelParams {
     fn default() -> Self {
         Self {
-            min_tilt_deg: 2.0,
+            min_tilt_deg: 5.0,
             max_tilt_deg: 45.0,
         }
     }
