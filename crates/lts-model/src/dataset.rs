@@ -31,6 +31,15 @@ pub fn load_session(
     })
 }
 
+/// The map the network is given: `map` turned by `levelling` ([`level_map`]), or `map` itself
+/// where its frame needs none.
+pub fn levelled<'a>(map: &'a MapInput, levelling: Option<&Pose>) -> std::borrow::Cow<'a, MapInput> {
+    match levelling {
+        Some(l) => std::borrow::Cow::Owned(level_map(map, l)),
+        None => std::borrow::Cow::Borrowed(map),
+    }
+}
+
 /// A map turned by `levelling` (its points, normals and ground points).
 pub fn level_map(map: &MapInput, levelling: &Pose) -> MapInput {
     use lts_core::pose::transform_points;

@@ -13,10 +13,10 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use lts_core::Pose;
+use lts_core::pose::{levelling, transform_points};
 use lts_core::voxel::KeyHasher;
 
 use crate::knn::Tree;
-use crate::level::{levelling_of, rotate};
 use crate::normals::{covariance, pca_normal};
 use crate::voxel::downsample;
 use crate::{PrepError, Result, check_finite};
@@ -1313,13 +1313,11 @@ pub fn register_levelled(
     if reference_up.is_none() && session_up.is_none() {
         return register_with_fallback(reference, session, initial, icp, global);
     }
-    let turn = |up: Option<[f64; 3]>| up.map_or_else(UnitQuaternion::identity, levelling_of);
-    let (turn_ref, turn_ses) = (turn(reference_up), turn(session_up));
-    let level_ref = Pose::from_parts(Translation3::identity(), turn_ref);
-    let level_ses = Pose::from_parts(Translation3::identity(), turn_ses);
+    let level = |up: Option<[f64; 3]>| up.map_or_else(Pose::identity, levelling);
+    let (level_ref, level_ses) = (level(reference_up), level(session_up));
     let reg = register_with_fallback(
-        &rotate(reference, &turn_ref),
-        &rotate(session, &turn_ses),
+        &transform_points(&level_ref, reference),
+        &transform_points(&level_ses, session),
         level_ref * initial * level_ses.inverse(),
         icp,
         global,
@@ -1397,7 +1395,7 @@ mod tests {
         }
         assert!(skipped > 100 && searched > 100, "{skipped} {searched}");
     }
-    use crate::synth::{SceneParams, scene, transform};
+    use crate::synth::{SceneParams, scene};
 
     fn errors(est: &Pose, truth: &Pose) -> (f64, f64) {
         let d = est.inverse() * truth;
@@ -1419,7 +1417,7 @@ mod tests {
         let a = scene(&sp, 1);
         let b = scene(&sp, 2);
         // session points: the scene seen from the session's frame
-        let sess = transform(&truth.inverse(), &b.points);
+        let sess = transform_points(&truth.inverse(), &b.points);
         (a.points, sess)
     }
 
@@ -1560,7 +1558,7 @@ mod tests {
         };
         let truth = pose(1.2, -0.8, 0.1, 6.0);
         let reference = scene(&sp, 1).points;
-        let session = transform(&truth.inverse(), &scene(&sp, 2).points);
+        let session = transform_points(&truth.inverse(), &scene(&sp, 2).points);
         let (icp, g) = (IcpParams::default(), GlobalParams::default());
         assert!(pyramid_for(&reference, &icp).len() > icp.voxel_pyramid_m.len());
         let at_start = overlay(&reference, &session, &Pose::identity(), &icp, &g);

@@ -11,7 +11,8 @@
 //! registration then work on the cloud turned by [`Level::levelling`], and give their results
 //! back in the session's own frame.
 
-use nalgebra::{Unit, UnitQuaternion, Vector3};
+use lts_core::Pose;
+use nalgebra::{Unit, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -59,21 +60,21 @@ pub struct Level {
 }
 
 impl Level {
-    /// The smallest rotation that turns `up` onto z (the identity for an untilted frame).
-    pub fn levelling(&self) -> UnitQuaternion<f64> {
-        levelling_of(self.up)
+    /// The smallest rotation that turns `up` onto z ([`lts_core::pose::levelling`]).
+    pub fn levelling(&self) -> Pose {
+        lts_core::pose::levelling(self.up)
     }
 }
 
-/// The smallest rotation that turns the unit vector `up` onto z ([`lts_core::pose::levelling`]).
-pub fn levelling_of(up: [f64; 3]) -> UnitQuaternion<f64> {
-    lts_core::pose::levelling(up).rotation
+/// The angle of the unit vector `up` to z, degrees.
+pub fn tilt_deg_of(up: [f64; 3]) -> f64 {
+    up[2].clamp(-1.0, 1.0).acos().to_degrees()
 }
 
-/// Points turned by `r` (about the frame's origin).
-pub fn rotate(points: &[[f32; 3]], r: &UnitQuaternion<f64>) -> Vec<[f32; 3]> {
-    let turn = lts_core::Pose::from_parts(nalgebra::Translation3::identity(), *r);
-    lts_core::pose::transform_points(&turn, points)
+/// [`ground_up`] when the ground is tilted more than `p.min_tilt_deg` from z: the frames that
+/// prep and registration level.
+pub fn tilted(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
+    ground_up(points, p).filter(|l| l.tilt_deg > p.min_tilt_deg)
 }
 
 /// Points sampled from the cloud for [`ground_up`], at most.
@@ -158,10 +159,10 @@ pub fn ground_up(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
     if below > above {
         up = -up;
     }
-    let tilt_deg = up.z.clamp(-1.0, 1.0).acos().to_degrees();
+    let up = [up.x, up.y, up.z];
     Some(Level {
-        up: [up.x, up.y, up.z],
-        tilt_deg,
+        up,
+        tilt_deg: tilt_deg_of(up),
         support,
     })
 }
@@ -217,18 +218,20 @@ fn densest_direction(normals: &[Vector3<f64>], reach: f64) -> Option<Vector3<f64
 #[cfg(test)]
 mod tests {
     use super::*;
+    use lts_core::pose::transform_points;
+    use nalgebra::UnitQuaternion;
+
+    /// `points` turned by `q` about the origin.
+    fn rotate(points: &[[f32; 3]], q: &UnitQuaternion<f64>) -> Vec<[f32; 3]> {
+        transform_points(&Pose::from_parts(Default::default(), *q), points)
+    }
 
     /// A street: ground 60 x 40 m, facades along both sides, boxes standing on the ground,
     /// in a z-up frame.
     fn street() -> Vec<[f32; 3]> {
         let mut pts = Vec::new();
-        let mut k = 0u64;
-        let mut jitter = || {
-            k = k
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((k >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.01
-        };
+        let mut rng = lts_core::rng::SplitMix64::new_mixed(1);
+        let mut jitter = || rng.range_f32(-0.005, 0.005);
         for i in 0..300 {
             for j in 0..200 {
                 pts.push([i as f32 * 0.2, j as f32 * 0.2, jitter()]);
@@ -260,7 +263,7 @@ mod tests {
         let l = ground_up(&street(), &LevelParams::default()).unwrap();
         assert!(l.tilt_deg < 0.1, "{l:?}");
         assert!(l.support > 0.5, "{l:?}");
-        assert!(l.levelling().angle() < 0.002);
+        assert!(l.levelling().rotation.angle() < 0.002);
     }
 
     #[test]
@@ -283,7 +286,7 @@ mod tests {
             );
             assert!((l.tilt_deg - deg).abs() < 0.05, "{deg}: {l:?}");
             // Levelled, the ground lies flat again.
-            let level = rotate(&tilted, &l.levelling());
+            let level = transform_points(&l.levelling(), &tilted);
             let ground_z: Vec<f32> = level[..60_000].iter().map(|q| q[2]).collect();
             let (lo, hi) = ground_z
                 .iter()

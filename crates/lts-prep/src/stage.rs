@@ -9,9 +9,10 @@ use serde::{Deserialize, Serialize};
 use crate::derived::{Derived, SOR_K};
 use crate::ground::{GroundParams, ground_filter, ground_filter_in};
 use crate::icp::{GlobalParams, IcpParams, Registration, Start, register_levelled, residual};
-use crate::level::{LevelParams, ground_up, rotate};
+use crate::level::{LevelParams, tilted};
 use crate::normals::NormalParams;
 use crate::sor::{SorParams, sor_outliers};
+use lts_core::pose::transform_points;
 
 /// Why a stage could not run.
 #[derive(Debug, thiserror::Error)]
@@ -121,7 +122,7 @@ pub fn prepare_points(
     cfg: &PrepConfig,
 ) -> Result<Prepared, crate::error::PrepError> {
     crate::check_finite(&xyz)?;
-    let Some(level) = tilt_of(&xyz, cfg) else {
+    let Some(level) = tilted(&xyz, &cfg.level) else {
         return prepare_upright(xyz, sensor, cfg);
     };
     let turn = level.levelling();
@@ -129,26 +130,21 @@ pub fn prepare_points(
         tilt_deg = level.tilt_deg,
         "the ground is tilted from the frame's z: prepared levelled"
     );
-    let levelled = rotate(&xyz, &turn);
-    let sensor = sensor.map(|s| rotate(s, &turn));
+    let levelled = transform_points(&turn, &xyz);
+    let sensor = sensor.map(|s| transform_points(&turn, s));
     let mut out = prepare_upright(levelled, sensor.as_deref(), cfg)?;
-    out.map.normal = rotate(&out.map.normal, &turn.inverse());
+    out.map.normal = transform_points(&turn.inverse(), &out.map.normal);
     out.map.xyz = xyz;
     out.derived.level = Some(level);
     Ok(out)
 }
 
-/// The ground's vertical of `xyz` when it is tilted enough from z for prep to level the cloud.
-fn tilt_of(xyz: &[[f32; 3]], cfg: &PrepConfig) -> Option<crate::level::Level> {
-    ground_up(xyz, &cfg.level).filter(|l| l.tilt_deg > cfg.level.min_tilt_deg)
-}
-
 /// What [`prepare_points`] chose from `xyz` under `cfg` (a function of the points and the
 /// parameters), measured again: for a sharded job's commit, whose workers send back maps.
 pub(crate) fn derived_of(xyz: &[[f32; 3]], cfg: &PrepConfig) -> Derived {
-    let level = tilt_of(xyz, cfg);
+    let level = tilted(xyz, &cfg.level);
     let density = match &level {
-        Some(l) => lts_core::density::Density::of(&rotate(xyz, &l.levelling())),
+        Some(l) => lts_core::density::Density::of(&transform_points(&l.levelling(), xyz)),
         None => lts_core::density::Density::of(xyz),
     };
     let (_, derived) = cfg.resolve(density.as_ref());

@@ -4,7 +4,6 @@
 //! (poles, trunks) and a few walls standing on it, sampled uniformly by area with Gaussian noise.
 //! Every point knows whether it was sampled from the terrain.
 
-use lts_core::Pose;
 use lts_core::rng::SplitMix64;
 
 /// A sampled scene.
@@ -199,9 +198,4 @@ fn inside_any(shapes: &[Shape], x: f64, y: f64) -> bool {
         }
         Shape::Cylinder([cx, cy, r, _]) => (x - cx).powi(2) + (y - cy).powi(2) < r * r,
     })
-}
-
-/// Applies a pose to f32 points (in f64): [`lts_core::pose::transform_points`].
-pub fn transform(pose: &Pose, points: &[[f32; 3]]) -> Vec<[f32; 3]> {
-    lts_core::pose::transform_points(pose, points)
 }

@@ -421,14 +421,7 @@ fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyho
             137f64.to_radians(),
         ),
     );
-    let far: Vec<[f32; 3]> = session
-        .iter()
-        .map(|q| {
-            let m =
-                moved * nalgebra::Point3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]));
-            [m.x as f32, m.y as f32, m.z as f32]
-        })
-        .collect();
+    let far = lts_core::pose::transform_points(&moved, &session);
     let t = Instant::now();
     let far_reg = register_with_fallback(
         &reference,
@@ -461,21 +454,10 @@ fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyho
         20f64.to_radians(),
     );
     let tilted_move = Pose::from_parts(moved.translation, tilt * moved.rotation);
-    let tilted: Vec<[f32; 3]> = session
-        .iter()
-        .map(|q| {
-            let m = tilted_move
-                * nalgebra::Point3::new(f64::from(q[0]), f64::from(q[1]), f64::from(q[2]));
-            [m.x as f32, m.y as f32, m.z as f32]
-        })
-        .collect();
+    let tilted = lts_core::pose::transform_points(&tilted_move, &session);
     let level_params = lts_prep::level::LevelParams::default();
     let t = Instant::now();
-    let level_up = |cloud: &[[f32; 3]]| {
-        lts_prep::level::ground_up(cloud, &level_params)
-            .filter(|l| l.tilt_deg > level_params.min_tilt_deg)
-            .map(|l| l.up)
-    };
+    let level_up = |cloud: &[[f32; 3]]| lts_prep::level::tilted(cloud, &level_params).map(|l| l.up);
     let (ref_up, tilted_up) = (level_up(&reference), level_up(&tilted));
     let level_s = t.elapsed().as_secs_f64() / 2.0;
     let t = Instant::now();
@@ -618,7 +600,7 @@ fn bench_prep(ctx: &Context, out: Option<&Path>, points: Option<usize>) -> anyho
         tilted_err_deg,
         tilted_up.map_or("none".to_owned(), |u| format!(
             "{:.2} deg",
-            u[2].clamp(-1.0, 1.0).acos().to_degrees()
+            lts_prep::level::tilt_deg_of(u)
         )),
         level_s,
         if tilted_reg.converged {

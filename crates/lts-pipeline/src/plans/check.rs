@@ -96,7 +96,7 @@ pub fn check_site(lake: &Lake, site: &SiteId) -> anyhow::Result<Vec<SessionCheck
                 tilt_deg: prep
                     .as_ref()
                     .and_then(|p| p.level_up)
-                    .map(|u| u[2].clamp(-1.0, 1.0).acos().to_degrees()),
+                    .map(lts_prep::level::tilt_deg_of),
                 chosen: prep.map(|p| p.chosen).unwrap_or_default(),
                 reference: reg.as_ref().map(|g| g.reference.clone()),
                 method: reg.as_ref().map(|g| g.method.clone()),

@@ -223,8 +223,8 @@ pub fn predict(
     };
     let infer = model.infer(plan.rotations, plan.scoring);
     // Scored levelled where the frame is tilted; the scores go out with the points as read.
-    let levelled = levelling.map(|l| lts_model::dataset::level_map(&map, &l));
-    let scored = mean_scores(&models, levelled.as_ref().unwrap_or(&map), plan, progress);
+    let levelled = lts_model::dataset::levelled(&map, levelling.as_ref());
+    let scored = mean_scores(&models, &levelled, plan, progress);
     drop(levelled);
     progress.finish();
     let (score, votes) = scored?;

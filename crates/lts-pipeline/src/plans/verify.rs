@@ -278,9 +278,8 @@ fn restore_predictions(
     let infer = trained.infer(rotations, Some(scoring));
     // As `lts predict` scored it: levelled where the frame is tilted, stored as read.
     let (map, levelling) = lts_model::dataset::read_session(lake, site, session, false)?;
-    let levelled = levelling.map(|l| lts_model::dataset::level_map(&map, &l));
-    let (score, votes) =
-        trained.predict(levelled.as_ref().unwrap_or(&map), batch, &infer, progress)?;
+    let levelled = lts_model::dataset::levelled(&map, levelling.as_ref());
+    let (score, votes) = trained.predict(&levelled, batch, &infer, progress)?;
     drop(levelled);
     progress.finish();
     let pm = lts_core::PredictionMap {
