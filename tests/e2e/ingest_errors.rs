@@ -256,7 +256,7 @@ fn clouds_without_a_usable_pose_are_reported_not_dropped_silently() {
         cloud,
         t0 + 100_000_000,
         "velodyne",
-        &[[0.0, 0.0, 0.0]],
+        &[[0.5, 0.0, 0.0]],
         None,
     )
     .unwrap();
@@ -264,7 +264,7 @@ fn clouds_without_a_usable_pose_are_reported_not_dropped_silently() {
         cloud,
         t0 + 10_000_000_000,
         "velodyne",
-        &[[0.0, 0.0, 0.0]],
+        &[[0.5, 0.0, 0.0]],
         None,
     )
     .unwrap();
@@ -276,8 +276,8 @@ fn clouds_without_a_usable_pose_are_reported_not_dropped_silently() {
     let rec = lake.session(&site, &session).unwrap().unwrap();
     assert_eq!(rec.skipped.len(), 1);
     assert_eq!(rec.num_scans, 1);
-    // The interpolated pose put the point at x = 1 m.
+    // The interpolated pose (x = 1 m) put the point at x = 1.5 m.
     let m = lake.read_points(&site, &session, None).unwrap();
     let w = rec.local_frame().to_world(m.xyz[0]);
-    assert!((w[0] - 1.0).abs() < 1e-6, "{w:?}");
+    assert!((w[0] - 1.5).abs() < 1e-6, "{w:?}");
 }

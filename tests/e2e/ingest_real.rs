@@ -100,9 +100,11 @@ fn check_map_file(env: &Env, site: &str, session: &str, file: &Path) {
         Some("pcd") => lts_formats::pcd::read_pcd(file).unwrap().points,
         _ => unreachable!(),
     };
-    assert_eq!(rec.num_points as usize, set.len(), "{}", file.display());
-    assert_eq!(got.len(), set.len());
-    let bbox = Aabb::of(set.xyz.iter().copied());
+    // Every point but the drivers' no-return marks at (0, 0, 0) (a seventh of the Ouster PCD).
+    let xyz: Vec<[f64; 3]> = set.xyz.iter().copied().filter(|p| *p != [0.0; 3]).collect();
+    assert_eq!(rec.num_points as usize, xyz.len(), "{}", file.display());
+    assert_eq!(got.len(), xyz.len());
+    let bbox = Aabb::of(xyz.iter().copied());
     for k in 0..3 {
         assert!(
             (bbox.min[k] - rec.bbox.min[k]).abs() < 1e-9,
@@ -120,7 +122,12 @@ fn check_map_file(env: &Env, site: &str, session: &str, file: &Path) {
         assert!((bbox.min[k] - stored.min[k]).abs() < 1e-3);
         assert!((bbox.max[k] - stored.max[k]).abs() < 1e-3);
     }
-    eprintln!("{}: {} points", file.display(), set.len());
+    eprintln!(
+        "{}: {} points, {} without a return",
+        file.display(),
+        xyz.len(),
+        set.len() - xyz.len()
+    );
 }
 
 #[test]

@@ -12,8 +12,11 @@ fn grid_ply(env: &Env, name: &str, offset: f64) -> std::path::PathBuf {
     let mut set = PointSet::default();
     for i in 0..20 {
         for j in 0..20 {
-            set.xyz
-                .push([i as f64 * 0.5 + offset, j as f64 * 0.5, 0.1 * i as f64]);
+            set.xyz.push([
+                i as f64 * 0.5 + offset,
+                j as f64 * 0.5,
+                0.1 * i as f64 + 0.05,
+            ]);
         }
     }
     let intensity = (0..set.len()).map(|k| (k % 7) as f64).collect();

@@ -54,8 +54,11 @@ pub struct FileCheck {
     pub largest_gap_s: f64,
     /// Points per scan: smallest, median, largest.
     pub points_per_scan: [u64; 3],
-    /// Finite points in all.
+    /// Finite points in all, less those without a return.
     pub points: u64,
+    /// Points at exactly (0, 0, 0) in their file's coordinates, a driver's mark for no return,
+    /// which ingest leaves out.
+    pub no_return: u64,
     /// Per-point values besides x, y, z (point files).
     pub fields: Vec<String>,
     /// The bounding box of the points in the world frame.
@@ -66,6 +69,14 @@ pub struct FileCheck {
     pub trajectory_m: f64,
     /// The file's viewpoint (PCD), as translation x, y, z.
     pub viewpoint: Option<[f64; 3]>,
+    /// How far the ground's vertical is from the frame's z, degrees, where it was found: filled
+    /// by the check above this crate (lts-prep's levelling of [`FileCheck::sample`]), `None`
+    /// from [`inspect`] alone.
+    pub tilt_deg: Option<f64>,
+    /// An even sample of the points that ingest would keep (at most [`SAMPLE_POINTS`]),
+    /// relative to the first of them, for the checks made above this crate.
+    #[serde(skip)]
+    pub sample: Vec<[f32; 3]>,
     /// What usually goes wrong, found here.
     pub warnings: Vec<String>,
 }
@@ -87,13 +98,61 @@ impl FileCheck {
             largest_gap_s: 0.0,
             points_per_scan: [0; 3],
             points: 0,
+            no_return: 0,
             fields: Vec::new(),
             bbox: Aabb::empty(),
             density_per_m2: 0.0,
             trajectory_m: 0.0,
             viewpoint: None,
+            tilt_deg: None,
+            sample: Vec::new(),
             warnings: Vec::new(),
         }
+    }
+}
+
+/// Points kept in [`FileCheck::sample`], at most: twice what the levelling samples.
+pub const SAMPLE_POINTS: usize = 200_000;
+
+/// An even sample of a stream of points of unknown length: every `stride`-th, the stride
+/// doubling (and every other point kept dropped) whenever the sample would outgrow
+/// [`SAMPLE_POINTS`].
+#[derive(Debug)]
+struct Sampler {
+    stride: u64,
+    seen: u64,
+    origin: Option<[f64; 3]>,
+    points: Vec<[f32; 3]>,
+}
+
+impl Default for Sampler {
+    fn default() -> Self {
+        Sampler {
+            stride: 1,
+            seen: 0,
+            origin: None,
+            points: Vec::new(),
+        }
+    }
+}
+
+impl Sampler {
+    fn push(&mut self, p: [f64; 3]) {
+        if self.seen.is_multiple_of(self.stride) {
+            if self.points.len() == SAMPLE_POINTS {
+                let mut k = 0;
+                self.points.retain(|_| {
+                    k += 1;
+                    k % 2 == 1
+                });
+                self.stride *= 2;
+            }
+            if self.seen.is_multiple_of(self.stride) {
+                let o = *self.origin.get_or_insert(p);
+                self.points.push([0, 1, 2].map(|a| (p[a] - o[a]) as f32));
+            }
+        }
+        self.seen += 1;
     }
 }
 
@@ -126,11 +185,14 @@ struct Collect {
     frames: Vec<String>,
     bbox: Option<Aabb>,
     unplaced: Vec<Unplaced>,
+    no_return: u64,
+    sample: Sampler,
 }
 
 impl ScanSink for Collect {
     fn scan(&mut self, s: WorldScan) -> Result<()> {
-        self.counts.push(s.scan.points.len() as u64);
+        let returns = s.scan.points.iter().filter(|p| !crate::is_no_return(p));
+        self.counts.push(returns.count() as u64);
         self.stamps.push(s.scan.stamp_ns);
         self.sensors.push(s.world_from_sensor);
         if !self.frames.contains(&s.scan.frame_id) {
@@ -138,8 +200,13 @@ impl ScanSink for Collect {
         }
         let b = self.bbox.get_or_insert_with(Aabb::empty);
         for p in &s.scan.points {
+            if crate::is_no_return(p) {
+                self.no_return += 1;
+                continue;
+            }
             let w = s.world_from_points * nalgebra::Point3::new(p[0], p[1], p[2]);
             b.grow([w.x, w.y, w.z]);
+            self.sample.push([w.x, w.y, w.z]);
         }
         Ok(())
     }
@@ -228,8 +295,10 @@ struct PointsSummary {
     fields: Vec<String>,
     viewpoint: Option<Pose>,
     points: u64,
+    no_return: u64,
     bbox: Aabb,
     ranges: Vec<f64>,
+    sample: Sampler,
 }
 
 impl PointsSummary {
@@ -238,8 +307,10 @@ impl PointsSummary {
             fields: Vec::new(),
             viewpoint: None,
             points: 0,
+            no_return: 0,
             bbox: Aabb::empty(),
             ranges: Vec::new(),
+            sample: Sampler::default(),
         };
         if let Some((chunks, viewpoint)) = crate::source::map_chunks(path, kind, 1 << 20)? {
             out.viewpoint = (kind == SourceKind::Pcd).then_some(viewpoint);
@@ -274,8 +345,13 @@ impl PointsSummary {
     }
 
     fn add(&mut self, xyz: &[[f64; 3]]) {
-        self.points += xyz.len() as u64;
         for p in xyz {
+            if crate::is_no_return(p) {
+                self.no_return += 1;
+                continue;
+            }
+            self.points += 1;
+            self.sample.push(*p);
             self.bbox.grow(*p);
             self.ranges.push(p[0].hypot(p[1]));
         }
@@ -289,13 +365,17 @@ fn inspect_points(path: &Path, kind: SourceKind) -> Result<FileCheck> {
         fields,
         viewpoint,
         points,
+        no_return,
         bbox,
         ranges: mut r,
+        sample,
     } = PointsSummary::of(path, kind)?;
     out.fields = fields;
     c.counts.push(points);
     c.stamps.push(0);
     c.bbox = Some(bbox);
+    c.no_return = no_return;
+    c.sample = sample;
     fill(&mut out, &c);
     out.clouds = 1;
     out.placed = 1;
@@ -345,6 +425,8 @@ fn fill(out: &mut FileCheck, c: &Collect) {
         .map(|u| format!("{}: {}", u.index, u.reason))
         .collect();
     out.points = c.counts.iter().sum();
+    out.no_return = c.no_return;
+    out.sample = c.sample.points.clone();
     let mut counts = c.counts.clone();
     counts.sort_unstable();
     if let (Some(lo), Some(hi)) = (counts.first(), counts.last()) {
@@ -373,4 +455,30 @@ fn fill(out: &mut FileCheck, c: &Collect) {
 
 fn is_identity(p: &Pose) -> bool {
     p.translation.vector.norm() < 1e-9 && p.rotation.angle() < 1e-9
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_sample_is_even_and_bounded_whatever_the_length() {
+        for n in [10u64, 199_999, 200_000, 200_001, 1_000_003] {
+            let mut s = Sampler::default();
+            for i in 0..n {
+                s.push([1000.0 + i as f64, 0.0, 0.0]);
+            }
+            let xs: Vec<f64> = s.points.iter().map(|p| f64::from(p[0])).collect();
+            assert!(xs.len() <= SAMPLE_POINTS, "{n}: {}", xs.len());
+            assert!(
+                xs.len() as u64 >= n.min(SAMPLE_POINTS as u64 / 2),
+                "{n}: {}",
+                xs.len()
+            );
+            // Relative to the first point, every stride-th.
+            assert_eq!(xs[0], 0.0);
+            assert!(xs.windows(2).all(|w| w[1] - w[0] == s.stride as f64), "{n}");
+            assert_eq!(xs.len() as u64, n.div_ceil(s.stride), "{n}");
+        }
+    }
 }

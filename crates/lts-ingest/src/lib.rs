@@ -127,8 +127,11 @@ pub struct IngestSummary {
     pub session: SessionId,
     /// Points stored.
     pub points: u64,
-    /// Finite points read.
+    /// Finite points read, less those without a return.
     pub input_points: u64,
+    /// Points at exactly (0, 0, 0) in their file's coordinates, a driver's mark for no return:
+    /// dropped.
+    pub no_return: u64,
     /// Scans stored.
     pub scans: u32,
     /// Clouds not ingested.
@@ -143,6 +146,17 @@ pub struct IngestSummary {
     pub commit: CommitReport,
 }
 
+impl IngestSummary {
+    /// What was read, for a summary line: "1200 read", or "1200 read, 34 without a return left
+    /// out".
+    pub fn read_text(&self) -> String {
+        match self.no_return {
+            0 => format!("{} read", self.input_points),
+            n => format!("{} read, {n} without a return left out", self.input_points),
+        }
+    }
+}
+
 struct Accumulator<'p> {
     frame: Option<LocalFrame>,
     binner: Binner,
@@ -154,6 +168,8 @@ struct Accumulator<'p> {
     progress: &'p dyn Progress,
     /// Scans read so far, and how many the sources hold (0: unknown).
     scans: (u64, u64),
+    /// Points dropped as no-return marks.
+    no_return: u64,
 }
 
 impl Accumulator<'_> {
@@ -193,6 +209,24 @@ impl Accumulator<'_> {
         intensity: Option<&[f32]>,
         scan: u32,
     ) -> Result<usize> {
+        // Drivers write a no-return as a point at zero range, (0, 0, 0) in the sensor's
+        // coordinates (an organised Ouster cloud: a seventh of a street scan): a knot of
+        // thousands of copies that no surface holds. They are dropped and counted.
+        let kept;
+        let (points, intensity) = if points.par_iter().any(is_no_return) {
+            let (xyz, inten): (Vec<[f64; 3]>, Vec<Option<f32>>) = points
+                .iter()
+                .enumerate()
+                .filter(|(_, p)| !is_no_return(p))
+                .map(|(i, p)| (*p, intensity.map(|v| v[i])))
+                .unzip();
+            self.no_return += (points.len() - xyz.len()) as u64;
+            let inten: Option<Vec<f32>> = intensity.map(|_| inten.into_iter().flatten().collect());
+            kept = (xyz, inten);
+            (&kept.0[..], kept.1.as_deref())
+        } else {
+            (points, intensity)
+        };
         // In parallel; the box of the world coordinates is the same whatever order they are
         // grown in.
         const PART: usize = 16 * 1024;
@@ -300,6 +334,12 @@ impl ScanSink for Accumulator<'_> {
         self.count_scan();
         Ok(())
     }
+}
+
+/// Whether `p`, in the coordinates its file gives, is a driver's mark for no return: exactly the
+/// origin, zero range.
+pub fn is_no_return(p: &[f64; 3]) -> bool {
+    *p == [0.0; 3]
 }
 
 fn absolute(p: &Path) -> PathBuf {
@@ -420,6 +460,7 @@ fn read_session<'p>(
         sensor_frame: None,
         progress,
         scans: (0, 0),
+        no_return: 0,
     };
 
     let mut frame_id = String::from("map");
@@ -517,7 +558,11 @@ fn read_session<'p>(
     if input_points == 0 {
         return Err(IngestError::input(
             &files[0],
-            "no finite point in the input",
+            if acc.no_return > 0 {
+                "no finite point with a return in the input (every point at (0, 0, 0))"
+            } else {
+                "no finite point in the input"
+            },
         ));
     }
 
@@ -682,6 +727,13 @@ pub fn ingest(
         points = input_points,
         "ingest: sources read and hashed"
     );
+    if acc.no_return > 0 {
+        tracing::info!(
+            "{}: {} points at (0, 0, 0), the mark for no return, left out",
+            files[0].display(),
+            acc.no_return
+        );
+    }
 
     progress.status("writing points");
     let frame = acc.frame.unwrap_or_else(LocalFrame::identity);
@@ -727,6 +779,7 @@ pub fn ingest(
         session: opts.session.clone(),
         points: pending.rows,
         input_points,
+        no_return: acc.no_return,
         scans: acc.poses.len() as u32,
         skipped: acc.skipped,
         seconds: start.elapsed().as_secs_f64(),
@@ -935,5 +988,60 @@ mod tests {
         assert_eq!(run("one-chunk", &binary, 1 << 20), whole);
         assert_eq!(run("pcd-whole", &pcd_ascii, 0), whole);
         assert_eq!(run("pcd-chunks", &pcd_binary, 333), whole);
+    }
+    #[test]
+    fn no_return_marks_are_left_out_and_the_intensities_stay_with_their_points() {
+        // A scan as an Ouster driver writes it: every seventh point a no-return at (0, 0, 0),
+        // its intensity -1. Ingested whole (ASCII) and in chunks (binary), and inspected.
+        let dir = tempfile::tempdir().unwrap();
+        let mut scan = PointSet::default();
+        let mut intensity = Vec::new();
+        for i in 0..1000 {
+            let a = i as f64 * 0.05;
+            if i % 7 == 3 {
+                scan.xyz.push([0.0; 3]);
+                intensity.push(-1.0);
+            } else {
+                scan.xyz
+                    .push([(5.0 + a) * a.cos(), (5.0 + a) * a.sin(), 0.1 * a]);
+                intensity.push(i as f64);
+            }
+        }
+        let marks = intensity.iter().filter(|v| **v < 0.0).count();
+        scan.set_scalar("intensity", ScalarKind::F32, intensity.clone());
+        let lake = Lake::open(dir.path().join("lake").to_str().unwrap()).unwrap();
+        let want: Vec<f32> = intensity
+            .iter()
+            .filter(|v| **v >= 0.0)
+            .map(|v| *v as f32)
+            .collect();
+        for (k, encoding) in [
+            lts_formats::pcd::PcdEncoding::Ascii,
+            lts_formats::pcd::PcdEncoding::Binary,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let f = dir.path().join(format!("scan{k}.pcd"));
+            lts_formats::pcd::write_pcd(&f, &scan, encoding).unwrap();
+            let site = SiteId::new(format!("s{k}")).unwrap();
+            let session = SessionId::new("a").unwrap();
+            let mut opts = IngestOptions::new(site.clone(), session.clone());
+            opts.map_chunk_points = 100;
+            let sum = ingest(&lake, std::slice::from_ref(&f), &opts, &NoProgress).unwrap();
+            assert_eq!(sum.no_return as usize, marks);
+            assert_eq!(sum.points as usize, 1000 - marks);
+            assert!(
+                sum.read_text()
+                    .contains(&format!("{marks} without a return"))
+            );
+            let points = lake.read_points(&site, &session, None).unwrap();
+            let mut got = points.intensity.unwrap();
+            got.sort_by(f32::total_cmp);
+            assert_eq!(got, want, "{}", f.display());
+            let check = crate::inspect::inspect(&f, &opts).unwrap();
+            assert_eq!((check.points, check.no_return), (sum.points, sum.no_return));
+            assert_eq!(check.sample.len(), 1000 - marks);
+        }
     }
 }

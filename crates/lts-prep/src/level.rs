@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::knn::Tree;
-use crate::normals::pca_normal;
+use crate::normals::covariance;
 
 /// Parameters of the levelling.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -83,6 +83,11 @@ pub const SAMPLE_POINTS: usize = 100_000;
 const PATCH_K: usize = 12;
 /// A patch is planar when its surface variation is below this.
 const PLANAR_VARIATION: f64 = 0.02;
+/// A planar patch must be as wide as this share of its length (its middle eigenvalue against its
+/// largest): the neighbours of a point of a single scan often lie along one ring, a line whose
+/// smallest direction is any across it, z for a ring running level at whatever height (the
+/// sensor's horizontal beam along a wall), which is no ground.
+const MIN_WIDTH: f64 = 0.2;
 /// The width of the direction histogram's cells, in the normals' x and y.
 const CELL: f64 = 0.035;
 /// Normals within this angle of the ground's are its cluster (degrees).
@@ -92,8 +97,9 @@ const MIN_SUPPORT: f64 = 0.1;
 
 /// The ground's vertical in `points`' frame: the densest direction among the normals of the
 /// planar patches of an even sample of the cloud, looked for within `p.max_tilt_deg` of z, and
-/// refined as the mean of the normals near it; pointing to the side of the ground that most
-/// points lie on. `None` for too few points, no planar patches, or no direction that holds a
+/// refined as the mean of the normals near it; pointing to z's side of the ground, unless most
+/// points lie on the other side and the heights reach farther that way too (a frame upside
+/// down). `None` for too few points, no planar patches, or no direction that holds a
 /// tenth of them (no ground to speak of), or when `p.max_tilt_deg` is 0.
 pub fn ground_up(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
     if !(p.max_tilt_deg > 0.0 && p.max_tilt_deg < 90.0) || points.len() <= PATCH_K {
@@ -112,8 +118,8 @@ pub fn ground_up(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
         .par_iter()
         .map(|q| {
             let nn = tree.knn(q, PATCH_K);
-            let (n, variation) = pca_normal(&sample, nn.iter().map(|&(j, _)| j))?;
-            (variation < PLANAR_VARIATION).then_some(if n.z < 0.0 { -n } else { n })
+            let n = planar_normal(&sample, nn.iter().map(|&(j, _)| j))?;
+            Some(if n.z < 0.0 { -n } else { n })
         })
         .collect();
     drop(tree);
@@ -141,7 +147,8 @@ pub fn ground_up(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
         return None;
     }
     // Up is the side of the ground's plane that most points lie on (the ground is under what
-    // stands on it): heights along `up` against the median of the ground's patches.
+    // stands on it): heights along `up` (the side nearer z) against the median of the ground's
+    // patches.
     let ground_h = {
         let mut h: Vec<f64> = sample
             .iter()
@@ -156,7 +163,20 @@ pub fn ground_up(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
         let d = height(q, &up) - ground_h;
         (a + usize::from(d > 0.5), b + usize::from(d < -0.5))
     });
-    if below > above {
+    // And the heights reach farther up from their median than down (buildings and trees above
+    // the ground, nothing far below it). The frame's own side of the plane (the one nearer z)
+    // is kept unless both say otherwise: the patches the ground's height comes from can be
+    // something else, where a single scan's ground shows as rings too thin to be patches.
+    let heights_reach_down = {
+        let mut h: Vec<f64> = sample.iter().map(|q| height(q, &up)).collect();
+        let mut at = |share: f64| {
+            let k = ((h.len() - 1) as f64 * share).round() as usize;
+            *h.select_nth_unstable_by(k, f64::total_cmp).1
+        };
+        let (low, mid, high) = (at(0.05), at(0.5), at(0.95));
+        mid - low > high - mid
+    };
+    if below > above && heights_reach_down {
         up = -up;
     }
     let up = [up.x, up.y, up.z];
@@ -165,6 +185,23 @@ pub fn ground_up(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
         tilt_deg: tilt_deg_of(up),
         support,
     })
+}
+
+/// The unit normal of the patch of `points` at `idx` when it is planar (surface variation below
+/// [`PLANAR_VARIATION`]) and two-dimensional (at least [`MIN_WIDTH`] as wide as long).
+fn planar_normal(
+    points: &[[f32; 3]],
+    idx: impl Iterator<Item = usize> + Clone,
+) -> Option<Vector3<f64>> {
+    let eig = covariance(points, idx)?.symmetric_eigen();
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+    let [l0, l1, l2] = order.map(|k| eig.eigenvalues[k].max(0.0));
+    let sum = l0 + l1 + l2;
+    if !(sum > 0.0 && l0 / sum < PLANAR_VARIATION && l1 >= MIN_WIDTH * l2) {
+        return None;
+    }
+    Unit::try_new(eig.eigenvectors.column(order[0]).into_owned(), 1e-12).map(Unit::into_inner)
 }
 
 fn height(q: &[f32; 3], up: &Vector3<f64>) -> f64 {
@@ -224,6 +261,29 @@ mod tests {
     /// `points` turned by `q` about the origin.
     fn rotate(points: &[[f32; 3]], q: &UnitQuaternion<f64>) -> Vec<[f32; 3]> {
         transform_points(&Pose::from_parts(Default::default(), *q), points)
+    }
+
+    #[test]
+    fn level_lines_are_no_ground() {
+        // A ground plane at z = 0 under three times as many points on level lines at z = 1 (the
+        // rings of a single scan along walls): the lines' smallest direction is z, but they are
+        // no surface, and up stays up.
+        let mut rng = lts_core::rng::SplitMix64::new_mixed(4);
+        let mut pts = Vec::new();
+        for i in 0..100 {
+            for j in 0..100 {
+                pts.push([i as f32 * 0.2, j as f32 * 0.2, rng.range_f32(-0.003, 0.003)]);
+            }
+        }
+        for line in 0..40 {
+            for i in 0..750 {
+                let y = line as f32 * 0.5 + rng.range_f32(-0.001, 0.001);
+                pts.push([i as f32 * 0.027, y, 1.0]);
+            }
+        }
+        let level = ground_up(&pts, &LevelParams::default()).expect("the ground is found");
+        assert!(level.up[2] > 0.999, "{level:?}");
+        assert!(level.tilt_deg < 0.5, "{level:?}");
     }
 
     /// A street: ground 60 x 40 m, facades along both sides, boxes standing on the ground,

@@ -5,6 +5,7 @@ use std::path::Path;
 use lts_core::Pose;
 use lts_prep::csf::{CsfParams, csf_ground};
 use lts_prep::icp::{IcpParams, register};
+use lts_prep::level::{LevelParams, ground_up};
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
 
 fn xyz(points: &[[f64; 3]]) -> Vec<[f32; 3]> {
@@ -213,4 +214,46 @@ fn ground_filter_on_semantickitti_frames() {
     );
     assert!(g >= 0.95, "ground side {g}");
     assert!(a >= 0.95, "above {a}");
+}
+
+#[test]
+fn every_real_recording_is_found_upright() {
+    // Vehicle and handheld recordings in z-up frames, a few degrees from the ground's vertical
+    // by the sensor's mounting and the road; the small_gicp scans (walls close around the
+    // sensor, its level beam along them) once came out upside down.
+    let Some(dir) = lts_core::testdata::real_data_dir("every_real_recording_is_found_upright")
+    else {
+        return;
+    };
+    let mut seen = 0;
+    for sub in [
+        "small_gicp_pair",
+        "av2_sweep_pair",
+        "ouster_os1_128_street",
+        "semantickitti_frames",
+        "kitti_hdl64_6scans",
+    ] {
+        let mut files: Vec<_> = std::fs::read_dir(dir.join(sub))
+            .expect("sample folder")
+            .map(|e| e.expect("entry").path())
+            .filter(|p| matches!(p.extension().and_then(|e| e.to_str()), Some("ply" | "bin")))
+            .collect();
+        files.sort();
+        for f in files {
+            let xyz64 = if f.extension().is_some_and(|e| e == "bin") {
+                lts_formats::kitti::read_kitti_bin(&f).expect("scan").points
+            } else {
+                lts_formats::ply::read_ply(&f).expect("ply").xyz
+            };
+            // As ingest keeps them: without the no-return marks.
+            let kept: Vec<[f64; 3]> = xyz64.into_iter().filter(|p| *p != [0.0; 3]).collect();
+            let level = ground_up(&xyz(&kept), &LevelParams::default());
+            println!("{}: {level:?}", f.display());
+            if let Some(l) = level {
+                assert!(l.up[2] > 0.0 && l.tilt_deg < 5.0, "{}: {l:?}", f.display());
+            }
+            seen += 1;
+        }
+    }
+    assert!(seen >= 14, "{seen} files");
 }

@@ -103,8 +103,12 @@ pub fn run(ctx: &Context, a: CheckArgs) -> anyhow::Result<()> {
             } else {
                 String::new()
             };
+            let no_return = match c.no_return {
+                0 => String::new(),
+                n => format!(" (and {n} at (0, 0, 0), no return: left out)"),
+            };
             println!(
-                "  {} points{per_scan}{}",
+                "  {} points{no_return}{per_scan}{}",
                 c.points,
                 if c.fields.is_empty() {
                     String::new()
@@ -124,6 +128,10 @@ pub fn run(ctx: &Context, a: CheckArgs) -> anyhow::Result<()> {
             );
             if let Some(v) = c.viewpoint {
                 println!("  viewpoint ({:.3}, {:.3}, {:.3})", v[0], v[1], v[2]);
+            }
+            match c.tilt_deg {
+                Some(t) => println!("  ground {t:.1} deg from the frame's z"),
+                None => println!("  ground: no level surface found to measure the frame's tilt"),
             }
             for w in &c.warnings {
                 println!("  WARNING {w}");

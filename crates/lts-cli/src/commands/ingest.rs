@@ -52,11 +52,11 @@ fn print_summary(s: &IngestSummary) {
         0.0
     };
     println!(
-        "ingested {}/{}: {} points ({} read) from {} scans in {:.2} s, {:.0} points/s{}",
+        "ingested {}/{}: {} points ({}) from {} scans in {:.2} s, {:.0} points/s{}",
         s.site,
         s.session,
         s.points,
-        s.input_points,
+        s.read_text(),
         s.scans,
         s.seconds,
         pps,

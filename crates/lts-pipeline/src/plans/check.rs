@@ -8,6 +8,7 @@ use lts_ingest::IngestOptions;
 use lts_ingest::inspect::{FileCheck, inspect};
 use lts_lake::Lake;
 use lts_lake::stages::{PrepStage, RegisterStage};
+use lts_prep::level::{LevelParams, ground_up};
 
 /// Recordings to look at, with ingest's topic choices.
 #[derive(Debug, Clone, Default)]
@@ -32,13 +33,29 @@ pub fn check_files(plan: &CheckPlan) -> Vec<(PathBuf, Result<FileCheck, String>)
                     let mut opts = IngestOptions::new(site.clone(), session.clone());
                     opts.cloud_topic = plan.cloud_topic.clone();
                     opts.pose_topic = plan.pose_topic.clone();
-                    inspect(f, &opts).map_err(|e| e.to_string())
+                    inspect(f, &opts).map(with_tilt).map_err(|e| e.to_string())
                 }
                 _ => Err("internal: invalid check ids".to_owned()),
             };
             (f.clone(), result)
         })
         .collect()
+}
+
+/// `c` with the tilt of its ground from the frame's z, as prep would find it (on the check's
+/// sample of the points), and a warning when prep would level the frame.
+fn with_tilt(mut c: FileCheck) -> FileCheck {
+    let params = LevelParams::default();
+    let level = ground_up(&std::mem::take(&mut c.sample), &params);
+    c.tilt_deg = level.as_ref().map(|l| l.tilt_deg);
+    if let Some(l) = level.filter(|l| l.tilt_deg > params.min_tilt_deg) {
+        c.warnings.push(format!(
+            "the ground is {:.1} deg from the frame's z (a frame without gravity, as a LiDAR-only \
+             odometry or a handheld run gives): prep levels it on the ground's vertical",
+            l.tilt_deg
+        ));
+    }
+    c
 }
 
 /// One session of a site, as registration left it.

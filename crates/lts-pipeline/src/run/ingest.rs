@@ -219,11 +219,11 @@ impl Stage for IngestStage {
             })?;
             say!(
                 r,
-                "  ingested {}/{}: {} points ({} read) from {} scans{}",
+                "  ingested {}/{}: {} points ({}) from {} scans{}",
                 sum.site,
                 sum.session,
                 sum.points,
-                sum.input_points,
+                sum.read_text(),
                 sum.scans,
                 if sum.skipped.is_empty() {
                     String::new()
