@@ -90,50 +90,133 @@ fn offer(best: &mut [(f32, u32); 3], c: (f32, u32)) {
     }
 }
 
+/// The points of a cloud binned on a grid of square cells in x and y, about one point a cell,
+/// for [`three_nn`]'s searches.
+struct PlanarGrid {
+    origin: [f32; 2],
+    cell: f32,
+    dims: [usize; 2],
+    /// Where each cell's entries start in `entries` (one more than the cells).
+    starts: Vec<u32>,
+    /// The points, cell after cell: coordinates and index.
+    entries: Vec<([f32; 3], u32)>,
+}
+
+/// Cells along one side of a [`PlanarGrid`], at most.
+const MAX_GRID_SIDE: usize = 1024;
+
+impl PlanarGrid {
+    fn new(points: &[[f32; 3]]) -> PlanarGrid {
+        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+        for p in points {
+            for a in 0..2 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let n = points.len().max(1) as f32;
+        let extent = [0, 1].map(|a| (hi[a] - lo[a]).max(0.0));
+        let widest = extent[0].max(extent[1]);
+        let mut cell = (extent[0] * extent[1] / n)
+            .sqrt()
+            .max(widest / n)
+            .max(widest / (MAX_GRID_SIDE - 1) as f32);
+        if !(cell.is_finite() && cell > 0.0) {
+            cell = 1.0;
+        }
+        let dims = extent.map(|e| ((e / cell) as usize + 1).min(MAX_GRID_SIDE));
+        let origin = if points.is_empty() { [0.0; 2] } else { lo };
+        let mut grid = PlanarGrid {
+            origin,
+            cell,
+            dims,
+            starts: vec![0; dims[0] * dims[1] + 1],
+            entries: Vec::with_capacity(points.len()),
+        };
+        let cells: Vec<usize> = points.iter().map(|p| grid.cell_of(p)).collect();
+        for &c in &cells {
+            grid.starts[c + 1] += 1;
+        }
+        for c in 0..dims[0] * dims[1] {
+            grid.starts[c + 1] += grid.starts[c];
+        }
+        let mut next: Vec<u32> = grid.starts[..dims[0] * dims[1]].to_vec();
+        grid.entries.resize(points.len(), ([0.0; 3], 0));
+        for (i, (p, &c)) in points.iter().zip(&cells).enumerate() {
+            grid.entries[next[c] as usize] = (*p, i as u32);
+            next[c] += 1;
+        }
+        grid
+    }
+
+    /// The cell of `p`'s column, clamped to the grid.
+    fn coords(&self, p: &[f32; 3]) -> [usize; 2] {
+        [0, 1].map(|a| {
+            let v = ((p[a] - self.origin[a]) / self.cell).floor();
+            (v.max(0.0) as usize).min(self.dims[a] - 1)
+        })
+    }
+
+    fn cell_of(&self, p: &[f32; 3]) -> usize {
+        let [x, y] = self.coords(p);
+        y * self.dims[0] + x
+    }
+
+    /// The three lexicographically smallest (squared distance, index) pairs from `p`, searched
+    /// ring by ring of cells around its column until the next ring lies farther than the third.
+    fn three_nearest(&self, p: &[f32; 3]) -> [(f32, u32); 3] {
+        let mut best = [(f32::INFINITY, u32::MAX); 3];
+        let [cx, cy] = self.coords(p).map(|v| v as i64);
+        let [nx, ny] = self.dims.map(|v| v as i64);
+        let visit = |x: i64, y: i64, best: &mut [(f32, u32); 3]| {
+            if (0..nx).contains(&x) && (0..ny).contains(&y) {
+                let c = (y * nx + x) as usize;
+                let (s, e) = (self.starts[c] as usize, self.starts[c + 1] as usize);
+                for &(q, j) in &self.entries[s..e] {
+                    offer(best, (dist2(*p, q), j));
+                }
+            }
+        };
+        for r in 0..=nx.max(ny) {
+            // Every cell of ring r is at least r - 1 cells from `p` across x or y (`p` lies in
+            // its clamped column or beyond it, away from the grid); a little less, for rounding.
+            let reach = (r - 1).max(0) as f32 * self.cell * 0.999;
+            if r > 0 && reach * reach > best[2].0 {
+                break;
+            }
+            if r == 0 {
+                visit(cx, cy, &mut best);
+                continue;
+            }
+            for x in cx - r..=cx + r {
+                visit(x, cy - r, &mut best);
+                visit(x, cy + r, &mut best);
+            }
+            for y in cy - r + 1..cy + r {
+                visit(cx - r, y, &mut best);
+                visit(cx + r, y, &mut best);
+            }
+        }
+        best
+    }
+}
+
 /// For each point of `fine`, its 3 nearest points of `coarse` (fewer when `coarse` has fewer,
 /// the list then padded with the nearest) and inverse-distance weights summing to 1. Ties go
-/// to the lower index, as a scan of `coarse` in order gives them: the search visits `coarse`
-/// sorted by x outwards from the query's x and stops where x alone is farther than the third
-/// nearest, which finds the same three.
+/// to the lower index, as a scan of `coarse` in order gives them: the search visits the cells
+/// of a grid over `coarse`'s x and y ring by ring around the query's and stops where the next
+/// ring lies farther than the third nearest, which finds the same three.
 pub fn three_nn(fine: &[[f32; 3]], coarse: &[[f32; 3]]) -> (Vec<u32>, Vec<f32>) {
     let mut idx = Vec::with_capacity(fine.len() * 3);
     let mut w = Vec::with_capacity(fine.len() * 3);
-    let mut order: Vec<u32> = (0..coarse.len() as u32).collect();
-    order.sort_by(|&a, &b| coarse[a as usize][0].total_cmp(&coarse[b as usize][0]));
-    let xs: Vec<f32> = order.iter().map(|&j| coarse[j as usize][0]).collect();
-    let sorted: Vec<[f32; 3]> = order.iter().map(|&j| coarse[j as usize]).collect();
+    let grid = PlanarGrid::new(coarse);
+    let found = coarse.len().min(3);
     for p in fine {
-        // (squared distance, index), lexicographically smallest first.
-        let mut best = [(f32::INFINITY, u32::MAX); 3];
-        let start = xs.partition_point(|&x| x < p[0]);
-        let (mut lo, mut hi) = (start, start);
-        loop {
-            let gap_lo = (lo > 0).then(|| p[0] - xs[lo - 1]);
-            let gap_hi = (hi < xs.len()).then(|| xs[hi] - p[0]);
-            let (take_lo, gap) = match (gap_lo, gap_hi) {
-                (None, None) => break,
-                (Some(a), None) => (true, a),
-                (None, Some(b)) => (false, b),
-                (Some(a), Some(b)) => (a <= b, a.min(b)),
-            };
-            // Every point left is at least `gap` away in x alone.
-            if gap * gap > best[2].0 {
-                break;
-            }
-            let k = if take_lo {
-                lo -= 1;
-                lo
-            } else {
-                hi += 1;
-                hi - 1
-            };
-            offer(&mut best, (dist2(*p, sorted[k]), order[k]));
-        }
-        let found = coarse.len().min(3);
+        let mut best = grid.three_nearest(p);
         for slot in found..3 {
             best[slot] = best[0];
         }
-        let recip: Vec<f32> = best.iter().map(|(d, _)| 1.0 / (d.sqrt() + 1e-8)).collect();
+        let recip = best.map(|(d, _)| 1.0 / (d.sqrt() + 1e-8));
         let sum: f32 = recip[..found.max(1)].iter().sum();
         for (slot, (r, (_, j))) in recip.iter().zip(best).enumerate() {
             idx.push(if j == u32::MAX { 0 } else { j });
@@ -348,6 +431,54 @@ mod tests {
                 want.push(inside[0]);
             }
             assert_eq!(&got[ci * k..(ci + 1) * k], &want[..], "centroid {ci}");
+        }
+    }
+
+    /// The three lexicographically smallest (squared distance, index) of `coarse` from `p`.
+    fn brute_three(p: [f32; 3], coarse: &[[f32; 3]]) -> Vec<u32> {
+        let mut all: Vec<(f32, u32)> = coarse
+            .iter()
+            .enumerate()
+            .map(|(j, q)| (dist2(p, *q), j as u32))
+            .collect();
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.iter().take(3).map(|&(_, j)| j).collect()
+    }
+
+    #[test]
+    fn three_nn_on_the_grid_is_brute_force_on_ties_lines_and_far_queries() {
+        // Coarse points on a lattice (many exact ties), on a line (no area), one, two; queries
+        // inside, on the lattice and far outside the coarse points' box.
+        let lattice: Vec<[f32; 3]> = (0..400)
+            .map(|i| [(i % 20) as f32 * 0.5, (i / 20) as f32 * 0.5, 0.0])
+            .collect();
+        let line: Vec<[f32; 3]> = (0..50).map(|i| [i as f32 * 0.2, 3.0, 1.0]).collect();
+        let mut queries = cloud(3000, 7)
+            .iter()
+            .map(|p| [p[0] * 3.0 - 1.0, p[1] * 3.0 - 1.0, p[2]])
+            .collect::<Vec<_>>();
+        queries.extend(lattice.iter().step_by(7).copied());
+        queries.extend([[-40.0, 5.0, 0.0], [5.0, 60.0, 2.0], [100.0, -100.0, -3.0]]);
+        for coarse in [
+            lattice.clone(),
+            line,
+            cloud(512, 3),
+            vec![[1.0, 1.0, 1.0]],
+            vec![[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]],
+        ] {
+            let (idx, w) = three_nn(&queries, &coarse);
+            for (i, p) in queries.iter().enumerate() {
+                let want = brute_three(*p, &coarse);
+                let got = &idx[i * 3..i * 3 + want.len()];
+                assert_eq!(
+                    got,
+                    &want[..],
+                    "query {p:?} of {} coarse points",
+                    coarse.len()
+                );
+                let s: f32 = w[i * 3..i * 3 + 3].iter().sum();
+                assert!((s - 1.0).abs() < 1e-5, "{s}");
+            }
         }
     }
 
