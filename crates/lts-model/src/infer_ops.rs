@@ -112,6 +112,42 @@ pub fn group_affine_relu(
     )
 }
 
+/// The max over dimension 1 of `[groups, k, channels]`, as [`crate::ops::group_max`] gives it
+/// (the first of equal maxima, a NaN never taken), without recording where each maximum was:
+/// inference has no backward pass to send it to.
+struct GroupMaxValues;
+
+impl CustomOp1 for GroupMaxValues {
+    fn name(&self) -> &'static str {
+        "lts-group-max-values"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (g, k, c) = layout.shape().dims3()?;
+        let data = f32_slice(self.name(), "the input", storage, layout)?;
+        let mut out = vec![0f32; g * c];
+        out.par_chunks_mut(c.max(1))
+            .enumerate()
+            .for_each(|(gi, o)| {
+                let base = gi * k * c;
+                o.copy_from_slice(&data[base..base + c]);
+                for ki in 1..k {
+                    let row = &data[base + ki * c..base + (ki + 1) * c];
+                    for (o, &v) in o.iter_mut().zip(row) {
+                        *o = if v > *o { v } else { *o };
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(out), Shape::from((g, c))))
+    }
+}
+
+/// The max over the `k` members of every group of `x` `[groups, k, channels]`, on the CPU,
+/// for inference (no gradient).
+pub fn group_max_values(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(GroupMaxValues)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,6 +202,21 @@ mod tests {
         assert_eq!(got, want);
         let bad = Tensor::from_vec(vec![n as u32; groups * k], groups * k, &dev)?;
         assert!(group_affine_relu(&h, &bad, &centre, &scale, &shift).is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn group_max_values_equal_the_training_max() -> Result<()> {
+        let dev = Device::Cpu;
+        // Rounded to halves: many equal maxima; and a relu's zeros.
+        let x = (Tensor::randn(0f32, 1.0, (40, 6, 9), &dev)? * 2.0)?
+            .round()?
+            .relu()?;
+        let a: Vec<f32> = group_max_values(&x)?.flatten_all()?.to_vec1()?;
+        let b: Vec<f32> = crate::ops::group_max(&x)?.flatten_all()?.to_vec1()?;
+        assert_eq!(a, b);
+        let c: Vec<f32> = x.max(1)?.flatten_all()?.to_vec1()?;
+        assert_eq!(a, c);
         Ok(())
     }
 }

@@ -328,7 +328,12 @@ impl PointNet2 {
                 x = layer.forward(&x, train)?;
             }
             let c = x.dim(1)?;
-            feats.push(group_max(&x.reshape((groups, k, c))?)?);
+            let x = x.reshape((groups, k, c))?;
+            feats.push(if !train && x.device().is_cpu() {
+                crate::infer_ops::group_max_values(&x)?
+            } else {
+                group_max(&x)?
+            });
         }
         let levels = self.sa.len();
         let mut x = feats[levels].clone();
