@@ -135,7 +135,7 @@ where
         missed: &mut Vec<usize>,
     ) {
         let crowded = cand.len() > SPLIT_FACTOR * self.k;
-        let pending = if crowded && depth < MAX_DEPTH && queries.len() >= SPLIT_MIN_QUERIES {
+        let mut pending = if crowded && depth < MAX_DEPTH && queries.len() >= SPLIT_MIN_QUERIES {
             self.tally.splits.fetch_add(1, Relaxed);
             self.split(edge, depth, queries, cand, out)
         } else {
@@ -146,7 +146,6 @@ where
         }
         // Queries at the same place share one measurement: a crowded block is still measured
         // when its queries are a few places many times over (duplicated points).
-        let mut pending = pending;
         pending.sort_unstable_by(|&a, &b| by_place(&self.points[a], &self.points[b]));
         if cand.len() > MAX_CANDIDATES {
             let places = 1 + pending
