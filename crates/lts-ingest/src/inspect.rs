@@ -191,23 +191,24 @@ struct Collect {
 
 impl ScanSink for Collect {
     fn scan(&mut self, s: WorldScan) -> Result<()> {
-        let returns = s.scan.points.iter().filter(|p| !crate::is_no_return(p));
-        self.counts.push(returns.count() as u64);
         self.stamps.push(s.scan.stamp_ns);
         self.sensors.push(s.world_from_sensor);
         if !self.frames.contains(&s.scan.frame_id) {
             self.frames.push(s.scan.frame_id.clone());
         }
         let b = self.bbox.get_or_insert_with(Aabb::empty);
+        let mut returns = 0;
         for p in &s.scan.points {
             if crate::is_no_return(p) {
                 self.no_return += 1;
                 continue;
             }
+            returns += 1;
             let w = s.world_from_points * nalgebra::Point3::new(p[0], p[1], p[2]);
             b.grow([w.x, w.y, w.z]);
             self.sample.push([w.x, w.y, w.z]);
         }
+        self.counts.push(returns);
         Ok(())
     }
 
@@ -248,7 +249,7 @@ fn inspect_mcap(path: &Path, opts: &IngestOptions) -> Result<FileCheck> {
     let fixed = source.run(&mut c)?;
     out.fixed_frame = (!fixed.is_empty()).then_some(fixed.clone());
     out.cloud_frames = c.frames.clone();
-    fill(&mut out, &c);
+    fill(&mut out, &mut c);
     if c.sensors.len() >= 2 && c.sensors.iter().all(is_identity) {
         out.warnings.push(format!(
             "every one of the {} poses is the identity: the clouds would be stacked in one place; \
@@ -376,7 +377,7 @@ fn inspect_points(path: &Path, kind: SourceKind) -> Result<FileCheck> {
     c.bbox = Some(bbox);
     c.no_return = no_return;
     c.sample = sample;
-    fill(&mut out, &c);
+    fill(&mut out, &mut c);
     out.clouds = 1;
     out.placed = 1;
     out.viewpoint = viewpoint.map(|v| v.translation.vector.into());
@@ -414,8 +415,8 @@ fn inspect_points(path: &Path, kind: SourceKind) -> Result<FileCheck> {
     Ok(out)
 }
 
-/// Counts, span, gaps, extent and density from what was collected.
-fn fill(out: &mut FileCheck, c: &Collect) {
+/// Counts, span, gaps, extent and density from what was collected; the sample is moved over.
+fn fill(out: &mut FileCheck, c: &mut Collect) {
     out.placed = c.counts.len() as u64;
     out.clouds = out.placed + c.unplaced.len() as u64;
     out.unplaced = c
@@ -426,7 +427,7 @@ fn fill(out: &mut FileCheck, c: &Collect) {
         .collect();
     out.points = c.counts.iter().sum();
     out.no_return = c.no_return;
-    out.sample = c.sample.points.clone();
+    out.sample = std::mem::take(&mut c.sample.points);
     let mut counts = c.counts.clone();
     counts.sort_unstable();
     if let (Some(lo), Some(hi)) = (counts.first(), counts.last()) {

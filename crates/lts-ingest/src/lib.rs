@@ -212,17 +212,16 @@ impl Accumulator<'_> {
         // Drivers write a no-return as a point at zero range, (0, 0, 0) in the sensor's
         // coordinates (an organised Ouster cloud: a seventh of a street scan): a knot of
         // thousands of copies that no surface holds. They are dropped and counted.
-        let kept;
+        let kept: (Vec<[f64; 3]>, Option<Vec<f32>>);
         let (points, intensity) = if points.par_iter().any(is_no_return) {
-            let (xyz, inten): (Vec<[f64; 3]>, Vec<Option<f32>>) = points
-                .iter()
-                .enumerate()
-                .filter(|(_, p)| !is_no_return(p))
-                .map(|(i, p)| (*p, intensity.map(|v| v[i])))
-                .unzip();
-            self.no_return += (points.len() - xyz.len()) as u64;
-            let inten: Option<Vec<f32>> = intensity.map(|_| inten.into_iter().flatten().collect());
-            kept = (xyz, inten);
+            let keep: Vec<usize> = (0..points.len())
+                .filter(|&i| !is_no_return(&points[i]))
+                .collect();
+            self.no_return += (points.len() - keep.len()) as u64;
+            kept = (
+                keep.iter().map(|&i| points[i]).collect(),
+                intensity.map(|v| keep.iter().map(|&i| v[i]).collect()),
+            );
             (&kept.0[..], kept.1.as_deref())
         } else {
             (points, intensity)

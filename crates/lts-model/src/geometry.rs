@@ -2,7 +2,7 @@
 //! and 3-nearest-neighbour interpolation weights, computed in Rust (in parallel over submaps) and
 //! handed to the network as index tensors, outside the autograd graph.
 
-use lts_core::spatial::dist2;
+use lts_core::spatial::{Aabb32, dist2};
 use rayon::prelude::*;
 
 use crate::config::SaConfig;
@@ -107,15 +107,9 @@ const MAX_GRID_SIDE: usize = 1024;
 
 impl PlanarGrid {
     fn new(points: &[[f32; 3]]) -> PlanarGrid {
-        let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
-        for p in points {
-            for a in 0..2 {
-                lo[a] = lo[a].min(p[a]);
-                hi[a] = hi[a].max(p[a]);
-            }
-        }
+        let bbox = Aabb32::of(points.iter().copied());
         let n = points.len().max(1) as f32;
-        let extent = [0, 1].map(|a| (hi[a] - lo[a]).max(0.0));
+        let extent = [0, 1].map(|a| (bbox.max[a] - bbox.min[a]).max(0.0));
         let widest = extent[0].max(extent[1]);
         let mut cell = (extent[0] * extent[1] / n)
             .sqrt()
@@ -125,7 +119,11 @@ impl PlanarGrid {
             cell = 1.0;
         }
         let dims = extent.map(|e| ((e / cell) as usize + 1).min(MAX_GRID_SIDE));
-        let origin = if points.is_empty() { [0.0; 2] } else { lo };
+        let origin = if points.is_empty() {
+            [0.0; 2]
+        } else {
+            [bbox.min[0], bbox.min[1]]
+        };
         let mut grid = PlanarGrid {
             origin,
             cell,

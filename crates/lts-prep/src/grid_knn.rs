@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 
 // `dist2` sums as kiddo's `SquaredEuclidean` does: the same bits as the tree's distances.
 use lts_core::dist2;
-use lts_core::voxel::VoxelMap;
+use lts_core::voxel::{VoxelGrid, VoxelMap, VoxelRounding};
 use rayon::prelude::*;
 
 use crate::knn::Tree;
@@ -79,10 +79,11 @@ fn by_place(a: &[f32; 3], b: &[f32; 3]) -> Ordering {
         .unwrap_or(Ordering::Equal)
 }
 
-/// The cell of `p` on the grid of cells `edge` wide. Halving `edge` doubles `p / edge` exactly,
-/// so a cell's eight halves are exactly the points whose coarser key is the cell's.
-fn key_at(p: &[f32; 3], edge: f64) -> [i64; 3] {
-    [0, 1, 2].map(|a| (f64::from(p[a]) / edge).floor() as i64)
+/// The grid of cells `edge` wide, a point's cell `floor(p / edge)`. Halving `edge` doubles
+/// `p / edge` exactly, so a cell's eight halves are exactly the points whose coarser key is the
+/// cell's.
+fn grid(edge: f64) -> VoxelGrid {
+    VoxelGrid::new(edge, VoxelRounding::Divided)
 }
 
 /// The 27 keys around `key`, itself included.
@@ -171,14 +172,15 @@ where
         out: &mut Vec<(u32, R)>,
     ) -> Vec<usize> {
         let half = edge / 2.0;
+        let cells = grid(half);
         let mut binned: Vec<([i64; 3], usize)> = cand
             .iter()
-            .map(|&j| (key_at(&self.points[j], half), j))
+            .map(|&j| (cells.key(self.points[j]), j))
             .collect();
         binned.sort_unstable();
         let mut by_cell: Vec<([i64; 3], usize)> = queries
             .iter()
-            .map(|&i| (key_at(&self.points[i], half), i))
+            .map(|&i| (cells.key(self.points[i]), i))
             .collect();
         by_cell.sort_unstable();
         let mut pending = Vec::new();
@@ -328,10 +330,11 @@ where
         return all_from_tree(tally);
     }
     // The points in cell order: runs of equal keys.
+    let top = grid(cell);
     let mut order: Vec<([i32; 3], u32)> = points
         .par_iter()
         .enumerate()
-        .map(|(i, p)| (key_at(p, cell).map(|v| v as i32), i as u32))
+        .map(|(i, p)| (top.key(*p).map(|v| v as i32), i as u32))
         .collect();
     order.par_sort_unstable();
     let mut cells: Vec<([i32; 3], usize, usize)> = Vec::new();

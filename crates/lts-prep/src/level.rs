@@ -17,7 +17,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::knn::Tree;
-use crate::normals::covariance;
+use crate::normals::pca_shape;
 
 /// Parameters of the levelling.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -41,6 +41,12 @@ impl Default for LevelParams {
 }
 
 impl LevelParams {
+    /// Whether a ground tilted `tilt_deg` from z is levelled: more than
+    /// [`LevelParams::min_tilt_deg`].
+    pub fn levels(&self, tilt_deg: f64) -> bool {
+        tilt_deg > self.min_tilt_deg
+    }
+
     /// Whether these are the defaults (which a configuration does not spell out).
     pub fn is_default(&self) -> bool {
         *self == Self::default()
@@ -74,7 +80,7 @@ pub fn tilt_deg_of(up: [f64; 3]) -> f64 {
 /// [`ground_up`] when the ground is tilted more than `p.min_tilt_deg` from z: the frames that
 /// prep and registration level.
 pub fn tilted(points: &[[f32; 3]], p: &LevelParams) -> Option<Level> {
-    ground_up(points, p).filter(|l| l.tilt_deg > p.min_tilt_deg)
+    ground_up(points, p).filter(|l| p.levels(l.tilt_deg))
 }
 
 /// Points sampled from the cloud for [`ground_up`], at most.
@@ -193,15 +199,8 @@ fn planar_normal(
     points: &[[f32; 3]],
     idx: impl Iterator<Item = usize> + Clone,
 ) -> Option<Vector3<f64>> {
-    let eig = covariance(points, idx)?.symmetric_eigen();
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
-    let [l0, l1, l2] = order.map(|k| eig.eigenvalues[k].max(0.0));
-    let sum = l0 + l1 + l2;
-    if !(sum > 0.0 && l0 / sum < PLANAR_VARIATION && l1 >= MIN_WIDTH * l2) {
-        return None;
-    }
-    Unit::try_new(eig.eigenvectors.column(order[0]).into_owned(), 1e-12).map(Unit::into_inner)
+    let (n, variation, [_, l1, l2]) = pca_shape(points, idx)?;
+    (l2 > 0.0 && variation < PLANAR_VARIATION && l1 >= MIN_WIDTH * l2).then_some(n)
 }
 
 fn height(q: &[f32; 3], up: &Vector3<f64>) -> f64 {

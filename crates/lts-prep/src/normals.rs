@@ -33,6 +33,14 @@ pub(crate) fn pca_normal(
     points: &[[f32; 3]],
     idx: impl Iterator<Item = usize> + Clone,
 ) -> Option<(Vector3<f64>, f64)> {
+    pca_shape(points, idx).map(|(n, variation, _)| (n, variation))
+}
+
+/// [`pca_normal`], with the covariance's eigenvalues too, smallest first (each at least 0).
+pub(crate) fn pca_shape(
+    points: &[[f32; 3]],
+    idx: impl Iterator<Item = usize> + Clone,
+) -> Option<(Vector3<f64>, f64, [f64; 3])> {
     let cov = covariance(points, idx)?;
     let eig = cov.symmetric_eigen();
     let mut order = [0usize, 1, 2];
@@ -48,7 +56,8 @@ pub(crate) fn pca_normal(
     } else {
         0.0
     };
-    Some((n / norm, variation))
+    let eigenvalues = order.map(|k| eig.eigenvalues[k].max(0.0));
+    Some((n / norm, variation, eigenvalues))
 }
 
 /// Covariance of the points at `idx` (None below 3 points).

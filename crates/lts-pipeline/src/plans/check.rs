@@ -48,7 +48,7 @@ fn with_tilt(mut c: FileCheck) -> FileCheck {
     let params = LevelParams::default();
     let level = ground_up(&std::mem::take(&mut c.sample), &params);
     c.tilt_deg = level.as_ref().map(|l| l.tilt_deg);
-    if let Some(l) = level.filter(|l| l.tilt_deg > params.min_tilt_deg) {
+    if let Some(l) = level.filter(|l| params.levels(l.tilt_deg)) {
         c.warnings.push(format!(
             "the ground is {:.1} deg from the frame's z (a frame without gravity, as a LiDAR-only \
              odometry or a handheld run gives): prep levels it on the ground's vertical",
