@@ -654,15 +654,14 @@ impl<'a> Blocks<'a> {
         let bh = bh.map(|v| v - ix.eps);
         let n = self.xs.len();
         let cap2 = ix.cap2;
+        // Fixed-size chunks: with no bounds to check inside, the lanes become vector operations.
+        let (xc, _) = self.xs.as_chunks::<LANES>();
+        let (yc, _) = self.ys.as_chunks::<LANES>();
+        let (zc, _) = self.zs.as_chunks::<LANES>();
         for (q, o) in qs.iter().zip(out.iter_mut()) {
             let [qx, qy, qz] = *q;
             let mut acc = [f32::INFINITY; LANES];
-            for ((x, y), z) in self
-                .xs
-                .chunks_exact(LANES)
-                .zip(self.ys.chunks_exact(LANES))
-                .zip(self.zs.chunks_exact(LANES))
-            {
+            for ((x, y), z) in xc.iter().zip(yc).zip(zc) {
                 for k in 0..LANES {
                     let dx = qx - x[k];
                     let dy = qy - y[k];
@@ -685,6 +684,36 @@ impl<'a> Blocks<'a> {
             }
             *o = best2.sqrt().min(ix.cap);
         }
+    }
+
+    /// Appends the index's stored points `range` that lie in the box `bl..=bh` to the scan
+    /// arrays. Every point is written and the end advances only past those inside: no branch
+    /// on the coordinates, which a cell's points make unpredictable.
+    fn keep_inside(&mut self, range: std::ops::Range<usize>, bl: [f32; 3], bh: [f32; 3]) {
+        let ix = self.index;
+        let at = self.xs.len();
+        let grown = at + range.len();
+        self.xs.resize(grown, 0.0);
+        self.ys.resize(grown, 0.0);
+        self.zs.resize(grown, 0.0);
+        let (ox, oy, oz) = (&mut self.xs[at..], &mut self.ys[at..], &mut self.zs[at..]);
+        let (xs, ys, zs) = (&ix.xs[range.clone()], &ix.ys[range.clone()], &ix.zs[range]);
+        let mut w = 0;
+        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
+            ox[w] = x;
+            oy[w] = y;
+            oz[w] = z;
+            let inside = (x >= bl[0])
+                & (x <= bh[0])
+                & (y >= bl[1])
+                & (y <= bh[1])
+                & (z >= bl[2])
+                & (z <= bh[2]);
+            w += usize::from(inside);
+        }
+        self.xs.truncate(at + w);
+        self.ys.truncate(at + w);
+        self.zs.truncate(at + w);
     }
 
     /// Copies the points of cells `cl..=ch` (clamped to the grid) into the scan arrays,
@@ -727,21 +756,7 @@ impl<'a> Blocks<'a> {
                             let rank = (full & ((1u64 << bit) - 1)).count_ones() as usize;
                             let s = ix.cell_start[first + rank] as usize;
                             let e = ix.cell_start[first + rank + run as usize] as usize;
-                            for ((x, y), z) in
-                                ix.xs[s..e].iter().zip(&ix.ys[s..e]).zip(&ix.zs[s..e])
-                            {
-                                if *x >= bl[0]
-                                    && *x <= bh[0]
-                                    && *y >= bl[1]
-                                    && *y <= bh[1]
-                                    && *z >= bl[2]
-                                    && *z <= bh[2]
-                                {
-                                    self.xs.push(*x);
-                                    self.ys.push(*y);
-                                    self.zs.push(*z);
-                                }
-                            }
+                            self.keep_inside(s..e, bl, bh);
                         }
                     }
                 }
