@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::ops::f32_slice;
+use crate::ops::{f32_slice, with_f32};
 
 /// Rows per parallel work item.
 const ROWS: usize = 1024;
@@ -58,6 +58,108 @@ where
         }
     }
     total
+}
+
+/// What the backward pass reads: `[rows, c]` inputs, outputs and output gradients, and the
+/// forward pass's per-channel statistics.
+struct BwdInputs<'a> {
+    c: usize,
+    x: &'a [f32],
+    y: &'a [f32],
+    dy: &'a [f32],
+    mean: &'a [f32],
+    inv_std: &'a [f32],
+    gamma: &'a [f32],
+}
+
+/// The gradient through the ReLU: the output gradient where the output is positive.
+#[inline]
+fn through_relu(y: f32, dy: f32) -> f32 {
+    if y > 0.0 { dy } else { 0.0 }
+}
+
+/// `dx`, `dgamma` and `dbeta` of the batch norm and ReLU. Per channel, `dbeta` sums the
+/// gradient through the ReLU and `dgamma` that times the normalised input, in f64, a block of
+/// [`ROWS`] rows at a time with the blocks added in order; then
+/// `dx = gamma inv_std / n (n g - dbeta - xhat dgamma)`. The loops run along the channels of a
+/// row over plain slices, so they vectorise.
+fn bn_relu_grads(b: BwdInputs<'_>, rows: usize) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let c = b.c;
+    if c == 0 || rows == 0 {
+        return (Vec::new(), vec![0.0; c], vec![0.0; c]);
+    }
+    let block = ROWS * c;
+    let parts: Vec<(Vec<f64>, Vec<f64>)> =
+        b.x.par_chunks(block)
+            .zip(b.y.par_chunks(block))
+            .zip(b.dy.par_chunks(block))
+            .map(|((x, y), dy)| {
+                let (mut s0, mut s1) = (vec![0f64; c], vec![0f64; c]);
+                for ((x, y), dy) in x
+                    .chunks_exact(c)
+                    .zip(y.chunks_exact(c))
+                    .zip(dy.chunks_exact(c))
+                {
+                    let stats = b.mean.iter().zip(b.inv_std);
+                    for ((((a0, a1), (m, s)), x), (y, dy)) in s0
+                        .iter_mut()
+                        .zip(s1.iter_mut())
+                        .zip(stats)
+                        .zip(x)
+                        .zip(y.iter().zip(dy))
+                    {
+                        let g = f64::from(through_relu(*y, *dy));
+                        *a0 += g;
+                        *a1 += g * f64::from((x - m) * s);
+                    }
+                }
+                (s0, s1)
+            })
+            .collect();
+    let (mut sum_g, mut sum_gx) = (vec![0f64; c], vec![0f64; c]);
+    for (p0, p1) in parts {
+        for (t, p) in sum_g.iter_mut().zip(p0) {
+            *t += p;
+        }
+        for (t, p) in sum_gx.iter_mut().zip(p1) {
+            *t += p;
+        }
+    }
+    let dbeta: Vec<f32> = sum_g.iter().map(|v| *v as f32).collect();
+    let dgamma: Vec<f32> = sum_gx.iter().map(|v| *v as f32).collect();
+    let n = rows.max(1) as f32;
+    // `gamma inv_std / n`, evaluated left to right as the formula reads.
+    let scale: Vec<f32> = b
+        .gamma
+        .iter()
+        .zip(b.inv_std)
+        .map(|(g, s)| g * s / n)
+        .collect();
+    let mut dx = vec![0f32; rows * c];
+    dx.par_chunks_mut(block)
+        .zip(b.x.par_chunks(block))
+        .zip(b.y.par_chunks(block).zip(b.dy.par_chunks(block)))
+        .for_each(|((o, x), (y, dy))| {
+            for (((o, x), y), dy) in o
+                .chunks_exact_mut(c)
+                .zip(x.chunks_exact(c))
+                .zip(y.chunks_exact(c))
+                .zip(dy.chunks_exact(c))
+            {
+                let per_channel = b
+                    .mean
+                    .iter()
+                    .zip(b.inv_std)
+                    .zip(scale.iter().zip(dbeta.iter().zip(&dgamma)));
+                for (((o, x), (y, dy)), ((m, s), (k, (db, dg)))) in
+                    o.iter_mut().zip(x).zip(y.iter().zip(dy)).zip(per_channel)
+                {
+                    let xhat = (x - m) * s;
+                    *o = k * (n * through_relu(*y, *dy) - db - xhat * dg);
+                }
+            }
+        });
+    (dx, dgamma, dbeta)
 }
 
 impl CustomOp3 for BnRelu {
@@ -131,37 +233,26 @@ impl CustomOp3 for BnRelu {
         let Some(Stats { mean, inv_std, .. }) = stats else {
             candle_core::bail!("lts-bn-relu: backward before forward");
         };
-        let xv: Vec<f32> = x.flatten_all()?.to_vec1()?;
-        let y: Vec<f32> = res.flatten_all()?.to_vec1()?;
-        let dy: Vec<f32> = grad_res.flatten_all()?.to_vec1()?;
         let gv: Vec<f32> = gamma.to_vec1()?;
-        // Through the ReLU: the gradient passes where the output is positive.
-        let g = |i: usize| if y[i] > 0.0 { dy[i] } else { 0.0 };
-        let sums = channel_sums(rows, c, |r, acc| {
-            for ch in 0..c {
-                let i = r * c + ch;
-                let gi = g(i) as f64;
-                acc[0][ch] += gi;
-                acc[1][ch] += gi * ((xv[i] - mean[ch]) * inv_std[ch]) as f64;
-            }
-        });
-        let dbeta: Vec<f32> = sums[0].iter().map(|v| *v as f32).collect();
-        let dgamma: Vec<f32> = sums[1].iter().map(|v| *v as f32).collect();
-        let n = rows.max(1) as f32;
-        let mut dx = vec![0f32; rows * c];
-        dx.par_chunks_mut((ROWS * c).max(1))
-            .enumerate()
-            .for_each(|(b, o)| {
-                for (r, o) in o.chunks_exact_mut(c).enumerate() {
-                    let base = (b * ROWS + r) * c;
-                    for ch in 0..c {
-                        let i = base + ch;
-                        let xhat = (xv[i] - mean[ch]) * inv_std[ch];
-                        o[ch] =
-                            gv[ch] * inv_std[ch] / n * (n * g(i) - dbeta[ch] - xhat * dgamma[ch]);
-                    }
-                }
-            });
+        // The inputs and the gradient are read where they lie (no copies).
+        let (dx, dgamma, dbeta) = with_f32(x, |xv| {
+            with_f32(res, |y| {
+                with_f32(grad_res, |dy| {
+                    Ok(bn_relu_grads(
+                        BwdInputs {
+                            c,
+                            x: xv,
+                            y,
+                            dy,
+                            mean: &mean,
+                            inv_std: &inv_std,
+                            gamma: &gv,
+                        },
+                        rows,
+                    ))
+                })
+            })
+        })?;
         let dev = x.device();
         Ok((
             Some(Tensor::from_vec(dx, (rows, c), dev)?),
@@ -256,6 +347,62 @@ mod tests {
         let var = (out.var - var_want)?.abs()?.max_all()?.to_scalar::<f32>()?;
         assert!(var < 1e-4, "variance off by {var}");
         Ok(())
+    }
+
+    /// The backward pass's sums and `dx` equal, bit for bit, the formula evaluated element by
+    /// element in the same order (rows in blocks of [`ROWS`], blocks added in order), over more
+    /// than one block and with outputs on both sides of the ReLU.
+    #[test]
+    fn gradients_equal_the_element_by_element_formula_bit_for_bit() {
+        let (rows, c) = (ROWS * 2 + 77, 6);
+        let (x, gamma, _) = inputs(rows, c).unwrap();
+        let y: Vec<f32> = (0..rows * c)
+            .map(|i| ((i * 37 % 11) as f32) - 5.0)
+            .collect();
+        let dy: Vec<f32> = (0..rows * c)
+            .map(|i| ((i * 17 % 23) as f32) * 0.1 - 1.1)
+            .collect();
+        let mean: Vec<f32> = (0..c).map(|ch| ch as f32 * 0.7 - 1.0).collect();
+        let inv_std: Vec<f32> = (0..c).map(|ch| 0.3 + ch as f32 * 0.11).collect();
+        let (dx, dgamma, dbeta) = bn_relu_grads(
+            BwdInputs {
+                c,
+                x: &x,
+                y: &y,
+                dy: &dy,
+                mean: &mean,
+                inv_std: &inv_std,
+                gamma: &gamma,
+            },
+            rows,
+        );
+        let g = |i: usize| if y[i] > 0.0 { dy[i] } else { 0.0 };
+        let (mut sg, mut sgx) = (vec![0f64; c], vec![0f64; c]);
+        for b in 0..rows.div_ceil(ROWS) {
+            let (mut a0, mut a1) = (vec![0f64; c], vec![0f64; c]);
+            for r in b * ROWS..((b + 1) * ROWS).min(rows) {
+                for ch in 0..c {
+                    let i = r * c + ch;
+                    a0[ch] += g(i) as f64;
+                    a1[ch] += g(i) as f64 * ((x[i] - mean[ch]) * inv_std[ch]) as f64;
+                }
+            }
+            for ch in 0..c {
+                sg[ch] += a0[ch];
+                sgx[ch] += a1[ch];
+            }
+        }
+        let want_db: Vec<f32> = sg.iter().map(|v| *v as f32).collect();
+        let want_dg: Vec<f32> = sgx.iter().map(|v| *v as f32).collect();
+        assert_eq!(dbeta, want_db);
+        assert_eq!(dgamma, want_dg);
+        let n = rows as f32;
+        for i in 0..rows * c {
+            let ch = i % c;
+            let xhat = (x[i] - mean[ch]) * inv_std[ch];
+            let want = gamma[ch] * inv_std[ch] / n * (n * g(i) - want_db[ch] - xhat * want_dg[ch]);
+            assert_eq!(dx[i].to_bits(), want.to_bits(), "element {i}");
+        }
     }
 
     /// The analytic gradients of `sum(w * bn_relu(x))` against central finite differences in

@@ -28,6 +28,21 @@ pub(crate) fn f32_slice<'a>(
     Ok(&data[start..end])
 }
 
+/// Runs `f` on the f32 elements of `t`: in place when `t` is a contiguous f32 tensor on the
+/// CPU (a backward pass's inputs and gradients usually are), else on a contiguous copy.
+pub(crate) fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
+    {
+        let (storage, layout) = t.storage_and_layout();
+        if let (candle_core::Storage::Cpu(CpuStorage::F32(data)), Some((start, end))) =
+            (&*storage, layout.contiguous_offsets())
+        {
+            return f(&data[start..end]);
+        }
+    }
+    let copy: Vec<f32> = t.flatten_all()?.to_vec1()?;
+    f(&copy)
+}
+
 /// `out[targets[k]] += weight(k) * grad[source(k)]` for every entry `k` of `targets`, rows of
 /// `c` channels, into an `[n, c]` result: the backward of a (weighted) gather. The channels are
 /// split between threads, each scattering into its own columns, so no two threads write one
@@ -114,16 +129,18 @@ impl CustomOp1 for GroupMax {
         let Some(am) = slot.as_ref() else {
             candle_core::bail!("lts-group-max: backward before forward");
         };
-        let grad: Vec<f32> = grad_res.flatten_all()?.to_vec1()?;
-        let mut out = vec![0f32; g * k * c];
-        out.par_chunks_mut((k * c).max(1))
-            .enumerate()
-            .for_each(|(gi, o)| {
-                for ch in 0..c {
-                    let ki = am[gi * c + ch] as usize;
-                    o[ki * c + ch] = grad[gi * c + ch];
-                }
-            });
+        let out = with_f32(grad_res, |grad| {
+            let mut out = vec![0f32; g * k * c];
+            out.par_chunks_mut((k * c).max(1))
+                .enumerate()
+                .for_each(|(gi, o)| {
+                    for ch in 0..c {
+                        let ki = am[gi * c + ch] as usize;
+                        o[ki * c + ch] = grad[gi * c + ch];
+                    }
+                });
+            Ok(out)
+        })?;
         Ok(Some(Tensor::from_vec(out, (g, k, c), arg.device())?))
     }
 }
@@ -176,9 +193,17 @@ impl CustomOp1 for Interpolate {
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
         let (m, d) = arg.dims2()?;
-        let grad: Vec<f32> = grad_res.contiguous()?.flatten_all()?.to_vec1()?;
         // Output row r drew on rows idx[3r..3r + 3] with weights w[3r..3r + 3].
-        let out = scatter_rows(&grad, d, &self.idx, |k| k / 3, |k| self.w[k], m);
+        let out = with_f32(grad_res, |grad| {
+            Ok(scatter_rows(
+                grad,
+                d,
+                &self.idx,
+                |k| k / 3,
+                |k| self.w[k],
+                m,
+            ))
+        })?;
         Ok(Some(Tensor::from_vec(out, (m, d), arg.device())?))
     }
 }
@@ -298,19 +323,20 @@ impl CustomOp2 for GroupCentre {
         let (n, c) = h.dims2()?;
         let groups = centre.dim(0)?;
         let k = self.k.max(1);
-        let grad: Vec<f32> = grad_res.contiguous()?.flatten_all()?.to_vec1()?;
-        // The centres: minus the sum over each ball's members.
-        let mut gc = vec![0f32; groups * c];
-        gc.par_chunks_mut(c.max(1)).enumerate().for_each(|(g, o)| {
-            for j in 0..k {
-                let row = &grad[(g * k + j) * c..(g * k + j + 1) * c];
-                for ch in 0..c {
-                    o[ch] -= row[ch];
+        let (gc, gh) = with_f32(grad_res, |grad| {
+            // The centres: minus the sum over each ball's members.
+            let mut gc = vec![0f32; groups * c];
+            gc.par_chunks_mut(c.max(1)).enumerate().for_each(|(g, o)| {
+                for j in 0..k {
+                    let row = &grad[(g * k + j) * c..(g * k + j + 1) * c];
+                    for ch in 0..c {
+                        o[ch] -= row[ch];
+                    }
                 }
-            }
-        });
-        // The points: every member's gradient scattered back.
-        let gh = scatter_rows(&grad, c, &self.idx, |r| r, |_| 1.0, n);
+            });
+            // The points: every member's gradient scattered back.
+            Ok((gc, scatter_rows(grad, c, &self.idx, |r| r, |_| 1.0, n)))
+        })?;
         Ok((
             Some(Tensor::from_vec(gh, (n, c), h.device())?),
             Some(Tensor::from_vec(gc, (groups, c), centre.device())?),
