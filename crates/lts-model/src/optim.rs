@@ -74,7 +74,13 @@ impl Optimizer {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let theta = var.as_tensor();
+            // The update is computed off the graph: a parameter is a variable, so anything
+            // computed from it records the operation and holds its inputs. A velocity derived
+            // from `theta` would keep the previous velocity alive, and with it every earlier
+            // step's gradients, one parameter-sized chain link per step (SGD with weight decay
+            // grew training's memory by 0.1-0.3 GB an epoch with `paper`).
+            let theta = &var.as_tensor().detach();
+            let g = &g.detach();
             match p.kind {
                 OptimizerKind::Sgd => {
                     let g = if p.weight_decay > 0.0 {
@@ -167,6 +173,43 @@ mod tests {
         Ok(())
     }
 
+    /// With weight decay, x -= lr (v = m v + g + wd x); and the velocity kept between steps
+    /// is off the graph. Computed from the parameter (a variable), it would hold the previous
+    /// velocity and that step's gradient, so training's memory grew by one chain link per step.
+    #[test]
+    fn sgd_weight_decay_matches_hand_computation_and_keeps_no_graph() -> Result<()> {
+        let x = Var::new(&[2f32, -1.0], &Device::Cpu)?;
+        let mut opt = Optimizer::new(
+            vec![("x".into(), x.clone())],
+            OptimizerParams {
+                kind: OptimizerKind::Sgd,
+                lr: 0.05,
+                momentum: 0.9,
+                weight_decay: 0.1,
+            },
+        );
+        let (mut xs, mut v) = ([2f64, -1.0], [0f64; 2]);
+        for _ in 0..6 {
+            let loss = (x.as_tensor() - 3.0)?.sqr()?.sum_all()?;
+            opt.step(&loss.backward()?)?;
+            for k in 0..2 {
+                let g = 2.0 * (xs[k] - 3.0) + 0.1 * xs[k];
+                v[k] = 0.9 * v[k] + g;
+                xs[k] -= 0.05 * v[k];
+            }
+            let got = x.as_tensor().to_vec1::<f32>()?;
+            for k in 0..2 {
+                assert!((got[k] as f64 - xs[k]).abs() < 1e-5, "{got:?} vs {xs:?}");
+            }
+            let (state, _) = opt.state();
+            assert!(
+                state.values().all(|t| !t.track_op()),
+                "the velocity records a graph"
+            );
+        }
+        Ok(())
+    }
+
     #[test]
     fn adamw_matches_hand_computation() -> Result<()> {
         let x = Var::new(&[1f32], &Device::Cpu)?;
@@ -192,6 +235,11 @@ mod tests {
             xs -= 0.01 * mh / (vh.sqrt() + 1e-8);
             let got = x.as_tensor().to_vec1::<f32>()?[0] as f64;
             assert!((got - xs).abs() < 1e-5, "{got} vs {xs}");
+            let (state, _) = opt.state();
+            assert!(
+                state.values().all(|t| !t.track_op()),
+                "the moments record a graph"
+            );
         }
         Ok(())
     }
