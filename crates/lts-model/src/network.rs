@@ -77,12 +77,20 @@ impl FeaturePropagation {
         let hc = self.coarse.forward(x)?;
         let interp = crate::ops::interpolate(&hc, idx, w)?;
         let pre = (interp + self.skip.forward(skip)?)?;
-        let mut x = self.bn.forward_relu(&pre, train)?;
+        let mut x = off_graph(self.bn.forward_relu(&pre, train)?, train);
         for layer in &self.rest {
-            x = layer.forward(&x, train)?;
+            x = off_graph(layer.forward(&x, train)?, train);
         }
         Ok(x)
     }
+}
+
+/// A layer's output, taken off the autograd graph in inference. The parameters are variables,
+/// so every tensor computed from them records the operation and holds its inputs: without this
+/// an inference batch would keep every intermediate tensor alive until its scores were read,
+/// instead of freeing each as soon as the next layer has used it.
+fn off_graph(x: Tensor, train: bool) -> Tensor {
+    if train { x } else { x.detach() }
 }
 
 /// A batch run up to its first level's features ([`PointNet2::encode`]).
@@ -324,16 +332,18 @@ impl PointNet2 {
                 let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
                 l.first.activate(&g, train)?
             };
+            x = off_graph(x, train);
             for layer in &l.rest {
-                x = layer.forward(&x, train)?;
+                x = off_graph(layer.forward(&x, train)?, train);
             }
             let c = x.dim(1)?;
             let x = x.reshape((groups, k, c))?;
-            feats.push(if !train && x.device().is_cpu() {
+            let pooled = if !train && x.device().is_cpu() {
                 crate::infer_ops::group_max_values(&x)?
             } else {
                 group_max(&x)?
-            });
+            };
+            feats.push(off_graph(pooled, train));
         }
         let levels = self.sa.len();
         let mut x = feats[levels].clone();
@@ -367,9 +377,9 @@ impl PointNet2 {
         };
         let mut x = last.forward(x1, skip0, idx0, w0, train)?;
         for layer in &self.head {
-            x = layer.forward(&x, train)?;
+            x = off_graph(layer.forward(&x, train)?, train);
         }
-        let y = self.out.forward(&x)?;
+        let y = off_graph(self.out.forward(&x)?, train);
         Ok(match self.kind {
             ModelKind::Regression => y,
             ModelKind::Classifier => candle_nn::ops::log_softmax(&y, 1)?,
@@ -388,5 +398,51 @@ impl PointNet2 {
             ModelKind::Classifier => y.narrow(1, 1, 1)?.exp()?.squeeze(1)?,
         };
         Ok(s.to_dtype(DType::F32)?.to_vec1()?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::{Augment, Batch, make_submap, sample_members, tiles};
+    use crate::params::Rng;
+
+    /// Inference leaves no graph behind (so each intermediate tensor is freed once used);
+    /// training still records its graph, and the gradients reach the parameters.
+    #[test]
+    fn inference_keeps_no_graph_and_training_does() -> Result<()> {
+        let cfg = ModelConfig::tiny();
+        let dev = Device::Cpu;
+        let map = crate::synthetic::lot(3, 20.0, 20.0);
+        let ts = tiles(&map, &cfg.submap);
+        let mut rng = Rng::new(5);
+        let subs: Vec<_> = ts
+            .iter()
+            .take(2)
+            .map(|t| {
+                let pts = sample_members(&t.members, cfg.submap.points, &mut rng);
+                make_submap(&map, t, pts, Augment::NONE, &mut rng)
+            })
+            .collect();
+        let batch = Batch::new(&cfg, vec![0; subs.len()], subs);
+        let bt = BatchTensors::new(&batch.plan, &batch.features, &dev)?;
+        let mut ps = ParamStore::new(&dev, 1);
+        let net = PointNet2::new(&mut ps, &cfg, ModelKind::Regression)?;
+        let encoded = net.encode(&bt)?;
+        assert!(
+            !encoded.0.track_op(),
+            "the encoding holds the batch's graph"
+        );
+        let inferred = net.forward(&bt, false)?;
+        assert!(!inferred.track_op(), "inference holds the batch's graph");
+        let trained = net.forward(&bt, true)?;
+        assert!(trained.track_op(), "training must record its graph");
+        let grads = trained.sum_all()?.backward()?;
+        let first = &ps.trainable()[0].1;
+        assert!(
+            grads.get(first.as_tensor()).is_some(),
+            "no gradient reaches the parameters"
+        );
+        Ok(())
     }
 }
