@@ -1129,6 +1129,20 @@ mod tests {
         assert_eq!(proto.areas.len(), 2);
         assert_eq!(proto.experiments.len(), 2);
         assert_eq!(proto.experiments[1].area, "area2");
+        // The smaller protocols: Exp. 1 on the small areas, two maps of each scored, with the
+        // `small` network (2048 points a submap) and the paper's own (4096, 60 epochs).
+        for (name, points, epochs) in [("paper-small.toml", 2048, 40), ("paper-net.toml", 4096, 60)]
+        {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../../pipelines")
+                .join(name);
+            let p = Pipeline::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let proto = p.protocol.expect("a protocol");
+            assert_eq!(proto.experiments.len(), 1, "{name}");
+            assert_eq!(proto.maps_per_area, Some(2), "{name}");
+            assert_eq!(proto.model.submap.points, points, "{name}");
+            assert_eq!(proto.model.train.epochs, epochs, "{name}");
+        }
     }
 
     #[test]
