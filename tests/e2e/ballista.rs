@@ -111,10 +111,10 @@ impl Cluster {
             "scheduler.log",
         ));
         cluster.wait_for(|| http_get(port, "/api/version").is_some(), "the scheduler");
-        for k in 0..2 {
-            let work = cluster.logs.path().join(format!("work{k}"));
+        let executor_args = |k: usize| {
+            let work = log_dir.join(format!("work{k}"));
             std::fs::create_dir_all(&work).unwrap();
-            let args = vec![
+            vec![
                 "--scheduler-host".into(),
                 "127.0.0.1".into(),
                 "--scheduler-port".into(),
@@ -131,11 +131,39 @@ impl Cluster {
                 "1".into(),
                 "--work-dir".into(),
                 work.to_string_lossy().into_owned(),
-            ];
+            ]
+        };
+        for k in 0..2 {
             let log = format!("executor{k}.log");
-            cluster.children.push(spawn(&executor, args, &log));
+            cluster
+                .children
+                .push(spawn(&executor, executor_args(k), &log));
         }
-        cluster.wait_for(|| cluster.executors() == 2, "two executors to register");
+        // A stock executor registers with the scheduler while its own server may still be
+        // starting; the scheduler then cannot connect back, and the executor exits. On a busy
+        // machine that race is lost now and then: an executor that exited before registering
+        // is started again, on fresh ports, up to three times.
+        let mut restarts = [0usize; 2];
+        let start = Instant::now();
+        while cluster.executors() < 2 {
+            for (k, tries) in restarts.iter_mut().enumerate() {
+                let exited = cluster.children[1 + k].try_wait().ok().flatten().is_some();
+                if exited && *tries < 3 {
+                    *tries += 1;
+                    eprintln!(
+                        "executor {k} exited before registering; starting it again ({tries})"
+                    );
+                    let log = format!("executor{k}.retry{tries}.log");
+                    cluster.children[1 + k] = spawn(&executor, executor_args(k), &log);
+                }
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(60),
+                "waited 60 s for two executors to register (restarts {restarts:?})\n{}",
+                cluster.log_tails()
+            );
+            std::thread::sleep(Duration::from_millis(200));
+        }
         Some(cluster)
     }
 
