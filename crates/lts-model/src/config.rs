@@ -466,6 +466,26 @@ mod tests {
         assert_eq!(back, ModelConfig::demo());
     }
 
+    /// `pipelines/models/paper-adamw.toml` is `paper` with `small`'s training recipe and
+    /// nothing else changed.
+    #[test]
+    fn the_shipped_paper_adamw_is_paper_with_the_small_recipe() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../pipelines/models/paper-adamw.toml"
+        );
+        let c = ModelConfig::load(path).expect("paper-adamw.toml loads");
+        c.validate().expect("valid");
+        let (paper, small) = (ModelConfig::paper(), ModelConfig::small());
+        assert_eq!((&c.sa, &c.fp, &c.head), (&paper.sa, &paper.fp, &paper.head));
+        assert_eq!((&c.submap, &c.infer), (&paper.submap, &paper.infer));
+        let t = &c.train;
+        assert_eq!(t.optimizer, small.train.optimizer);
+        assert_eq!((t.lr, t.lr_decay, t.lr_decay_every), (0.002, 0.5, 15));
+        assert_eq!((t.dense_weight_alpha, t.epochs), (0.5, 15));
+        assert_eq!(t.batch_size, paper.train.batch_size);
+    }
+
     #[test]
     fn built_in_configs_are_valid_and_paper_matches_the_paper() {
         for name in ["paper", "small", "tiny"] {
