@@ -110,7 +110,10 @@ impl Cluster {
             .to_vec(),
             "scheduler.log",
         ));
-        cluster.wait_for(|| http_get(port, "/api/version").is_some(), "the scheduler");
+        cluster.wait_for(
+            |_| http_get(port, "/api/version").is_some(),
+            "the scheduler",
+        );
         let executor_args = |k: usize| {
             let work = log_dir.join(format!("work{k}"));
             std::fs::create_dir_all(&work).unwrap();
@@ -144,26 +147,23 @@ impl Cluster {
         // machine that race is lost now and then: an executor that exited before registering
         // is started again, on fresh ports, up to three times.
         let mut restarts = [0usize; 2];
-        let start = Instant::now();
-        while cluster.executors() < 2 {
-            for (k, tries) in restarts.iter_mut().enumerate() {
-                let exited = cluster.children[1 + k].try_wait().ok().flatten().is_some();
-                if exited && *tries < 3 {
-                    *tries += 1;
-                    eprintln!(
-                        "executor {k} exited before registering; starting it again ({tries})"
-                    );
-                    let log = format!("executor{k}.retry{tries}.log");
-                    cluster.children[1 + k] = spawn(&executor, executor_args(k), &log);
+        cluster.wait_for(
+            |c| {
+                for (k, tries) in restarts.iter_mut().enumerate() {
+                    let exited = c.children[1 + k].try_wait().ok().flatten().is_some();
+                    if exited && *tries < 3 {
+                        *tries += 1;
+                        eprintln!(
+                            "executor {k} exited before registering; starting it again ({tries})"
+                        );
+                        let log = format!("executor{k}.retry{tries}.log");
+                        c.children[1 + k] = spawn(&executor, executor_args(k), &log);
+                    }
                 }
-            }
-            assert!(
-                start.elapsed() < Duration::from_secs(60),
-                "waited 60 s for two executors to register (restarts {restarts:?})\n{}",
-                cluster.log_tails()
-            );
-            std::thread::sleep(Duration::from_millis(200));
-        }
+                c.executors() == 2
+            },
+            "two executors to register",
+        );
         Some(cluster)
     }
 
@@ -175,9 +175,11 @@ impl Cluster {
             .unwrap_or(0)
     }
 
-    fn wait_for(&self, ready: impl Fn() -> bool, what: &str) {
+    /// Polls `ready` (which may act on the cluster, as restarting a process) until it holds;
+    /// fails after 60 s with every log's tail.
+    fn wait_for(&mut self, mut ready: impl FnMut(&mut Self) -> bool, what: &str) {
         let start = Instant::now();
-        while !ready() {
+        while !ready(self) {
             assert!(
                 start.elapsed() < Duration::from_secs(60),
                 "waited 60 s for {what}\n{}",

@@ -78,7 +78,7 @@ impl Optimizer {
             // computed from it records the operation and holds its inputs. A velocity derived
             // from `theta` would keep the previous velocity alive, and with it every earlier
             // step's gradients, one parameter-sized chain link per step (SGD with weight decay
-            // grew training's memory by 0.1-0.3 GB an epoch with `paper`).
+            // grew training's memory by about 0.4 GB an epoch with `paper`).
             let theta = &var.as_tensor().detach();
             let g = &g.detach();
             match p.kind {
