@@ -37,6 +37,11 @@ impl Dense {
         self.w.as_tensor()
     }
 
+    /// The bias, `[out]`, where the layer has one.
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.b.as_ref().map(|b| b.as_tensor())
+    }
+
     /// Applies the layer to `[rows, in]`.
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let y = x.matmul(&self.w.as_tensor().t()?)?;

@@ -12,6 +12,7 @@ pub mod config;
 pub mod data;
 pub mod dataset;
 pub mod error;
+mod folded;
 pub mod geometry;
 pub mod infer_ops;
 pub mod layers;

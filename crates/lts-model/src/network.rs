@@ -93,6 +93,28 @@ fn off_graph(x: Tensor, train: bool) -> Tensor {
     if train { x } else { x.detach() }
 }
 
+/// How a forward pass runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Mode {
+    /// Training: batch statistics, the graph recorded.
+    Train,
+    /// Inference with tensor operations, on any device.
+    Tensors,
+    /// Inference on the CPU with the MLPs folded and fused ([`crate::folded`]).
+    Folded,
+}
+
+impl Mode {
+    /// How inference runs on `device`.
+    fn inference(device: &Device) -> Self {
+        if device.is_cpu() {
+            Mode::Folded
+        } else {
+            Mode::Tensors
+        }
+    }
+}
+
 /// A batch run up to its first level's features ([`PointNet2::encode`]).
 pub struct Encoded(Tensor);
 
@@ -285,7 +307,12 @@ impl PointNet2 {
     /// The raw outputs: `[batch * points, 1]` logits (regression; apply a sigmoid) or
     /// `[batch * points, 2]` log-probabilities (classifier).
     pub fn forward(&self, t: &BatchTensors, train: bool) -> Result<Tensor> {
-        let x1 = self.encode_to_first_level(t, train)?;
+        let mode = if train {
+            Mode::Train
+        } else {
+            Mode::inference(t.features.device())
+        };
+        let x1 = self.encode_to_first_level(t, mode)?;
         self.decode_from_first_level(&x1, &t.features, &t.interp_idx[0], &t.interp_w[0], train)
     }
 
@@ -293,7 +320,8 @@ impl PointNet2 {
     /// of the first set-abstraction level's centroids, from which [`PointNet2::scores_at`]
     /// scores any points of the submaps.
     pub fn encode(&self, t: &BatchTensors) -> Result<Encoded> {
-        Ok(Encoded(self.encode_to_first_level(t, false)?))
+        let mode = Mode::inference(t.features.device());
+        Ok(Encoded(self.encode_to_first_level(t, mode)?))
     }
 
     /// Scores the points of `q` from an encoded batch: the last feature-propagation layer
@@ -302,14 +330,71 @@ impl PointNet2 {
     /// point, so a query that is one of a submap's input points gets the score
     /// [`PointNet2::scores`] gives it, and the queries can be scored in pieces.
     pub fn scores_at(&self, e: &Encoded, q: &DenseQueries) -> Result<Vec<f32>> {
-        let y =
-            self.decode_from_first_level(&e.0, &q.features, &q.interp_idx, &q.interp_w, false)?;
-        self.to_scores(&y)
+        self.scores_from(
+            &e.0,
+            (&q.features, &q.interp_idx, &q.interp_w),
+            Mode::inference(e.0.device()),
+        )
+    }
+
+    /// Scores the points with inputs, 3 nearest first-level rows and weights `q` from the
+    /// first-level features `x1`, in inference `mode`.
+    fn scores_from(
+        &self,
+        x1: &Tensor,
+        q: (&Tensor, &Tensor, &Tensor),
+        mode: Mode,
+    ) -> Result<Vec<f32>> {
+        let (features, idx, w) = q;
+        if mode == Mode::Folded {
+            return self.dense_head(x1)?.scores(
+                &features.flatten_all()?.to_vec1::<f32>()?,
+                &idx.to_vec1::<u32>()?,
+                &w.flatten_all()?.to_vec1::<f32>()?,
+            );
+        }
+        self.to_scores(&self.decode_from_first_level(x1, features, idx, w, false)?)
+    }
+
+    /// The last feature-propagation layer and the head folded for inference on the CPU, with
+    /// the first-level features `x1` through the layer's first part.
+    fn dense_head(&self, x1: &Tensor) -> Result<crate::folded::DenseHead> {
+        use crate::folded::{Chain, DenseHead, Folded, Output};
+        let Some(last) = self.fp.last() else {
+            return Err(crate::ModelError::Data(
+                "a network without feature-propagation layers scores nothing".into(),
+            ));
+        };
+        let (scale, shift) = last.bn.inference_affine()?;
+        let coarse = last.coarse.forward(x1)?.broadcast_mul(&scale)?.detach();
+        let scale: Vec<f32> = scale.to_dtype(DType::F32)?.to_vec1()?;
+        let skip = Folded::scaled(
+            last.skip.weight(),
+            &scale,
+            shift.to_dtype(DType::F32)?.to_vec1()?,
+            false,
+        )?;
+        let mut layers = Vec::new();
+        for l in last.rest.iter().chain(&self.head) {
+            layers.push(Folded::block(l)?);
+        }
+        layers.push(Folded::dense(&self.out)?);
+        let output = match self.kind {
+            ModelKind::Regression => Output::Sigmoid,
+            ModelKind::Classifier => Output::SecondOfTwo,
+        };
+        DenseHead::new(
+            coarse.flatten_all()?.to_vec1()?,
+            skip,
+            Chain::new(scale.len(), layers)?,
+            output,
+        )
     }
 
     /// Set abstraction, then every feature-propagation layer but the last (the one that
     /// reaches the input points).
-    fn encode_to_first_level(&self, t: &BatchTensors, train: bool) -> Result<Tensor> {
+    fn encode_to_first_level(&self, t: &BatchTensors, mode: Mode) -> Result<Tensor> {
+        let train = mode == Mode::Train;
         let mut feats = vec![t.features.clone()];
         for (i, l) in self.sa.iter().enumerate() {
             let prev = &feats[i];
@@ -324,25 +409,19 @@ impl PointNet2 {
             let hc = x_cent.matmul(&wx.t()?)?;
             let groups = hc.dim(0)?;
             let k = t.group[i].dim(0)? / groups.max(1);
-            let mut x = if !train && h.device().is_cpu() {
-                // Inference: gather, centre, normalise and rectify in one pass.
-                let (scale, shift) = l.first.bn().inference_affine()?;
-                crate::infer_ops::group_affine_relu(&h, &t.group[i], &hc, &scale, &shift)?
-            } else {
-                let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
-                l.first.activate(&g, train)?
-            };
-            x = off_graph(x, train);
+            if mode == Mode::Folded {
+                // Gather, centre, normalise, rectify, the rest of the MLP and the max pool in
+                // one pass over blocks of groups.
+                feats.push(self.folded_groups(l, &h, &hc, &t.group[i], k)?);
+                continue;
+            }
+            let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
+            let mut x = off_graph(l.first.activate(&g, train)?, train);
             for layer in &l.rest {
                 x = off_graph(layer.forward(&x, train)?, train);
             }
             let c = x.dim(1)?;
-            let x = x.reshape((groups, k, c))?;
-            let pooled = if !train && x.device().is_cpu() {
-                crate::infer_ops::group_max_values(&x)?
-            } else {
-                group_max(&x)?
-            };
+            let pooled = group_max(&x.reshape((groups, k, c))?)?;
             feats.push(off_graph(pooled, train));
         }
         let levels = self.sa.len();
@@ -358,6 +437,43 @@ impl PointNet2 {
             )?;
         }
         Ok(x)
+    }
+
+    /// A set-abstraction layer `l` in inference on the CPU, folded: the groups of members
+    /// `idx` (`k` each) of the first layer's per-point pre-activations `h`, less their centre
+    /// terms `hc`, through the MLP and max-pooled.
+    fn folded_groups(
+        &self,
+        l: &SetAbstraction,
+        h: &Tensor,
+        hc: &Tensor,
+        idx: &Tensor,
+        k: usize,
+    ) -> Result<Tensor> {
+        use crate::folded::{Chain, Folded, Groups, pooled_groups};
+        let (scale, shift) = l.first.bn().inference_affine()?;
+        let mut rest = Vec::new();
+        for layer in &l.rest {
+            rest.push(Folded::block(layer)?);
+        }
+        let rest = Chain::new(h.dim(1)?, rest)?;
+        let h_values = h.flatten_all()?.to_vec1::<f32>()?;
+        let centre = hc.flatten_all()?.to_vec1::<f32>()?;
+        let idx = idx.to_vec1::<u32>()?;
+        let groups = Groups {
+            h: &h_values,
+            centre: &centre,
+            idx: &idx,
+            k,
+        };
+        let pooled = pooled_groups(
+            &groups,
+            &scale.to_dtype(DType::F32)?.to_vec1()?,
+            &shift.to_dtype(DType::F32)?.to_vec1()?,
+            &rest,
+        )?;
+        let rows = hc.dim(0)?;
+        Ok(Tensor::from_vec(pooled, (rows, rest.output()), h.device())?)
     }
 
     /// The last feature-propagation layer onto points with inputs `skip0`, their 3 nearest
@@ -389,7 +505,13 @@ impl PointNet2 {
     /// Per-point stability in [0, 1]: the sigmoid of the regression, or the classifier's
     /// probability of "dynamic".
     pub fn scores(&self, t: &BatchTensors) -> Result<Vec<f32>> {
-        self.to_scores(&self.forward(t, false)?)
+        self.scores_in(t, Mode::inference(t.features.device()))
+    }
+
+    /// [`PointNet2::scores`] in inference `mode`.
+    fn scores_in(&self, t: &BatchTensors, mode: Mode) -> Result<Vec<f32>> {
+        let x1 = self.encode_to_first_level(t, mode)?;
+        self.scores_from(&x1, (&t.features, &t.interp_idx[0], &t.interp_w[0]), mode)
     }
 
     fn to_scores(&self, y: &Tensor) -> Result<Vec<f32>> {
@@ -406,6 +528,68 @@ mod tests {
     use super::*;
     use crate::data::{Augment, Batch, make_submap, sample_members, tiles};
     use crate::params::Rng;
+
+    /// Folded inference on the CPU (fused MLPs, batch norms folded into the weights) scores as
+    /// the tensor operations do, for both heads, with running statistics moved away from their
+    /// start; and a point's score does not depend on which points are scored with it.
+    #[test]
+    fn folded_inference_scores_as_the_tensor_operations() -> Result<()> {
+        let cfg = ModelConfig::tiny();
+        let dev = Device::Cpu;
+        let map = crate::synthetic::lot(4, 20.0, 20.0);
+        let ts = tiles(&map, &cfg.submap);
+        let mut rng = Rng::new(9);
+        let subs: Vec<_> = ts
+            .iter()
+            .take(3)
+            .map(|t| {
+                let pts = sample_members(&t.members, cfg.submap.points, &mut rng);
+                make_submap(&map, t, pts, Augment::NONE, &mut rng)
+            })
+            .collect();
+        let batch = Batch::new(&cfg, vec![0; subs.len()], subs);
+        let bt = BatchTensors::new(&batch.plan, &batch.features, &dev)?;
+        for kind in [ModelKind::Regression, ModelKind::Classifier] {
+            let mut ps = ParamStore::new(&dev, 7);
+            let net = PointNet2::new(&mut ps, &cfg, kind)?;
+            for _ in 0..3 {
+                net.forward(&bt, true)?; // moves every running mean and variance
+            }
+            let folded = net.scores_in(&bt, Mode::Folded)?;
+            let tensors = net.scores_in(&bt, Mode::Tensors)?;
+            assert_eq!(folded.len(), tensors.len());
+            let worst = folded
+                .iter()
+                .zip(&tensors)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{kind}: folded scores differ by {worst}");
+            let (lo, hi) = folded
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+            assert!(
+                hi - lo > 1e-3,
+                "{kind}: scores {lo}..{hi} tell nothing apart"
+            );
+            // Rows 37..337 alone (across blocks of 256): the same scores to the bit.
+            let head = net.dense_head(&net.encode_to_first_level(&bt, Mode::Folded)?)?;
+            let feats: Vec<f32> = bt.features.flatten_all()?.to_vec1()?;
+            let idx: Vec<u32> = bt.interp_idx[0].to_vec1()?;
+            let w: Vec<f32> = bt.interp_w[0].flatten_all()?.to_vec1()?;
+            let (a, b) = (37, 337);
+            let part = head.scores(
+                &feats[a * INPUT_CHANNELS..b * INPUT_CHANNELS],
+                &idx[a * 3..b * 3],
+                &w[a * 3..b * 3],
+            )?;
+            assert_eq!(
+                part,
+                folded[a..b],
+                "{kind}: scores depend on their neighbours"
+            );
+        }
+        Ok(())
+    }
 
     /// Inference leaves no graph behind (so each intermediate tensor is freed once used);
     /// training still records its graph, and the gradients reach the parameters.

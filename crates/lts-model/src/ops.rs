@@ -243,9 +243,8 @@ pub fn interpolate(x: &Tensor, idx: &Tensor, w: &Tensor) -> Result<Tensor> {
 
 /// Row `g * k + j` of the result: `f(channel, h[idx[g * k + j]] - centre[g])` per channel, for
 /// the per-point rows `h` `[n, c]` and the centre rows `centre` `[groups, c]` of custom op `op`;
-/// in parallel over groups. The one gather of a set-abstraction layer's first MLP layer, which
-/// [`group_centre`] (training) and [`crate::infer_ops::group_affine_relu`] (inference, with the
-/// batch norm and ReLU in `f`) share.
+/// in parallel over groups: the gather of a set-abstraction layer's first MLP layer for
+/// [`group_centre`] (inference on the CPU gathers inside [`crate::folded`]).
 pub(crate) fn gather_centred(
     op: &str,
     (h, hl): (&CpuStorage, &Layout),
