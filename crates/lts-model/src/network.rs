@@ -529,26 +529,35 @@ mod tests {
     use crate::data::{Augment, Batch, make_submap, sample_members, tiles};
     use crate::params::Rng;
 
-    /// Folded inference on the CPU (fused MLPs, batch norms folded into the weights) scores as
-    /// the tensor operations do, for both heads, with running statistics moved away from their
-    /// start; and a point's score does not depend on which points are scored with it.
-    #[test]
-    fn folded_inference_scores_as_the_tensor_operations() -> Result<()> {
-        let cfg = ModelConfig::tiny();
-        let dev = Device::Cpu;
-        let map = crate::synthetic::lot(4, 20.0, 20.0);
-        let ts = tiles(&map, &cfg.submap);
-        let mut rng = Rng::new(9);
-        let subs: Vec<_> = ts
+    /// A batch of the first `n` tiles of a 20 x 20 m synthetic lot of seed `map_seed`, each
+    /// sampled as in training with a generator of seed `rng_seed`, on the CPU.
+    fn tiny_batch(
+        cfg: &ModelConfig,
+        map_seed: u64,
+        rng_seed: u64,
+        n: usize,
+    ) -> Result<BatchTensors> {
+        let map = crate::synthetic::lot(map_seed, 20.0, 20.0);
+        let mut rng = Rng::new(rng_seed);
+        let subs: Vec<_> = tiles(&map, &cfg.submap)
             .iter()
-            .take(3)
+            .take(n)
             .map(|t| {
                 let pts = sample_members(&t.members, cfg.submap.points, &mut rng);
                 make_submap(&map, t, pts, Augment::NONE, &mut rng)
             })
             .collect();
-        let batch = Batch::new(&cfg, vec![0; subs.len()], subs);
-        let bt = BatchTensors::new(&batch.plan, &batch.features, &dev)?;
+        let batch = Batch::new(cfg, vec![0; subs.len()], subs);
+        BatchTensors::new(&batch.plan, &batch.features, &Device::Cpu)
+    }
+
+    /// Folded inference on the CPU (fused MLPs, batch norms folded into the weights) scores as
+    /// the tensor operations do, for both heads, with running statistics moved away from their
+    /// start; and a point's score does not depend on which points are scored with it.
+    #[test]
+    fn folded_inference_scores_as_the_tensor_operations() -> Result<()> {
+        let (cfg, dev) = (ModelConfig::tiny(), Device::Cpu);
+        let bt = tiny_batch(&cfg, 4, 9, 3)?;
         for kind in [ModelKind::Regression, ModelKind::Classifier] {
             let mut ps = ParamStore::new(&dev, 7);
             let net = PointNet2::new(&mut ps, &cfg, kind)?;
@@ -595,21 +604,8 @@ mod tests {
     /// training still records its graph, and the gradients reach the parameters.
     #[test]
     fn inference_keeps_no_graph_and_training_does() -> Result<()> {
-        let cfg = ModelConfig::tiny();
-        let dev = Device::Cpu;
-        let map = crate::synthetic::lot(3, 20.0, 20.0);
-        let ts = tiles(&map, &cfg.submap);
-        let mut rng = Rng::new(5);
-        let subs: Vec<_> = ts
-            .iter()
-            .take(2)
-            .map(|t| {
-                let pts = sample_members(&t.members, cfg.submap.points, &mut rng);
-                make_submap(&map, t, pts, Augment::NONE, &mut rng)
-            })
-            .collect();
-        let batch = Batch::new(&cfg, vec![0; subs.len()], subs);
-        let bt = BatchTensors::new(&batch.plan, &batch.features, &dev)?;
+        let (cfg, dev) = (ModelConfig::tiny(), Device::Cpu);
+        let bt = tiny_batch(&cfg, 3, 5, 2)?;
         let mut ps = ParamStore::new(&dev, 1);
         let net = PointNet2::new(&mut ps, &cfg, ModelKind::Regression)?;
         let encoded = net.encode(&bt)?;
