@@ -54,6 +54,38 @@ struct SetAbstraction {
     rest: Vec<DenseBnRelu>,
 }
 
+impl SetAbstraction {
+    /// The layer in inference on the CPU, folded: the groups of members `idx` (`k` each) of
+    /// the first layer's per-point pre-activations `h`, less their centre terms `hc`, through
+    /// the MLP and max-pooled.
+    fn folded(&self, h: &Tensor, hc: &Tensor, idx: &Tensor, k: usize) -> Result<Tensor> {
+        use crate::folded::{Chain, Folded, Groups, pooled_groups};
+        let (scale, shift) = self.first.bn().inference_affine()?;
+        let mut rest = Vec::new();
+        for layer in &self.rest {
+            rest.push(Folded::block(layer)?);
+        }
+        let rest = Chain::new(h.dim(1)?, rest)?;
+        let h_values = h.flatten_all()?.to_vec1::<f32>()?;
+        let centre = hc.flatten_all()?.to_vec1::<f32>()?;
+        let idx = idx.to_vec1::<u32>()?;
+        let groups = Groups {
+            h: &h_values,
+            centre: &centre,
+            idx: &idx,
+            k,
+        };
+        let pooled = pooled_groups(
+            &groups,
+            &scale.to_dtype(DType::F32)?.to_vec1()?,
+            &shift.to_dtype(DType::F32)?.to_vec1()?,
+            &rest,
+        )?;
+        let rows = hc.dim(0)?;
+        Ok(Tensor::from_vec(pooled, (rows, rest.output()), h.device())?)
+    }
+}
+
 struct FeaturePropagation {
     /// First layer, split: the part applied to the interpolated coarse features...
     coarse: Dense,
@@ -412,7 +444,7 @@ impl PointNet2 {
             if mode == Mode::Folded {
                 // Gather, centre, normalise, rectify, the rest of the MLP and the max pool in
                 // one pass over blocks of groups.
-                feats.push(self.folded_groups(l, &h, &hc, &t.group[i], k)?);
+                feats.push(l.folded(&h, &hc, &t.group[i], k)?);
                 continue;
             }
             let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
@@ -437,43 +469,6 @@ impl PointNet2 {
             )?;
         }
         Ok(x)
-    }
-
-    /// A set-abstraction layer `l` in inference on the CPU, folded: the groups of members
-    /// `idx` (`k` each) of the first layer's per-point pre-activations `h`, less their centre
-    /// terms `hc`, through the MLP and max-pooled.
-    fn folded_groups(
-        &self,
-        l: &SetAbstraction,
-        h: &Tensor,
-        hc: &Tensor,
-        idx: &Tensor,
-        k: usize,
-    ) -> Result<Tensor> {
-        use crate::folded::{Chain, Folded, Groups, pooled_groups};
-        let (scale, shift) = l.first.bn().inference_affine()?;
-        let mut rest = Vec::new();
-        for layer in &l.rest {
-            rest.push(Folded::block(layer)?);
-        }
-        let rest = Chain::new(h.dim(1)?, rest)?;
-        let h_values = h.flatten_all()?.to_vec1::<f32>()?;
-        let centre = hc.flatten_all()?.to_vec1::<f32>()?;
-        let idx = idx.to_vec1::<u32>()?;
-        let groups = Groups {
-            h: &h_values,
-            centre: &centre,
-            idx: &idx,
-            k,
-        };
-        let pooled = pooled_groups(
-            &groups,
-            &scale.to_dtype(DType::F32)?.to_vec1()?,
-            &shift.to_dtype(DType::F32)?.to_vec1()?,
-            &rest,
-        )?;
-        let rows = hc.dim(0)?;
-        Ok(Tensor::from_vec(pooled, (rows, rest.output()), h.device())?)
     }
 
     /// The last feature-propagation layer onto points with inputs `skip0`, their 3 nearest

@@ -241,17 +241,16 @@ pub fn interpolate(x: &Tensor, idx: &Tensor, w: &Tensor) -> Result<Tensor> {
     }
 }
 
-/// Row `g * k + j` of the result: `f(channel, h[idx[g * k + j]] - centre[g])` per channel, for
-/// the per-point rows `h` `[n, c]` and the centre rows `centre` `[groups, c]` of custom op `op`;
-/// in parallel over groups: the gather of a set-abstraction layer's first MLP layer for
-/// [`group_centre`] (inference on the CPU gathers inside [`crate::folded`]).
-pub(crate) fn gather_centred(
+/// Row `g * k + j` of the result: `h[idx[g * k + j]] - centre[g]`, for the per-point rows `h`
+/// `[n, c]` and the centre rows `centre` `[groups, c]` of custom op `op`; in parallel over
+/// groups: the gather of a set-abstraction layer's first MLP layer for [`group_centre`]
+/// (inference on the CPU gathers inside [`crate::folded`]).
+fn gather_centred(
     op: &str,
     (h, hl): (&CpuStorage, &Layout),
     (centre, cl): (&CpuStorage, &Layout),
     idx: &[u32],
     k: usize,
-    f: impl Fn(usize, f32) -> f32 + Sync,
 ) -> Result<(CpuStorage, Shape)> {
     let (n, c) = hl.shape().dims2()?;
     let (groups, cc) = cl.shape().dims2()?;
@@ -276,7 +275,7 @@ pub(crate) fn gather_centred(
                 let i = idx[g * k + j] as usize;
                 let hrow = &h[i * c..(i + 1) * c];
                 for ch in 0..c {
-                    orow[ch] = f(ch, hrow[ch] - cen[ch]);
+                    orow[ch] = hrow[ch] - cen[ch];
                 }
             }
         });
@@ -302,14 +301,7 @@ impl CustomOp2 for GroupCentre {
         centre: &CpuStorage,
         cl: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        gather_centred(
-            self.name(),
-            (h, hl),
-            (centre, cl),
-            &self.idx,
-            self.k,
-            |_, d| d,
-        )
+        gather_centred(self.name(), (h, hl), (centre, cl), &self.idx, self.k)
     }
 
     fn bwd(
