@@ -9,15 +9,22 @@
 //! allocation per batch norm and per ReLU, and a thread barrier per matrix product: the blocks
 //! are the parallel work.
 //!
-//! Every matrix product has the same number of rows ([`BLOCK_ROWS`], a set-abstraction layer's
-//! whole groups; the last block padded), so a row's result does not depend on which rows share
-//! its block: a point gets the same score in whichever batch, piece or block it is scored.
+//! A set-abstraction group runs each of its members once: the ball query pads a ball of fewer
+//! than `k` points with repeats of its first, which give the same row, and the max pool cannot
+//! tell one row from two of it (so the pooled features are the same to the bit). A block holds
+//! as many whole groups as fit.
+//!
+//! Every matrix product has the same number of rows ([`BLOCK_ROWS`], or a group's `k` where
+//! that is more; a block's unused rows padding), so a row's result does not depend on which
+//! rows share its block: a point gets the same score in whichever batch, piece or block it is
+//! scored.
 
 use candle_core::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::error::{ModelError, Result};
 use crate::layers::{Dense, DenseBnRelu};
+use crate::matmul::matmul;
 
 /// Rows of a block: enough for the matrix products to run near their peak, few enough that a
 /// block's activations stay in a core's cache.
@@ -87,6 +94,32 @@ impl Folded {
         Self::scaled(d.weight(), &vec![1.0; output], b, false)
     }
 
+    /// Every row of `x` through the layer, in parallel over blocks of [`BLOCK_ROWS`] rows (the
+    /// last padded, as everywhere).
+    pub(crate) fn rows(&self, x: &[f32]) -> Result<Vec<f32>> {
+        if self.input == 0 || !x.len().is_multiple_of(self.input) {
+            return Err(ModelError::Data(format!(
+                "{} values for a layer of {} inputs",
+                x.len(),
+                self.input
+            )));
+        }
+        let (fin, fout) = (self.input, self.output);
+        let mut out = vec![0f32; x.len() / fin * fout];
+        if fout == 0 {
+            return Ok(out);
+        }
+        out.par_chunks_mut(BLOCK_ROWS * fout)
+            .zip(x.par_chunks(BLOCK_ROWS * fin))
+            .for_each_init(Scratch::default, |s, (o, x)| {
+                s.a.resize(BLOCK_ROWS * fin, 0.0);
+                s.a[..x.len()].copy_from_slice(x);
+                self.apply(&s.a, BLOCK_ROWS, &mut s.b);
+                o.copy_from_slice(&s.b[..o.len()]);
+            });
+        Ok(out)
+    }
+
     /// `out = x w + b`, rectified where `relu`, for the `rows` rows of `x`.
     fn apply(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
         out.resize(rows * self.output, 0.0);
@@ -97,49 +130,6 @@ impl Folded {
                 *v = if self.relu { y.max(0.0) } else { y };
             }
         }
-    }
-}
-
-/// `out = x w` for row-major `x` `[rows, k]`, `w` `[k, n]` and `out` `[rows, n]`, on the calling
-/// thread (the callers' blocks are the parallel work).
-#[allow(unsafe_code)]
-fn matmul(out: &mut [f32], x: &[f32], w: &[f32], rows: usize, k: usize, n: usize) {
-    assert!(
-        x.len() >= rows * k && w.len() >= k * n && out.len() >= rows * n,
-        "matmul: buffers smaller than their shapes"
-    );
-    if rows == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        out[..rows * n].fill(0.0);
-        return;
-    }
-    // SAFETY: `x`, `w` and `out` hold at least the row-major `rows x k`, `k x n` and `rows x n`
-    // matrices that these sizes and strides describe (checked above), gemm reads and writes
-    // only inside them, and `out` is a unique borrow, so it aliases neither input.
-    unsafe {
-        gemm::gemm(
-            rows,
-            n,
-            k,
-            out.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            x.as_ptr(),
-            1,
-            k as isize,
-            w.as_ptr(),
-            1,
-            n as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
     }
 }
 
@@ -244,31 +234,46 @@ pub(crate) fn pooled_groups(
     if out.is_empty() || k == 0 {
         return Ok(out);
     }
-    let per = (BLOCK_ROWS / k).max(1);
-    let rows = per * k;
-    out.par_chunks_mut(per * out_c)
-        .enumerate()
-        .for_each_init(Scratch::default, |s, (bi, o)| {
-            // Rows past this block's groups (the last block's padding) keep whatever an earlier
-            // block left: each row's result depends on that row alone, and these are not read.
+    let (members, starts) = distinct_members(g.idx, k);
+    // Whole groups to a block, as many as fit, every block's product of `rows` rows.
+    let rows = BLOCK_ROWS.max(k);
+    let mut blocks = Vec::new();
+    let mut rest_out = out.as_mut_slice();
+    let mut first = 0;
+    while first < groups {
+        let mut last = first + 1;
+        while last < groups && starts[last + 1] - starts[first] <= rows {
+            last += 1;
+        }
+        let (o, tail) = std::mem::take(&mut rest_out).split_at_mut((last - first) * out_c);
+        blocks.push((first, o));
+        rest_out = tail;
+        first = last;
+    }
+    blocks
+        .into_par_iter()
+        .for_each_init(Scratch::default, |s, (first, o)| {
+            // Rows past this block's groups (its padding) keep whatever an earlier block left:
+            // each row's result depends on that row alone, and these are not read.
             s.a.resize(rows * c, 0.0);
-            let first = bi * per;
-            for (j, row) in
-                s.a.chunks_exact_mut(c)
-                    .take(o.len() / out_c * k)
-                    .enumerate()
-            {
-                let (grp, p) = (first + j / k, g.idx[first * k + j] as usize);
+            let last = first + o.len() / out_c;
+            let base = starts[first];
+            let mut block_rows = s.a.chunks_exact_mut(c);
+            for grp in first..last {
                 let centre = &g.centre[grp * c..(grp + 1) * c];
-                let src = &g.h[p * c..(p + 1) * c];
-                for ch in 0..c {
-                    row[ch] = ((src[ch] - centre[ch]) * scale[ch] + shift[ch]).max(0.0);
+                let mine = &members[starts[grp]..starts[grp + 1]];
+                for (&p, row) in mine.iter().zip(&mut block_rows) {
+                    let src = &g.h[p as usize * c..(p as usize + 1) * c];
+                    for ch in 0..c {
+                        row[ch] = ((src[ch] - centre[ch]) * scale[ch] + shift[ch]).max(0.0);
+                    }
                 }
             }
             let y = rest.run(&mut s.a, &mut s.b, rows);
-            for (orow, members) in o.chunks_exact_mut(out_c).zip(y.chunks_exact(k * out_c)) {
-                orow.copy_from_slice(&members[..out_c]);
-                for m in members.chunks_exact(out_c).skip(1) {
+            for (grp, orow) in (first..last).zip(o.chunks_exact_mut(out_c)) {
+                let (r0, r1) = (starts[grp] - base, starts[grp + 1] - base);
+                orow.copy_from_slice(&y[r0 * out_c..(r0 + 1) * out_c]);
+                for m in y[(r0 + 1) * out_c..r1 * out_c].chunks_exact(out_c) {
                     for (o, &v) in orow.iter_mut().zip(m) {
                         *o = if v > *o { v } else { *o };
                     }
@@ -278,30 +283,54 @@ pub(crate) fn pooled_groups(
     Ok(out)
 }
 
-/// What the head's outputs become.
-#[derive(Debug, Clone, Copy)]
+/// Each group of `k` members `idx` with its repeats left out, in order: the members of all
+/// groups one after the other, and where each group's start (`groups + 1` offsets). A repeated
+/// member gives the same row, which a max pool cannot tell from one, and a ball of fewer than
+/// `k` points is padded with repeats (on the benchmark's lot, `small`'s first two levels fill
+/// 63-64 % of their rows with distinct members, `paper`'s 17-20 %).
+fn distinct_members(idx: &[u32], k: usize) -> (Vec<u32>, Vec<usize>) {
+    let mut members = Vec::with_capacity(idx.len());
+    let mut starts = Vec::with_capacity(idx.len() / k + 1);
+    starts.push(0);
+    for group in idx.chunks_exact(k) {
+        let s = members.len();
+        for &p in group {
+            if !members[s..].contains(&p) {
+                members.push(p);
+            }
+        }
+        starts.push(members.len());
+    }
+    (members, starts)
+}
+
+/// What a folded feature propagation's last outputs become.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Output {
-    /// One logit: its sigmoid.
+    /// The features themselves (a feature propagation inside the network).
+    Features,
+    /// One logit: its sigmoid (the regression head).
     Sigmoid,
-    /// Two logits: the softmax probability of the second.
+    /// Two logits: the softmax probability of the second (the classifier's head).
     SecondOfTwo,
 }
 
-/// The last feature-propagation layer and the head in inference mode, scoring any points from
-/// a batch's first-level features.
-pub(crate) struct DenseHead {
-    /// The first-level features through the first layer's part for them, scaled by its batch
+/// A feature-propagation layer in inference mode, and after it the head where it is the last:
+/// the coarse features interpolated to any points (3 nearest, inverse distance), the skip link,
+/// the MLP, then what [`Output`] says.
+pub(crate) struct Propagation {
+    /// The coarse features through the first layer's part for them, scaled by its batch
     /// norm: `[m, c]`.
     coarse: Vec<f32>,
     /// The first layer's part for the skip link, scaled, with the batch norm's shift as bias.
     skip: Folded,
-    /// The layer's other blocks, the head and the output layer.
+    /// The layer's other blocks, then the head and the output layer where there are.
     chain: Chain,
     output: Output,
 }
 
-impl DenseHead {
-    /// The head for first-level features already through the first layer and scaled
+impl Propagation {
+    /// The propagation of coarse features already through the first layer and scaled
     /// (`coarse`, `[m, skip.output]`), the skip part `skip` (not rectified), the rest `chain`.
     pub(crate) fn new(
         coarse: Vec<f32>,
@@ -310,6 +339,7 @@ impl DenseHead {
         output: Output,
     ) -> Result<Self> {
         let want = match output {
+            Output::Features => chain.output().max(1),
             Output::Sigmoid => 1,
             Output::SecondOfTwo => 2,
         };
@@ -320,15 +350,15 @@ impl DenseHead {
             || chain.output() != want
         {
             return Err(ModelError::Data(format!(
-                "a dense head of {} first-level values, a skip part of {} outputs, then {} -> {} \
-                 channels for {want} outputs",
+                "a feature propagation of {} coarse values, a skip part of {} outputs, then {} \
+                 -> {} channels for {want} outputs",
                 coarse.len(),
                 skip.output,
                 chain.input,
                 chain.output()
             )));
         }
-        Ok(DenseHead {
+        Ok(Propagation {
             coarse,
             skip,
             chain,
@@ -336,15 +366,25 @@ impl DenseHead {
         })
     }
 
-    /// Scores the points with inputs `features` (`[n, skip inputs]`), 3 nearest first-level
-    /// rows `idx` and their weights `w` (`[n * 3]` each); in parallel over blocks of points.
-    pub(crate) fn scores(&self, features: &[f32], idx: &[u32], w: &[f32]) -> Result<Vec<f32>> {
+    /// Values out per point: the features' channels, or one score.
+    pub(crate) fn width(&self) -> usize {
+        match self.output {
+            Output::Features => self.chain.output(),
+            Output::Sigmoid | Output::SecondOfTwo => 1,
+        }
+    }
+
+    /// The points with inputs `features` (`[n, skip inputs]`), 3 nearest coarse rows `idx`
+    /// and their weights `w` (`[n * 3]` each), as `[n, width]`; in parallel over blocks of
+    /// points.
+    pub(crate) fn run(&self, features: &[f32], idx: &[u32], w: &[f32]) -> Result<Vec<f32>> {
         let (fin, c) = (self.skip.input, self.skip.output);
         let m = self.coarse.len() / c;
         let n = features.len().checked_div(fin).unwrap_or(0);
         if fin == 0 || features.len() != n * fin || idx.len() != n * 3 || w.len() != n * 3 {
             return Err(ModelError::Data(format!(
-                "dense scoring: {} input values in rows of {fin}, {} neighbours and {} weights",
+                "feature propagation: {} input values in rows of {fin}, {} neighbours and {} \
+                 weights",
                 features.len(),
                 idx.len(),
                 w.len()
@@ -352,15 +392,17 @@ impl DenseHead {
         }
         if let Some(&p) = idx.iter().find(|&&p| p as usize >= m) {
             return Err(ModelError::Data(format!(
-                "dense scoring: neighbour {p} of {m} first-level rows"
+                "feature propagation: neighbour {p} of {m} coarse rows"
             )));
         }
-        let mut scores = vec![0f32; n];
-        scores.par_chunks_mut(BLOCK_ROWS).enumerate().for_each_init(
-            Scratch::default,
-            |s, (bi, out)| {
+        let width = self.width();
+        let mut values = vec![0f32; n * width];
+        values
+            .par_chunks_mut(BLOCK_ROWS * width)
+            .enumerate()
+            .for_each_init(Scratch::default, |s, (bi, out)| {
                 let first = bi * BLOCK_ROWS;
-                let rows = out.len();
+                let rows = out.len() / width;
                 s.a.resize(BLOCK_ROWS * fin, 0.0);
                 s.a[..rows * fin].copy_from_slice(&features[first * fin..(first + rows) * fin]);
                 self.skip.apply(&s.a, BLOCK_ROWS, &mut s.b);
@@ -379,6 +421,7 @@ impl DenseHead {
                 }
                 let y = self.chain.run(&mut s.b, &mut s.a, BLOCK_ROWS);
                 match self.output {
+                    Output::Features => out.copy_from_slice(&y[..rows * width]),
                     Output::Sigmoid => {
                         for (o, &y) in out.iter_mut().zip(y) {
                             *o = 1.0 / (1.0 + (-y).exp());
@@ -392,9 +435,8 @@ impl DenseHead {
                         }
                     }
                 }
-            },
-        );
-        Ok(scores)
+            });
+        Ok(values)
     }
 }
 
@@ -435,6 +477,75 @@ mod tests {
                         (got - want).abs() < 1e-5,
                         "row {r} of {rows}, output {o}: {got} vs {want}"
                     );
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A set-abstraction layer's pooled groups are the max over every member, repeats
+    /// included, of the MLP written out, for groups of 1 to `k` distinct members packed into
+    /// blocks unevenly, and for groups larger than a block.
+    #[test]
+    fn pooled_groups_are_the_max_over_every_member_of_the_mlp_written_out() -> Result<()> {
+        let (n, c, hidden, out_c) = (40, 5, 6, 3);
+        let h = values(n * c, 11);
+        let (scale, shift) = (values(c, 12), values(c, 13));
+        let (w1, w2) = (values(hidden * c, 14), values(out_c * hidden, 15));
+        let (s1, s2) = (values(hidden, 16), values(out_c, 17));
+        let (t1, t2) = (values(hidden, 18), values(out_c, 19));
+        let rest = Chain::new(
+            c,
+            vec![
+                Folded::scaled(&tensor(&w1, (hidden, c)), &s1, t1.clone(), true)?,
+                Folded::scaled(&tensor(&w2, (out_c, hidden)), &s2, t2.clone(), true)?,
+            ],
+        )?;
+        let layer = |x: &[f32], w: &[f32], s: &[f32], t: &[f32], outs: usize| -> Vec<f32> {
+            (0..outs)
+                .map(|o| {
+                    let dot: f32 = x
+                        .iter()
+                        .enumerate()
+                        .map(|(i, v)| v * w[o * x.len() + i])
+                        .sum();
+                    (dot * s[o] + t[o]).max(0.0)
+                })
+                .collect()
+        };
+        let mut r = lts_core::rng::SplitMix64::new(20);
+        for (groups, k) in [(70usize, 16usize), (9, 300)] {
+            let centre = values(groups * c, 21 + k as u64);
+            // Group g draws from g % k + 1 distinct points, so its members repeat.
+            let idx: Vec<u32> = (0..groups * k)
+                .map(|j| {
+                    let distinct = (j / k) % k.min(n) + 1;
+                    ((j / k * 7 + r.next_u64() as usize % distinct) % n) as u32
+                })
+                .collect();
+            let g = Groups {
+                h: &h,
+                centre: &centre,
+                idx: &idx,
+                k,
+            };
+            let got = pooled_groups(&g, &scale, &shift, &rest)?;
+            for grp in 0..groups {
+                let mut want = vec![f32::MIN; out_c];
+                for &p in &idx[grp * k..(grp + 1) * k] {
+                    let x: Vec<f32> = (0..c)
+                        .map(|ch| {
+                            let v = h[p as usize * c + ch] - centre[grp * c + ch];
+                            (v * scale[ch] + shift[ch]).max(0.0)
+                        })
+                        .collect();
+                    let y = layer(&layer(&x, &w1, &s1, &t1, hidden), &w2, &s2, &t2, out_c);
+                    for (m, v) in want.iter_mut().zip(y) {
+                        *m = m.max(v);
+                    }
+                }
+                for (o, w) in got[grp * out_c..(grp + 1) * out_c].iter().zip(&want) {
+                    assert!((o - w).abs() < 1e-5, "group {grp} of {k}: {o} vs {w}");
                 }
             }
         }

@@ -16,24 +16,14 @@ pub fn farthest_point_sampling(pts: &[[f32; 3]], m: usize) -> Vec<u32> {
         return Vec::new();
     }
     let mut out = Vec::with_capacity(m);
+    // Coordinates apart and distances in lanes, so that each step's update and search for the
+    // farthest run on vectors.
+    let axes: [Vec<f32>; 3] = [0, 1, 2].map(|a| pts.iter().map(|p| p[a]).collect());
     let mut best = vec![f32::INFINITY; n];
     let mut cur = 0usize;
     for _ in 0..m.min(n) {
         out.push(cur as u32);
-        let c = pts[cur];
-        let mut far = 0usize;
-        let mut far_d = -1.0f32;
-        for (i, p) in pts.iter().enumerate() {
-            let d = dist2(*p, c);
-            if d < best[i] {
-                best[i] = d;
-            }
-            if best[i] > far_d {
-                far_d = best[i];
-                far = i;
-            }
-        }
-        cur = far;
+        cur = farthest_after(&axes, &mut best, pts[cur]);
     }
     let k = out.len();
     for i in k..m {
@@ -42,22 +32,71 @@ pub fn farthest_point_sampling(pts: &[[f32; 3]], m: usize) -> Vec<u32> {
     out
 }
 
+/// Lanes of [`farthest_after`]'s search.
+const LANES: usize = 8;
+
+/// Lowers each point's distance to the chosen set, `best`, to its squared distance from `c`
+/// where that is nearer, and returns the first point whose distance is then the largest.
+fn farthest_after(axes: &[Vec<f32>; 3], best: &mut [f32], c: [f32; 3]) -> usize {
+    let [xs, ys, zs] = axes;
+    // Each lane keeps its largest distance and the first point with it; a point's distance is
+    // never below 0, so -1 is below all of them.
+    let mut top = [-1.0f32; LANES];
+    let mut at = [0u32; LANES];
+    let whole = best.len() / LANES * LANES;
+    let lanes = |v: &[f32]| -> [f32; LANES] { v.try_into().unwrap_or([0.0; LANES]) };
+    for (base, ((b, x), (y, z))) in best[..whole]
+        .chunks_exact_mut(LANES)
+        .zip(xs.chunks_exact(LANES))
+        .zip(ys.chunks_exact(LANES).zip(zs.chunks_exact(LANES)))
+        .enumerate()
+    {
+        // Whole arrays and selects rather than branches, so that the lanes compile to vector
+        // instructions.
+        let (x, y, z, mut nb) = (lanes(x), lanes(y), lanes(z), lanes(b));
+        let first = (base * LANES) as u32;
+        for l in 0..LANES {
+            let (dx, dy, dz) = (x[l] - c[0], y[l] - c[1], z[l] - c[2]);
+            let d = dx * dx + dy * dy + dz * dz;
+            nb[l] = if d < nb[l] { d } else { nb[l] };
+            let further = nb[l] > top[l];
+            top[l] = if further { nb[l] } else { top[l] };
+            at[l] = if further { first + l as u32 } else { at[l] };
+        }
+        b.copy_from_slice(&nb);
+    }
+    let (mut far_d, mut far) = (-1.0f32, 0usize);
+    for l in 0..LANES {
+        let i = at[l] as usize;
+        if top[l] > far_d || (top[l] == far_d && i < far) {
+            (far_d, far) = (top[l], i);
+        }
+    }
+    for i in whole..best.len() {
+        let d = dist2([xs[i], ys[i], zs[i]], c);
+        if d < best[i] {
+            best[i] = d;
+        }
+        if best[i] > far_d {
+            (far_d, far) = (best[i], i);
+        }
+    }
+    far
+}
+
 /// Ball query: for each centroid, the first `k` points of `pts` (in index order) within
 /// `radius`, padded with the first one found; a centroid with no point in its ball (impossible
 /// when it is one of `pts`) gets its nearest point. Returns `centroids.len() * k` indices.
+/// The points are found on a grid of cells about the radius wide, then put in index order.
 pub fn ball_query(pts: &[[f32; 3]], centroids: &[[f32; 3]], radius: f32, k: usize) -> Vec<u32> {
-    let r2 = radius * radius;
+    let grid = PlanarGrid::with_cell(pts, radius);
     let mut out = Vec::with_capacity(centroids.len() * k);
+    let mut inside = Vec::new();
     for c in centroids {
         let start = out.len();
-        for (i, p) in pts.iter().enumerate() {
-            if dist2(*p, *c) <= r2 {
-                out.push(i as u32);
-                if out.len() - start == k {
-                    break;
-                }
-            }
-        }
+        grid.ball(c, radius, &mut inside);
+        inside.sort_unstable();
+        out.extend(inside.iter().take(k));
         if out.len() == start {
             let nearest = pts
                 .iter()
@@ -77,6 +116,7 @@ pub fn ball_query(pts: &[[f32; 3]], centroids: &[[f32; 3]], radius: f32, k: usiz
 
 /// Puts `c` into `best` (the three lexicographically smallest (squared distance, index) pairs
 /// so far, in order) where it belongs.
+#[inline]
 fn offer(best: &mut [(f32, u32); 3], c: (f32, u32)) {
     let less = |a: (f32, u32), b: (f32, u32)| a.0 < b.0 || (a.0 == b.0 && a.1 < b.1);
     if less(c, best[2]) {
@@ -90,8 +130,8 @@ fn offer(best: &mut [(f32, u32); 3], c: (f32, u32)) {
     }
 }
 
-/// The points of a cloud binned on a grid of square cells in x and y, about one point a cell,
-/// for [`three_nn`]'s searches.
+/// The points of a cloud binned on a grid of square cells in x and y, for [`three_nn`]'s and
+/// [`ball_query`]'s searches.
 struct PlanarGrid {
     origin: [f32; 2],
     cell: f32,
@@ -106,24 +146,36 @@ struct PlanarGrid {
 const MAX_GRID_SIDE: usize = 1024;
 
 impl PlanarGrid {
-    fn new(points: &[[f32; 3]]) -> PlanarGrid {
-        let bbox = Aabb32::of(points.iter().copied());
-        let n = points.len().max(1) as f32;
-        let extent = [0, 1].map(|a| (bbox.max[a] - bbox.min[a]).max(0.0));
+    /// A grid of about `per` points a cell.
+    fn per_cell(points: &[[f32; 3]], per: f32) -> PlanarGrid {
+        let (extent, _) = Self::extent(points);
         let widest = extent[0].max(extent[1]);
-        let mut cell = (extent[0] * extent[1] / n)
-            .sqrt()
-            .max(widest / n)
-            .max(widest / (MAX_GRID_SIDE - 1) as f32);
-        if !(cell.is_finite() && cell > 0.0) {
-            cell = 1.0;
-        }
-        let dims = extent.map(|e| ((e / cell) as usize + 1).min(MAX_GRID_SIDE));
+        let n = points.len().max(1) as f32 / per;
+        Self::with_cell(points, (extent[0] * extent[1] / n).sqrt().max(widest / n))
+    }
+
+    /// The extent of `points` in x and y and their least corner.
+    fn extent(points: &[[f32; 3]]) -> ([f32; 2], [f32; 2]) {
+        let bbox = Aabb32::of(points.iter().copied());
+        let extent = [0, 1].map(|a| (bbox.max[a] - bbox.min[a]).max(0.0));
         let origin = if points.is_empty() {
             [0.0; 2]
         } else {
             [bbox.min[0], bbox.min[1]]
         };
+        (extent, origin)
+    }
+
+    /// A grid of cells `cell` wide, or wider where that would take more than
+    /// [`MAX_GRID_SIDE`] cells a side.
+    fn with_cell(points: &[[f32; 3]], cell: f32) -> PlanarGrid {
+        let (extent, origin) = Self::extent(points);
+        let widest = extent[0].max(extent[1]);
+        let mut cell = cell.max(widest / (MAX_GRID_SIDE - 1) as f32);
+        if !(cell.is_finite() && cell > 0.0) {
+            cell = 1.0;
+        }
+        let dims = extent.map(|e| ((e / cell) as usize + 1).min(MAX_GRID_SIDE));
         let mut grid = PlanarGrid {
             origin,
             cell,
@@ -158,6 +210,87 @@ impl PlanarGrid {
     fn cell_of(&self, p: &[f32; 3]) -> usize {
         let [x, y] = self.coords(p);
         y * self.dims[0] + x
+    }
+
+    /// The indices of the points within `radius` of `c` (squared distance at most its square),
+    /// in `out`, in the grid's order.
+    fn ball(&self, c: &[f32; 3], radius: f32, out: &mut Vec<u32>) {
+        out.clear();
+        let r2 = radius * radius;
+        // Every point within the radius lies in a column between these two, clamped as the
+        // points' own columns are (a little wider, for rounding).
+        let reach = radius * 1.001 + (c[0].abs() + c[1].abs()) * 4.0 * f32::EPSILON;
+        let lo = self.coords(&[c[0] - reach, c[1] - reach, c[2]]);
+        let hi = self.coords(&[c[0] + reach, c[1] + reach, c[2]]);
+        for y in lo[1]..=hi[1] {
+            let row = y * self.dims[0];
+            let (s, e) = (
+                self.starts[row + lo[0]] as usize,
+                self.starts[row + hi[0] + 1] as usize,
+            );
+            for &(q, j) in &self.entries[s..e] {
+                if dist2(q, *c) <= r2 {
+                    out.push(j);
+                }
+            }
+        }
+    }
+
+    /// [`PlanarGrid::three_nearest`] of every query, a cell's queries at a time: each against
+    /// the points of the 3 x 3 cells around its own at once (a vector of distances, then the
+    /// three smallest), and ring by ring only where the third lies too far for the block to be
+    /// sure of it (everything outside the block is at least a cell away).
+    fn three_nearest_all(&self, queries: &[[f32; 3]]) -> Vec<[(f32, u32); 3]> {
+        let cells = self.dims[0] * self.dims[1];
+        let of: Vec<usize> = queries.iter().map(|q| self.cell_of(q)).collect();
+        let mut qstart = vec![0usize; cells + 1];
+        for &c in &of {
+            qstart[c + 1] += 1;
+        }
+        for c in 0..cells {
+            qstart[c + 1] += qstart[c];
+        }
+        let mut order = vec![0usize; queries.len()];
+        let mut next = qstart[..cells].to_vec();
+        for (i, &c) in of.iter().enumerate() {
+            order[next[c]] = i;
+            next[c] += 1;
+        }
+        let sure = (self.cell * 0.999) * (self.cell * 0.999);
+        let mut out = vec![[(f32::INFINITY, u32::MAX); 3]; queries.len()];
+        let (mut near, mut d) = (Vec::new(), Vec::new());
+        for c in 0..cells {
+            let mine = &order[qstart[c]..qstart[c + 1]];
+            if mine.is_empty() {
+                continue;
+            }
+            let (x, y) = (c % self.dims[0], c / self.dims[0]);
+            let (x0, x1) = (x.saturating_sub(1), (x + 1).min(self.dims[0] - 1));
+            near.clear();
+            for row in y.saturating_sub(1)..=(y + 1).min(self.dims[1] - 1) {
+                let row = row * self.dims[0];
+                let (s, e) = (self.starts[row + x0], self.starts[row + x1 + 1]);
+                near.extend_from_slice(&self.entries[s as usize..e as usize]);
+            }
+            for &qi in mine {
+                let p = queries[qi];
+                d.clear();
+                d.extend(near.iter().map(|(q, _)| dist2(p, *q)));
+                let mut best = [(f32::INFINITY, u32::MAX); 3];
+                for (&dj, &(_, j)) in d.iter().zip(&near) {
+                    // Most are farther than the third so far: one comparison turns them away.
+                    if dj <= best[2].0 {
+                        offer(&mut best, (dj, j));
+                    }
+                }
+                out[qi] = if sure > best[2].0 {
+                    best
+                } else {
+                    self.three_nearest(&p)
+                };
+            }
+        }
+        out
     }
 
     /// The three lexicographically smallest (squared distance, index) pairs from `p`, searched
@@ -201,16 +334,17 @@ impl PlanarGrid {
 
 /// For each point of `fine`, its 3 nearest points of `coarse` (fewer when `coarse` has fewer,
 /// the list then padded with the nearest) and inverse-distance weights summing to 1. Ties go
-/// to the lower index, as a scan of `coarse` in order gives them: the search visits the cells
-/// of a grid over `coarse`'s x and y ring by ring around the query's and stops where the next
-/// ring lies farther than the third nearest, which finds the same three.
+/// to the lower index, as a scan of `coarse` in order gives them: on a grid over `coarse`'s x
+/// and y (about two points a cell), each query is measured against the 3 x 3 cells around its
+/// own, and where the third nearest of those could be beaten from beyond them, the search
+/// visits the cells ring by ring and stops where the next ring lies farther than the third
+/// nearest, which finds the same three.
 pub fn three_nn(fine: &[[f32; 3]], coarse: &[[f32; 3]]) -> (Vec<u32>, Vec<f32>) {
     let mut idx = Vec::with_capacity(fine.len() * 3);
     let mut w = Vec::with_capacity(fine.len() * 3);
-    let grid = PlanarGrid::new(coarse);
+    let grid = PlanarGrid::per_cell(coarse, 2.0);
     let found = coarse.len().min(3);
-    for p in fine {
-        let mut best = grid.three_nearest(p);
+    for mut best in grid.three_nearest_all(fine) {
         for slot in found..3 {
             best[slot] = best[0];
         }
@@ -405,6 +539,20 @@ mod tests {
     fn fps_equals_brute_force() {
         let pts = cloud(300, 7);
         assert_eq!(farthest_point_sampling(&pts, 40), fps_brute(&pts, 40));
+        // Counts around the lanes', and a lattice whose distances tie everywhere (the lowest
+        // index must win, within and across lanes).
+        for n in [1, 7, 8, 9, 17, 63] {
+            let pts = cloud(n, n as u64);
+            let m = n.min(12);
+            assert_eq!(farthest_point_sampling(&pts, m), fps_brute(&pts, m), "{n}");
+        }
+        let lattice: Vec<[f32; 3]> = (0..90)
+            .map(|i| [(i % 5) as f32, (i / 5 % 6) as f32, (i / 30) as f32])
+            .collect();
+        assert_eq!(
+            farthest_point_sampling(&lattice, 40),
+            fps_brute(&lattice, 40)
+        );
         // More centroids than points repeat the order.
         let few = cloud(5, 3);
         let f = farthest_point_sampling(&few, 8);
@@ -418,18 +566,51 @@ mod tests {
             .iter()
             .map(|&i| pts[i as usize])
             .collect();
-        let (r, k) = (0.6f32, 12usize);
-        let got = ball_query(&pts, &cents, r, k);
-        for (ci, c) in cents.iter().enumerate() {
-            let inside: Vec<u32> = (0..pts.len() as u32)
-                .filter(|&i| dist2(pts[i as usize], *c) <= r * r)
-                .collect();
-            let mut want: Vec<u32> = inside.iter().copied().take(k).collect();
-            while want.len() < k {
-                want.push(inside[0]);
-            }
-            assert_eq!(&got[ci * k..(ci + 1) * k], &want[..], "centroid {ci}");
+        for (r, k) in [(0.6f32, 12usize), (0.05, 4), (0.3, 32), (10.0, 16)] {
+            assert_eq!(
+                ball_query(&pts, &cents, r, k),
+                ball_brute(&pts, &cents, r, k),
+                "radius {r}"
+            );
         }
+        // Centroids that are not points (one far outside, so its ball holds nothing), and
+        // points on a lattice whose distances fall exactly on the radius and the cells' edges.
+        let off = [[2.05, 1.93, 0.5], [-7.0, 30.0, 0.0], [0.0, 0.0, 0.0]];
+        assert_eq!(
+            ball_query(&pts, &off, 0.4, 8),
+            ball_brute(&pts, &off, 0.4, 8)
+        );
+        let lattice: Vec<[f32; 3]> = (0..400)
+            .map(|i| [(i % 20) as f32 * 0.25, (i / 20) as f32 * 0.25, 0.0])
+            .collect();
+        for r in [0.25f32, 0.5, 0.75] {
+            assert_eq!(
+                ball_query(&lattice, &lattice, r, 16),
+                ball_brute(&lattice, &lattice, r, 16),
+                "radius {r}"
+            );
+        }
+    }
+
+    /// The ball query as a scan of every point in order.
+    fn ball_brute(pts: &[[f32; 3]], cents: &[[f32; 3]], r: f32, k: usize) -> Vec<u32> {
+        let mut out = Vec::new();
+        for c in cents {
+            let mut inside: Vec<u32> = (0..pts.len() as u32)
+                .filter(|&i| dist2(pts[i as usize], *c) <= r * r)
+                .take(k)
+                .collect();
+            if inside.is_empty() {
+                let d = |i: u32| dist2(pts[i as usize], *c);
+                let nearest = (0..pts.len() as u32).min_by(|&a, &b| d(a).total_cmp(&d(b)));
+                inside.push(nearest.unwrap_or(0));
+            }
+            while inside.len() < k {
+                inside.push(inside[0]);
+            }
+            out.extend(inside);
+        }
+        out
     }
 
     /// The three lexicographically smallest (squared distance, index) of `coarse` from `p`.

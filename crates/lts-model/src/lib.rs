@@ -17,6 +17,7 @@ pub mod geometry;
 pub mod infer_ops;
 pub mod layers;
 pub mod loss;
+mod matmul;
 pub mod model_dir;
 pub mod network;
 pub mod ops;

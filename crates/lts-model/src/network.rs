@@ -55,18 +55,22 @@ struct SetAbstraction {
 }
 
 impl SetAbstraction {
-    /// The layer in inference on the CPU, folded: the groups of members `idx` (`k` each) of
-    /// the first layer's per-point pre-activations `h`, less their centre terms `hc`, through
-    /// the MLP and max-pooled.
-    fn folded(&self, h: &Tensor, hc: &Tensor, idx: &Tensor, k: usize) -> Result<Tensor> {
+    /// The layer in inference on the CPU, folded: the first layer's per-point pre-activations
+    /// of the points' inputs `input`, grouped by members `idx` (`k` each), less their centre
+    /// terms `hc`, through the MLP and max-pooled.
+    fn folded(&self, input: &Tensor, hc: &Tensor, idx: &Tensor, k: usize) -> Result<Tensor> {
         use crate::folded::{Chain, Folded, Groups, pooled_groups};
         let (scale, shift) = self.first.bn().inference_affine()?;
         let mut rest = Vec::new();
         for layer in &self.rest {
             rest.push(Folded::block(layer)?);
         }
-        let rest = Chain::new(h.dim(1)?, rest)?;
-        let h_values = h.flatten_all()?.to_vec1::<f32>()?;
+        // The product alone, as the tensor path takes it: `W [x/r, f]`.
+        let w = self.first.dense.weight();
+        let out = w.dim(0)?;
+        let first = Folded::scaled(w, &vec![1.0; out], vec![0.0; out], false)?;
+        let rest = Chain::new(hc.dim(1)?, rest)?;
+        let h_values = first.rows(&input.flatten_all()?.to_vec1::<f32>()?)?;
         let centre = hc.flatten_all()?.to_vec1::<f32>()?;
         let idx = idx.to_vec1::<u32>()?;
         let groups = Groups {
@@ -82,7 +86,11 @@ impl SetAbstraction {
             &rest,
         )?;
         let rows = hc.dim(0)?;
-        Ok(Tensor::from_vec(pooled, (rows, rest.output()), h.device())?)
+        Ok(Tensor::from_vec(
+            pooled,
+            (rows, rest.output()),
+            hc.device(),
+        )?)
     }
 }
 
@@ -114,6 +122,41 @@ impl FeaturePropagation {
             x = off_graph(layer.forward(&x, train)?, train);
         }
         Ok(x)
+    }
+
+    /// The layer in inference on the CPU, folded, for the coarse features `x`: their part of
+    /// the first layer applied and scaled by its batch norm once per coarse point, the rest
+    /// per fine point, then the layers `after` and the output layer `out` where given.
+    fn folded(
+        &self,
+        x: &Tensor,
+        after: &[DenseBnRelu],
+        out: Option<&Dense>,
+        output: crate::folded::Output,
+    ) -> Result<crate::folded::Propagation> {
+        use crate::folded::{Chain, Folded, Propagation};
+        let (scale, shift) = self.bn.inference_affine()?;
+        let coarse = self.coarse.forward(x)?.broadcast_mul(&scale)?.detach();
+        let scale: Vec<f32> = scale.to_dtype(DType::F32)?.to_vec1()?;
+        let skip = Folded::scaled(
+            self.skip.weight(),
+            &scale,
+            shift.to_dtype(DType::F32)?.to_vec1()?,
+            false,
+        )?;
+        let mut layers = Vec::new();
+        for l in self.rest.iter().chain(after) {
+            layers.push(Folded::block(l)?);
+        }
+        if let Some(d) = out {
+            layers.push(Folded::dense(d)?);
+        }
+        Propagation::new(
+            coarse.flatten_all()?.to_vec1()?,
+            skip,
+            Chain::new(scale.len(), layers)?,
+            output,
+        )
     }
 }
 
@@ -379,7 +422,7 @@ impl PointNet2 {
     ) -> Result<Vec<f32>> {
         let (features, idx, w) = q;
         if mode == Mode::Folded {
-            return self.dense_head(x1)?.scores(
+            return self.dense_head(x1)?.run(
                 &features.flatten_all()?.to_vec1::<f32>()?,
                 &idx.to_vec1::<u32>()?,
                 &w.flatten_all()?.to_vec1::<f32>()?,
@@ -390,37 +433,18 @@ impl PointNet2 {
 
     /// The last feature-propagation layer and the head folded for inference on the CPU, with
     /// the first-level features `x1` through the layer's first part.
-    fn dense_head(&self, x1: &Tensor) -> Result<crate::folded::DenseHead> {
-        use crate::folded::{Chain, DenseHead, Folded, Output};
+    fn dense_head(&self, x1: &Tensor) -> Result<crate::folded::Propagation> {
+        use crate::folded::Output;
         let Some(last) = self.fp.last() else {
             return Err(crate::ModelError::Data(
                 "a network without feature-propagation layers scores nothing".into(),
             ));
         };
-        let (scale, shift) = last.bn.inference_affine()?;
-        let coarse = last.coarse.forward(x1)?.broadcast_mul(&scale)?.detach();
-        let scale: Vec<f32> = scale.to_dtype(DType::F32)?.to_vec1()?;
-        let skip = Folded::scaled(
-            last.skip.weight(),
-            &scale,
-            shift.to_dtype(DType::F32)?.to_vec1()?,
-            false,
-        )?;
-        let mut layers = Vec::new();
-        for l in last.rest.iter().chain(&self.head) {
-            layers.push(Folded::block(l)?);
-        }
-        layers.push(Folded::dense(&self.out)?);
         let output = match self.kind {
             ModelKind::Regression => Output::Sigmoid,
             ModelKind::Classifier => Output::SecondOfTwo,
         };
-        DenseHead::new(
-            coarse.flatten_all()?.to_vec1()?,
-            skip,
-            Chain::new(scale.len(), layers)?,
-            output,
-        )
+        last.folded(x1, &self.head, Some(&self.out), output)
     }
 
     /// Set abstraction, then every feature-propagation layer but the last (the one that
@@ -436,7 +460,7 @@ impl PointNet2 {
             // The first layer is linear before its batch norm, so it can run once per point
             // and be gathered afterwards: W [dx/r, f] = W [x/r, f] - W_x c/r.
             let w = l.first.dense.weight();
-            let h = Tensor::cat(&[&x_prev, prev], 1)?.matmul(&w.t()?)?;
+            let input = Tensor::cat(&[&x_prev, prev], 1)?;
             let wx = w.narrow(1, 0, 3)?;
             let hc = x_cent.matmul(&wx.t()?)?;
             let groups = hc.dim(0)?;
@@ -444,9 +468,10 @@ impl PointNet2 {
             if mode == Mode::Folded {
                 // Gather, centre, normalise, rectify, the rest of the MLP and the max pool in
                 // one pass over blocks of groups.
-                feats.push(l.folded(&h, &hc, &t.group[i], k)?);
+                feats.push(l.folded(&input, &hc, &t.group[i], k)?);
                 continue;
             }
+            let h = input.matmul(&w.t()?)?;
             let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
             let mut x = off_graph(l.first.activate(&g, train)?, train);
             for layer in &l.rest {
@@ -460,6 +485,17 @@ impl PointNet2 {
         let mut x = feats[levels].clone();
         for (i, f) in self.fp.iter().take(levels.saturating_sub(1)).enumerate() {
             let coarse_level = levels - 1 - i; // index into interp tensors
+            if mode == Mode::Folded {
+                let p = f.folded(&x, &[], None, crate::folded::Output::Features)?;
+                let skip = &feats[coarse_level];
+                let v = p.run(
+                    &skip.flatten_all()?.to_vec1::<f32>()?,
+                    &t.interp_idx[coarse_level].to_vec1::<u32>()?,
+                    &t.interp_w[coarse_level].flatten_all()?.to_vec1::<f32>()?,
+                )?;
+                x = Tensor::from_vec(v, (skip.dim(0)?, p.width()), skip.device())?;
+                continue;
+            }
             x = f.forward(
                 &x,
                 &feats[coarse_level],
@@ -581,7 +617,7 @@ mod tests {
             let idx: Vec<u32> = bt.interp_idx[0].to_vec1()?;
             let w: Vec<f32> = bt.interp_w[0].flatten_all()?.to_vec1()?;
             let (a, b) = (37, 337);
-            let part = head.scores(
+            let part = head.run(
                 &feats[a * INPUT_CHANNELS..b * INPUT_CHANNELS],
                 &idx[a * 3..b * 3],
                 &w[a * 3..b * 3],
