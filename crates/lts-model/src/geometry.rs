@@ -116,17 +116,22 @@ pub fn ball_query(pts: &[[f32; 3]], centroids: &[[f32; 3]], radius: f32, k: usiz
 
 /// Puts `c` into `best` (the three lexicographically smallest (squared distance, index) pairs
 /// so far, in order) where it belongs.
-#[inline]
+#[inline(always)]
 fn offer(best: &mut [(f32, u32); 3], c: (f32, u32)) {
     let less = |a: (f32, u32), b: (f32, u32)| a.0 < b.0 || (a.0 == b.0 && a.1 < b.1);
-    if less(c, best[2]) {
-        best[2] = c;
-        if less(best[2], best[1]) {
-            best.swap(1, 2);
-            if less(best[1], best[0]) {
-                best.swap(0, 1);
-            }
+    if !less(c, best[2]) {
+        return;
+    }
+    if less(c, best[1]) {
+        best[2] = best[1];
+        if less(c, best[0]) {
+            best[1] = best[0];
+            best[0] = c;
+        } else {
+            best[1] = c;
         }
+    } else {
+        best[2] = c;
     }
 }
 
