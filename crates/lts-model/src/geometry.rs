@@ -185,23 +185,34 @@ impl PlanarGrid {
             origin,
             cell,
             dims,
-            starts: vec![0; dims[0] * dims[1] + 1],
-            entries: Vec::with_capacity(points.len()),
+            starts: Vec::new(),
+            entries: Vec::new(),
         };
-        let cells: Vec<usize> = points.iter().map(|p| grid.cell_of(p)).collect();
-        for &c in &cells {
-            grid.starts[c + 1] += 1;
+        let (starts, order) = grid.by_cell(points);
+        grid.entries = order.iter().map(|&i| (points[i as usize], i)).collect();
+        grid.starts = starts;
+        grid
+    }
+
+    /// The indices of `points` put in order of their cells (a counting sort, so each cell keeps
+    /// the points' order), and where each cell's start in that order (one more than the cells).
+    fn by_cell(&self, points: &[[f32; 3]]) -> (Vec<u32>, Vec<u32>) {
+        let cells = self.dims[0] * self.dims[1];
+        let of: Vec<usize> = points.iter().map(|p| self.cell_of(p)).collect();
+        let mut starts = vec![0u32; cells + 1];
+        for &c in &of {
+            starts[c + 1] += 1;
         }
-        for c in 0..dims[0] * dims[1] {
-            grid.starts[c + 1] += grid.starts[c];
+        for c in 0..cells {
+            starts[c + 1] += starts[c];
         }
-        let mut next: Vec<u32> = grid.starts[..dims[0] * dims[1]].to_vec();
-        grid.entries.resize(points.len(), ([0.0; 3], 0));
-        for (i, (p, &c)) in points.iter().zip(&cells).enumerate() {
-            grid.entries[next[c] as usize] = (*p, i as u32);
+        let mut next = starts[..cells].to_vec();
+        let mut order = vec![0u32; points.len()];
+        for (i, &c) in of.iter().enumerate() {
+            order[next[c] as usize] = i as u32;
             next[c] += 1;
         }
-        grid
+        (starts, order)
     }
 
     /// The cell of `p`'s column, clamped to the grid.
@@ -247,25 +258,12 @@ impl PlanarGrid {
     /// sure of it (everything outside the block is at least a cell away).
     fn three_nearest_all(&self, queries: &[[f32; 3]]) -> Vec<[(f32, u32); 3]> {
         let cells = self.dims[0] * self.dims[1];
-        let of: Vec<usize> = queries.iter().map(|q| self.cell_of(q)).collect();
-        let mut qstart = vec![0usize; cells + 1];
-        for &c in &of {
-            qstart[c + 1] += 1;
-        }
-        for c in 0..cells {
-            qstart[c + 1] += qstart[c];
-        }
-        let mut order = vec![0usize; queries.len()];
-        let mut next = qstart[..cells].to_vec();
-        for (i, &c) in of.iter().enumerate() {
-            order[next[c]] = i;
-            next[c] += 1;
-        }
+        let (qstart, order) = self.by_cell(queries);
         let sure = (self.cell * 0.999) * (self.cell * 0.999);
         let mut out = vec![[(f32::INFINITY, u32::MAX); 3]; queries.len()];
         let (mut near, mut d) = (Vec::new(), Vec::new());
         for c in 0..cells {
-            let mine = &order[qstart[c]..qstart[c + 1]];
+            let mine = &order[qstart[c] as usize..qstart[c + 1] as usize];
             if mine.is_empty() {
                 continue;
             }
@@ -278,6 +276,7 @@ impl PlanarGrid {
                 near.extend_from_slice(&self.entries[s as usize..e as usize]);
             }
             for &qi in mine {
+                let qi = qi as usize;
                 let p = queries[qi];
                 d.clear();
                 d.extend(near.iter().map(|(q, _)| dist2(p, *q)));
