@@ -94,9 +94,6 @@ impl BatchNorm {
             return Ok(self.forward(x, true)?.relu()?);
         }
         let (scale, shift) = self.inference_affine()?;
-        if x.device().is_cpu() {
-            return Ok(crate::infer_ops::affine_relu(x, &scale, &shift)?);
-        }
         Ok(x.broadcast_mul(&scale)?.broadcast_add(&shift)?.relu()?)
     }
 

@@ -14,7 +14,6 @@ pub mod dataset;
 pub mod error;
 mod folded;
 pub mod geometry;
-pub mod infer_ops;
 pub mod layers;
 pub mod loss;
 mod matmul;
