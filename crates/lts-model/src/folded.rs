@@ -23,8 +23,9 @@ use candle_core::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::error::{ModelError, Result};
+use crate::geometry::BatchPlan;
 use crate::layers::{Dense, DenseBnRelu};
-use crate::matmul::matmul;
+use crate::matmul::{Layer, affine};
 
 /// Rows of a block: enough for the matrix products to run near their peak, few enough that a
 /// block's activations stay in a core's cache.
@@ -123,13 +124,14 @@ impl Folded {
     /// `out = x w + b`, rectified where `relu`, for the `rows` rows of `x`.
     fn apply(&self, x: &[f32], rows: usize, out: &mut Vec<f32>) {
         out.resize(rows * self.output, 0.0);
-        matmul(out, x, &self.w, rows, self.input, self.output);
-        for row in out.chunks_exact_mut(self.output) {
-            for (v, &b) in row.iter_mut().zip(&self.b) {
-                let y = *v + b;
-                *v = if self.relu { y.max(0.0) } else { y };
-            }
-        }
+        let layer = Layer {
+            w: &self.w,
+            b: &self.b,
+            k: self.input,
+            n: self.output,
+            relu: self.relu,
+        };
+        affine(out, x, layer, rows);
     }
 }
 
@@ -319,9 +321,9 @@ pub(crate) enum Output {
 /// the coarse features interpolated to any points (3 nearest, inverse distance), the skip link,
 /// the MLP, then what [`Output`] says.
 pub(crate) struct Propagation {
-    /// The coarse features through the first layer's part for them, scaled by its batch
-    /// norm: `[m, c]`.
-    coarse: Vec<f32>,
+    /// The first layer's part for the coarse features, scaled by its batch norm (applied once
+    /// per coarse point, before the interpolation).
+    coarse: Folded,
     /// The first layer's part for the skip link, scaled, with the batch norm's shift as bias.
     skip: Folded,
     /// The layer's other blocks, then the head and the output layer where there are.
@@ -330,29 +332,25 @@ pub(crate) struct Propagation {
 }
 
 impl Propagation {
-    /// The propagation of coarse features already through the first layer and scaled
-    /// (`coarse`, `[m, skip.output]`), the skip part `skip` (not rectified), the rest `chain`.
-    pub(crate) fn new(
-        coarse: Vec<f32>,
-        skip: Folded,
-        chain: Chain,
-        output: Output,
-    ) -> Result<Self> {
+    /// The propagation whose first layer is `coarse` (for the coarse features) plus `skip`
+    /// (for the skip link), neither rectified, then the rest `chain`.
+    pub(crate) fn new(coarse: Folded, skip: Folded, chain: Chain, output: Output) -> Result<Self> {
         let want = match output {
             Output::Features => chain.output().max(1),
             Output::Sigmoid => 1,
             Output::SecondOfTwo => 2,
         };
         if skip.relu
+            || coarse.relu
             || skip.output == 0
-            || !coarse.len().is_multiple_of(skip.output)
+            || coarse.output != skip.output
             || chain.input != skip.output
             || chain.output() != want
         {
             return Err(ModelError::Data(format!(
-                "a feature propagation of {} coarse values, a skip part of {} outputs, then {} \
-                 -> {} channels for {want} outputs",
-                coarse.len(),
+                "a feature propagation of a coarse part of {} outputs, a skip part of {} \
+                 outputs, then {} -> {} channels for {want} outputs",
+                coarse.output,
                 skip.output,
                 chain.input,
                 chain.output()
@@ -374,12 +372,19 @@ impl Propagation {
         }
     }
 
-    /// The points with inputs `features` (`[n, skip inputs]`), 3 nearest coarse rows `idx`
-    /// and their weights `w` (`[n * 3]` each), as `[n, width]`; in parallel over blocks of
-    /// points.
-    pub(crate) fn run(&self, features: &[f32], idx: &[u32], w: &[f32]) -> Result<Vec<f32>> {
+    /// The points with inputs `features` (`[n, skip inputs]`), 3 nearest rows `idx` of the
+    /// coarse features `coarse` (`[m, coarse inputs]`) and their weights `w` (`[n * 3]` each),
+    /// as `[n, width]`; in parallel over blocks of points.
+    pub(crate) fn run(
+        &self,
+        coarse: &[f32],
+        features: &[f32],
+        idx: &[u32],
+        w: &[f32],
+    ) -> Result<Vec<f32>> {
         let (fin, c) = (self.skip.input, self.skip.output);
-        let m = self.coarse.len() / c;
+        let projected = self.coarse.rows(coarse)?;
+        let m = projected.len() / c;
         let n = features.len().checked_div(fin).unwrap_or(0);
         if fin == 0 || features.len() != n * fin || idx.len() != n * 3 || w.len() != n * 3 {
             return Err(ModelError::Data(format!(
@@ -411,7 +416,7 @@ impl Propagation {
                         let q = (first + r) * 3 + j;
                         let p = idx[q] as usize;
                         let wj = w[q];
-                        for (v, &x) in row.iter_mut().zip(&self.coarse[p * c..(p + 1) * c]) {
+                        for (v, &x) in row.iter_mut().zip(&projected[p * c..(p + 1) * c]) {
                             *v += wj * x;
                         }
                     }
@@ -437,6 +442,162 @@ impl Propagation {
                 }
             });
         Ok(values)
+    }
+}
+
+/// A set-abstraction layer in inference mode: its first layer's product for the points'
+/// inputs (`[x / r, f]`) and for the centroids' (`c / r`), the first batch norm as a scale and
+/// shift, the rest of its MLP; the max pool after (see [`pooled_groups`]).
+pub(crate) struct Abstraction {
+    /// One over the ball's radius: the coordinates' scale.
+    inv_radius: f32,
+    /// The first layer's product, `[3 + channels in]` to its outputs.
+    first: Folded,
+    /// The same product's part for the coordinates alone, for the centroids.
+    centre: Folded,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+    rest: Chain,
+}
+
+impl Abstraction {
+    /// The layer of ball radius `radius` whose first layer's product is `first`, its part for
+    /// the coordinates `centre` (both unscaled, without bias), batch norm `scale` and `shift`,
+    /// and further layers `rest`.
+    pub(crate) fn new(
+        radius: f32,
+        first: Folded,
+        centre: Folded,
+        (scale, shift): (Vec<f32>, Vec<f32>),
+        rest: Chain,
+    ) -> Result<Self> {
+        let c = first.output;
+        if first.relu
+            || centre.relu
+            || centre.input != 3
+            || first.input < 3
+            || centre.output != c
+            || scale.len() != c
+            || shift.len() != c
+            || rest.input != c
+        {
+            return Err(ModelError::Data(format!(
+                "a set abstraction of {} -> {c} and {} -> {} first products, {} scales and {} \
+                 shifts, then {} inputs",
+                first.input,
+                centre.input,
+                centre.output,
+                scale.len(),
+                shift.len(),
+                rest.input
+            )));
+        }
+        Ok(Abstraction {
+            inv_radius: (1.0 / radius as f64) as f32,
+            first,
+            centre,
+            scale,
+            shift,
+            rest,
+        })
+    }
+
+    /// The pooled features of the centroids `centroids` over their members `idx` (`k` each)
+    /// among the points `points` with features `features` (`[points, channels in]`).
+    fn run(
+        &self,
+        points: &[[f32; 3]],
+        features: &[f32],
+        centroids: &[[f32; 3]],
+        idx: &[u32],
+        k: usize,
+    ) -> Result<Vec<f32>> {
+        let cin = self.first.input - 3;
+        if features.len() != points.len() * cin {
+            return Err(ModelError::Data(format!(
+                "set abstraction: {} feature values for {} points of {cin} channels",
+                features.len(),
+                points.len()
+            )));
+        }
+        let s = self.inv_radius;
+        let mut input = Vec::with_capacity(points.len() * self.first.input);
+        for (i, p) in points.iter().enumerate() {
+            input.extend(p.iter().map(|v| v * s));
+            input.extend_from_slice(&features[i * cin..(i + 1) * cin]);
+        }
+        let h = self.first.rows(&input)?;
+        let scaled: Vec<f32> = centroids.iter().flatten().map(|v| v * s).collect();
+        let centre = self.centre.rows(&scaled)?;
+        let groups = Groups {
+            h: &h,
+            centre: &centre,
+            idx,
+            k,
+        };
+        pooled_groups(&groups, &self.scale, &self.shift, &self.rest)
+    }
+}
+
+/// A whole network folded for inference on the CPU, built once for a scoring run: its set
+/// abstractions, the feature propagations down to the first level, and the last one with the
+/// head.
+pub(crate) struct FoldedNet {
+    sa: Vec<Abstraction>,
+    fp: Vec<Propagation>,
+    head: Propagation,
+}
+
+impl FoldedNet {
+    /// The network of set abstractions `sa`, the feature propagations `fp` that end at the
+    /// first level, and `head` (the last propagation with the head).
+    pub(crate) fn new(sa: Vec<Abstraction>, fp: Vec<Propagation>, head: Propagation) -> Self {
+        FoldedNet { sa, fp, head }
+    }
+
+    /// The features of the first level's centroids of a batch planned as `plan`, with input
+    /// features `features` (`[batch * points, channels]`), as `[batch * first centroids,
+    /// channels]`.
+    pub(crate) fn encode(&self, plan: &BatchPlan, features: &[f32]) -> Result<Vec<f32>> {
+        let levels = self.sa.len();
+        if plan.levels.len() != levels || self.fp.len() + 1 != levels.max(1) {
+            return Err(ModelError::Data(format!(
+                "a batch planned for {} levels, a network of {levels} set abstractions and {} \
+                 feature propagations",
+                plan.levels.len(),
+                self.fp.len() + 1
+            )));
+        }
+        let mut feats: Vec<Vec<f32>> = Vec::with_capacity(levels);
+        for (i, (sa, l)) in self.sa.iter().zip(&plan.levels).enumerate() {
+            let (points, fine) = match i {
+                0 => (plan.xyz.as_slice(), features),
+                _ => (plan.levels[i - 1].xyz.as_slice(), feats[i - 1].as_slice()),
+            };
+            feats.push(sa.run(points, fine, &l.xyz, &l.group, l.k)?);
+        }
+        // feats[i] is level i + 1's; each propagation brings the coarsest features one
+        // level down, with that level's own as the skip link.
+        let Some(mut x) = feats.pop() else {
+            return Ok(Vec::new());
+        };
+        for (fp, fine) in self.fp.iter().zip((0..levels - 1).rev()) {
+            let l = &plan.levels[fine + 1];
+            x = fp.run(&x, &feats[fine], &l.interp_idx, &l.interp_w)?;
+        }
+        Ok(x)
+    }
+
+    /// The scores of points with inputs `features` (`[n, channels]`), 3 nearest first-level
+    /// rows `idx` of the encoded features `x1` and their weights `w` (`[n * 3]` each).
+    pub(crate) fn scores(
+        &self,
+        x1: &[f32],
+        features: &[f32],
+        idx: &[u32],
+        w: &[f32],
+    ) -> Result<Vec<f32>> {
+        self.head.run(x1, features, idx, w)
     }
 }
 

@@ -135,6 +135,27 @@ fn offer(best: &mut [(f32, u32); 3], c: (f32, u32)) {
     }
 }
 
+/// The three lexicographically smallest (squared distance, index) pairs of `d` and `index`
+/// (in order; infinite where there are fewer), without a branch per pair: a distance is never
+/// below 0, so its bits order as it does, and with the index below them one `u64` key orders as
+/// the pair.
+fn three_smallest(d: &[f32], index: &[u32]) -> [(f32, u32); 3] {
+    let mut k = [u64::MAX; 3];
+    for (&dj, &j) in d.iter().zip(index) {
+        let key = (u64::from(dj.to_bits()) << 32) | u64::from(j);
+        k[2] = k[2].min(k[1].max(key));
+        k[1] = k[1].min(k[0].max(key));
+        k[0] = k[0].min(key);
+    }
+    k.map(|key| {
+        if key == u64::MAX {
+            (f32::INFINITY, u32::MAX)
+        } else {
+            (f32::from_bits((key >> 32) as u32), key as u32)
+        }
+    })
+}
+
 /// The points of a cloud binned on a grid of square cells in x and y, for [`three_nn`]'s and
 /// [`ball_query`]'s searches.
 struct PlanarGrid {
@@ -255,39 +276,53 @@ impl PlanarGrid {
     /// [`PlanarGrid::three_nearest`] of every query, a cell's queries at a time: each against
     /// the points of the 3 x 3 cells around its own at once (a vector of distances, then the
     /// three smallest), and ring by ring only where the third lies too far for the block to be
-    /// sure of it (everything outside the block is at least a cell away).
+    /// sure of it: every point outside the block lies beyond one of its edges (none beyond an
+    /// edge of the grid, where the points' columns are clamped), so at least as far from the
+    /// query as the nearest of those edges.
     fn three_nearest_all(&self, queries: &[[f32; 3]]) -> Vec<[(f32, u32); 3]> {
         let cells = self.dims[0] * self.dims[1];
         let (qstart, order) = self.by_cell(queries);
-        let sure = (self.cell * 0.999) * (self.cell * 0.999);
         let mut out = vec![[(f32::INFINITY, u32::MAX); 3]; queries.len()];
-        let (mut near, mut d) = (Vec::new(), Vec::new());
+        // The block's points, an axis at a time, so that the distances run on vectors.
+        let (mut axes, mut index, mut d) = ([vec![], vec![], vec![]], vec![], vec![]);
+        let slack = self.cell * 0.001;
         for c in 0..cells {
             let mine = &order[qstart[c] as usize..qstart[c + 1] as usize];
             if mine.is_empty() {
                 continue;
             }
-            let (x, y) = (c % self.dims[0], c / self.dims[0]);
-            let (x0, x1) = (x.saturating_sub(1), (x + 1).min(self.dims[0] - 1));
-            near.clear();
-            for row in y.saturating_sub(1)..=(y + 1).min(self.dims[1] - 1) {
+            let at = [c % self.dims[0], c / self.dims[0]];
+            let lo = at.map(|v| v.saturating_sub(1));
+            let hi = [0, 1].map(|a| (at[a] + 1).min(self.dims[a] - 1));
+            axes.iter_mut().for_each(Vec::clear);
+            index.clear();
+            for row in lo[1]..=hi[1] {
                 let row = row * self.dims[0];
-                let (s, e) = (self.starts[row + x0], self.starts[row + x1 + 1]);
-                near.extend_from_slice(&self.entries[s as usize..e as usize]);
+                let (s, e) = (self.starts[row + lo[0]], self.starts[row + hi[0] + 1]);
+                for &(q, j) in &self.entries[s as usize..e as usize] {
+                    for (axis, v) in axes.iter_mut().zip(q) {
+                        axis.push(v);
+                    }
+                    index.push(j);
+                }
             }
+            d.resize(index.len(), 0f32);
+            let edges = self.block_edges(lo, hi);
+            let [xs, ys, zs] = &axes;
             for &qi in mine {
                 let qi = qi as usize;
                 let p = queries[qi];
-                d.clear();
-                d.extend(near.iter().map(|(q, _)| dist2(p, *q)));
-                let mut best = [(f32::INFINITY, u32::MAX); 3];
-                for (&dj, &(_, j)) in d.iter().zip(&near) {
-                    // Most are farther than the third so far: one comparison turns them away.
-                    if dj <= best[2].0 {
-                        offer(&mut best, (dj, j));
-                    }
+                for (dj, ((&x, &y), &z)) in d.iter_mut().zip(xs.iter().zip(ys).zip(zs)) {
+                    let (a, b, c) = (x - p[0], y - p[1], z - p[2]);
+                    *dj = a * a + b * b + c * c;
                 }
-                out[qi] = if sure > best[2].0 {
+                let best = three_smallest(&d, &index);
+                let clear = [0, 1]
+                    .map(|a| (p[a] - edges[a][0]).min(edges[a][1] - p[a]))
+                    .into_iter()
+                    .fold(f32::INFINITY, f32::min)
+                    - slack;
+                out[qi] = if clear > 0.0 && clear * clear > best[2].0 {
                     best
                 } else {
                     self.three_nearest(&p)
@@ -295,6 +330,26 @@ impl PlanarGrid {
             }
         }
         out
+    }
+
+    /// Where the block of columns `lo..=hi` ends on each axis, low and high, a little inside
+    /// for rounding: infinitely far where it reaches the grid's edge (no point lies beyond).
+    fn block_edges(&self, lo: [usize; 2], hi: [usize; 2]) -> [[f32; 2]; 2] {
+        [0, 1].map(|a| {
+            let slack =
+                (self.origin[a].abs() + self.cell * self.dims[a] as f32) * 4.0 * f32::EPSILON;
+            let low = if lo[a] == 0 {
+                f32::NEG_INFINITY
+            } else {
+                self.origin[a] + lo[a] as f32 * self.cell + slack
+            };
+            let high = if hi[a] + 1 == self.dims[a] {
+                f32::INFINITY
+            } else {
+                self.origin[a] + (hi[a] + 1) as f32 * self.cell - slack
+            };
+            [low, high]
+        })
     }
 
     /// The three lexicographically smallest (squared distance, index) pairs from `p`, searched
@@ -346,7 +401,7 @@ impl PlanarGrid {
 pub fn three_nn(fine: &[[f32; 3]], coarse: &[[f32; 3]]) -> (Vec<u32>, Vec<f32>) {
     let mut idx = Vec::with_capacity(fine.len() * 3);
     let mut w = Vec::with_capacity(fine.len() * 3);
-    let grid = PlanarGrid::per_cell(coarse, 2.0);
+    let grid = PlanarGrid::per_cell(coarse, 4.0);
     let found = coarse.len().min(3);
     for mut best in grid.three_nearest_all(fine) {
         for slot in found..3 {

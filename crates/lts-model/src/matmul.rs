@@ -1,4 +1,5 @@
-//! The single-core matrix product of folded inference: `out = x w` for a block of rows.
+//! The single-core affine layer of folded inference: `out = x w + b`, rectified where asked,
+//! for a block of rows.
 //!
 //! Where the CPU has AVX-512 and the product's width is a multiple of 16, a kernel of this
 //! module runs it: eight rows by two vectors of 16 outputs in registers, the weights' rows
@@ -6,35 +7,55 @@
 //! has kernels up to AVX2 (its AVX-512 kernels would need a feature that rebuilds most of the
 //! dependency tree). Either way each output is a function of its own row alone: the kernel sums
 //! every output as a chain of fused multiply-adds in the order of `k` whatever rows share the
-//! block, so a point's score does not depend on which points are scored with it.
+//! block, so a point's score does not depend on which points are scored with it. The bias and
+//! the ReLU are applied to each output as it leaves the registers (the kernel) or in a pass
+//! after the product (`gemm`), the same two operations either way.
 
-/// `out = x w` for row-major `x` `[rows, k]`, `w` `[k, n]` and `out` `[rows, n]`, on the calling
-/// thread (the callers' blocks are the parallel work).
-pub(crate) fn matmul(out: &mut [f32], x: &[f32], w: &[f32], rows: usize, k: usize, n: usize) {
+/// A layer's shape and what follows its product: `w` `[k, n]` row-major, the bias `b` `[n]`,
+/// and whether the outputs are rectified.
+#[derive(Clone, Copy)]
+pub(crate) struct Layer<'a> {
+    pub w: &'a [f32],
+    pub b: &'a [f32],
+    pub k: usize,
+    pub n: usize,
+    pub relu: bool,
+}
+
+/// `out = x w + b`, rectified where `l.relu`, for row-major `x` `[rows, k]` and `out`
+/// `[rows, n]`, on the calling thread (the callers' blocks are the parallel work).
+pub(crate) fn affine(out: &mut [f32], x: &[f32], l: Layer, rows: usize) {
+    let (k, n) = (l.k, l.n);
     assert!(
-        x.len() >= rows * k && w.len() >= k * n && out.len() >= rows * n,
-        "matmul: buffers smaller than their shapes"
+        x.len() >= rows * k && l.w.len() >= k * n && l.b.len() >= n && out.len() >= rows * n,
+        "affine: buffers smaller than their shapes"
     );
     if rows == 0 || n == 0 {
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if k > 0 && n.is_multiple_of(avx512::WIDTH) && std::arch::is_x86_feature_detected!("avx512f") {
+        avx512::affine(out, x, l, rows);
+        return;
+    }
     if k == 0 {
         out[..rows * n].fill(0.0);
-        return;
+    } else {
+        with_gemm(out, x, l.w, rows, k, n);
     }
-    #[cfg(target_arch = "x86_64")]
-    if n.is_multiple_of(avx512::WIDTH) && std::arch::is_x86_feature_detected!("avx512f") {
-        avx512::matmul(out, x, w, rows, k, n);
-        return;
+    for row in out[..rows * n].chunks_exact_mut(n) {
+        for (v, &b) in row.iter_mut().zip(l.b) {
+            let y = *v + b;
+            *v = if l.relu { y.max(0.0) } else { y };
+        }
     }
-    with_gemm(out, x, w, rows, k, n);
 }
 
-/// [`matmul`] by `gemm`, for shapes already checked.
+/// `out = x w` by `gemm`, for shapes already checked.
 #[allow(unsafe_code)]
 fn with_gemm(out: &mut [f32], x: &[f32], w: &[f32], rows: usize, k: usize, n: usize) {
     // SAFETY: `x`, `w` and `out` hold at least the row-major `rows x k`, `k x n` and `rows x n`
-    // matrices that these sizes and strides describe (checked by `matmul`), gemm reads and
+    // matrices that these sizes and strides describe (checked by `affine`), gemm reads and
     // writes only inside them, and `out` is a unique borrow, so it aliases neither input.
     unsafe {
         gemm::gemm(
@@ -65,37 +86,63 @@ fn with_gemm(out: &mut [f32], x: &[f32], w: &[f32], rows: usize, k: usize, n: us
 #[allow(unsafe_code)]
 mod avx512 {
     use std::arch::x86_64::{
-        __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps,
-        _mm512_storeu_ps,
+        __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps, _mm512_set1_ps,
+        _mm512_setzero_ps, _mm512_storeu_ps,
     };
+
+    use super::Layer;
 
     /// Outputs in a vector.
     pub(super) const WIDTH: usize = 16;
     /// Rows the main kernel keeps in registers.
     const ROWS: usize = 8;
 
-    /// A product's buffers and shapes: `out` `[.., n]`, `x` `[.., k]`, `w` `[k, n]`, row-major.
+    /// A layer's buffers and shapes: `out` `[.., n]`, `x` `[.., k]`, `w` `[k, n]`, row-major,
+    /// the bias `b` `[n]`, and whether the outputs are rectified.
     #[derive(Clone, Copy)]
     struct Operands {
         out: *mut f32,
         x: *const f32,
         w: *const f32,
+        b: *const f32,
         k: usize,
         n: usize,
+        relu: bool,
     }
 
-    /// `out = x w` with `n` a multiple of [`WIDTH`], on a CPU with AVX-512F (the caller
-    /// checked both, and the buffers' sizes): eight rows by 32 outputs at a time, then what is
-    /// left a row by 16 outputs at a time.
-    pub(super) fn matmul(out: &mut [f32], x: &[f32], w: &[f32], rows: usize, k: usize, n: usize) {
+    /// `acc + b`, rectified where `relu`: what leaves the registers.
+    ///
+    /// # Safety
+    /// AVX-512F is present, and `b` points at 16 readable values.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn finish(acc: __m512, b: *const f32, relu: bool) -> __m512 {
+        // SAFETY: 16 values at `b` (the caller's promise).
+        let y = _mm512_add_ps(acc, unsafe { _mm512_loadu_ps(b) });
+        // `max(y, 0)` gives 0 for a NaN `y`, as `f32::max` does.
+        if relu {
+            _mm512_max_ps(y, _mm512_setzero_ps())
+        } else {
+            y
+        }
+    }
+
+    /// [`super::affine`] with `n` a multiple of [`WIDTH`] and `k` at least 1, on a CPU with
+    /// AVX-512F (the caller checked these, and the buffers' sizes): eight rows by 32 outputs
+    /// at a time, then what is left a row by 16 outputs at a time.
+    pub(super) fn affine(out: &mut [f32], x: &[f32], l: Layer, rows: usize) {
+        let (k, n) = (l.k, l.n);
         assert!(n.is_multiple_of(WIDTH));
-        assert!(x.len() >= rows * k && w.len() >= k * n && out.len() >= rows * n);
+        assert!(
+            x.len() >= rows * k && l.w.len() >= k * n && l.b.len() >= n && out.len() >= rows * n
+        );
         let m = Operands {
             out: out.as_mut_ptr(),
             x: x.as_ptr(),
-            w: w.as_ptr(),
+            w: l.w.as_ptr(),
+            b: l.b.as_ptr(),
             k,
             n,
+            relu: l.relu,
         };
         let whole = rows / ROWS * ROWS;
         let pairs = n / (2 * WIDTH) * (2 * WIDTH);
@@ -117,7 +164,7 @@ mod avx512 {
     }
 
     /// Rows `r..r + 8` of `out`, columns `c..c + 32`: each output a chain of fused
-    /// multiply-adds over `k` in order, from zero.
+    /// multiply-adds over `k` in order, from zero, then [`finish`]ed.
     ///
     /// # Safety
     /// AVX-512F is present, and those rows and columns lie inside the buffers of `m`.
@@ -138,12 +185,16 @@ mod avx512 {
                 acc[i][1] = _mm512_fmadd_ps(a, b1, acc[i][1]);
             }
         }
+        let b = m.b.wrapping_add(c);
         for (i, [a0, a1]) in acc.into_iter().enumerate() {
             let o = m.out.wrapping_add((r + i) * m.n + c);
-            // SAFETY: row `r + i`, columns `c..c + 32` of `out`, inside it.
+            // SAFETY: row `r + i`, columns `c..c + 32` of `out`, and of the bias, inside them.
             unsafe {
-                _mm512_storeu_ps(o, a0);
-                _mm512_storeu_ps(o.wrapping_add(WIDTH), a1);
+                _mm512_storeu_ps(o, finish(a0, b, m.relu));
+                _mm512_storeu_ps(
+                    o.wrapping_add(WIDTH),
+                    finish(a1, b.wrapping_add(WIDTH), m.relu),
+                );
             }
         }
     }
@@ -164,8 +215,11 @@ mod avx512 {
             acc = _mm512_fmadd_ps(_mm512_set1_ps(a), bv, acc);
             b = b.wrapping_add(m.n);
         }
-        // SAFETY: row `r`, columns `c..c + 16` of `out`, inside it.
-        unsafe { _mm512_storeu_ps(m.out.wrapping_add(r * m.n + c), acc) };
+        // SAFETY: row `r`, columns `c..c + 16` of `out`, and of the bias, inside them.
+        unsafe {
+            let y = finish(acc, m.b.wrapping_add(c), m.relu);
+            _mm512_storeu_ps(m.out.wrapping_add(r * m.n + c), y);
+        }
     }
 }
 
@@ -179,11 +233,12 @@ mod tests {
         (0..n).map(|_| r.range_f32(-1.0, 1.0)).collect()
     }
 
-    /// The product equals the sums written out, for widths that take the vector kernel (16,
-    /// 48, 64) and those that do not (1, 2, 20), row counts around its eight and depths from
-    /// one; and a row's result is the same to the bit whichever rows share the call.
+    /// The layer equals the sums written out plus the bias, rectified where asked, for widths
+    /// that take the vector kernel (16, 48, 64) and those that do not (1, 2, 20), row counts
+    /// around its eight and depths from one; and a row's result is the same to the bit
+    /// whichever rows share the call.
     #[test]
-    fn the_product_is_the_sums_written_out_and_each_row_its_own() {
+    fn the_layer_is_the_sums_written_out_and_each_row_its_own() {
         for (rows, k, n) in [
             (8, 5, 16),
             (19, 7, 48),
@@ -193,25 +248,40 @@ mod tests {
             (10, 4, 2),
             (9, 6, 20),
         ] {
-            let (x, w) = (values(rows * k, rows as u64), values(k * n, n as u64));
-            let mut out = vec![f32::NAN; rows * n];
-            matmul(&mut out, &x, &w, rows, k, n);
-            for r in 0..rows {
-                for c in 0..n {
-                    let want: f64 = (0..k)
-                        .map(|i| x[r * k + i] as f64 * w[i * n + c] as f64)
-                        .sum();
-                    let got = out[r * n + c];
-                    assert!(
-                        (got as f64 - want).abs() < 1e-5,
-                        "{rows}x{k}x{n}, row {r}, column {c}: {got} vs {want}"
-                    );
+            let (x, w, b) = (
+                values(rows * k, rows as u64),
+                values(k * n, n as u64),
+                values(n, k as u64),
+            );
+            for relu in [false, true] {
+                let l = Layer {
+                    w: &w,
+                    b: &b,
+                    k,
+                    n,
+                    relu,
+                };
+                let mut out = vec![f32::NAN; rows * n];
+                affine(&mut out, &x, l, rows);
+                for r in 0..rows {
+                    for c in 0..n {
+                        let sum: f64 = (0..k)
+                            .map(|i| x[r * k + i] as f64 * w[i * n + c] as f64)
+                            .sum::<f64>()
+                            + b[c] as f64;
+                        let want = if relu { sum.max(0.0) } else { sum };
+                        let got = out[r * n + c];
+                        assert!(
+                            (got as f64 - want).abs() < 1e-5,
+                            "{rows}x{k}x{n} ({relu}), row {r}, column {c}: {got} vs {want}"
+                        );
+                    }
                 }
+                // Rows 1.. alone, so that each sits elsewhere in its block of eight.
+                let mut alone = vec![0.0; (rows - 1) * n];
+                affine(&mut alone, &x[k..], l, rows - 1);
+                assert_eq!(alone, out[n..], "{rows}x{k}x{n}: rows moved");
             }
-            // Rows 1.. alone, so that each sits elsewhere in its block of eight.
-            let mut alone = vec![0.0; (rows - 1) * n];
-            matmul(&mut alone, &x[k..], &w, rows - 1, k, n);
-            assert_eq!(alone, out[n..], "{rows}x{k}x{n}: rows moved");
         }
     }
 }

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::ModelConfig;
 use crate::error::Result;
-use crate::geometry::BatchPlan;
+use crate::geometry::{BatchPlan, DensePlan};
 use crate::layers::{BatchNorm, Dense, DenseBnRelu};
 use crate::ops::group_max;
 use crate::params::ParamStore;
@@ -55,42 +55,29 @@ struct SetAbstraction {
 }
 
 impl SetAbstraction {
-    /// The layer in inference on the CPU, folded: the first layer's per-point pre-activations
-    /// of the points' inputs `input`, grouped by members `idx` (`k` each), less their centre
-    /// terms `hc`, through the MLP and max-pooled.
-    fn folded(&self, input: &Tensor, hc: &Tensor, idx: &Tensor, k: usize) -> Result<Tensor> {
-        use crate::folded::{Chain, Folded, Groups, pooled_groups};
+    /// The layer folded for inference on the CPU: its first layer's product for the points'
+    /// inputs and for the centroids, its batch norm as a scale and shift, the rest folded.
+    fn folded(&self) -> Result<crate::folded::Abstraction> {
+        use crate::folded::{Abstraction, Chain, Folded};
         let (scale, shift) = self.first.bn().inference_affine()?;
         let mut rest = Vec::new();
         for layer in &self.rest {
             rest.push(Folded::block(layer)?);
         }
-        // The product alone, as the tensor path takes it: `W [x/r, f]`.
+        // The products alone, as the tensor path takes them: `W [x/r, f]` and `W_x c/r`.
         let w = self.first.dense.weight();
         let out = w.dim(0)?;
-        let first = Folded::scaled(w, &vec![1.0; out], vec![0.0; out], false)?;
-        let rest = Chain::new(hc.dim(1)?, rest)?;
-        let h_values = first.rows(&input.flatten_all()?.to_vec1::<f32>()?)?;
-        let centre = hc.flatten_all()?.to_vec1::<f32>()?;
-        let idx = idx.to_vec1::<u32>()?;
-        let groups = Groups {
-            h: &h_values,
-            centre: &centre,
-            idx: &idx,
-            k,
-        };
-        let pooled = pooled_groups(
-            &groups,
-            &scale.to_dtype(DType::F32)?.to_vec1()?,
-            &shift.to_dtype(DType::F32)?.to_vec1()?,
-            &rest,
-        )?;
-        let rows = hc.dim(0)?;
-        Ok(Tensor::from_vec(
-            pooled,
-            (rows, rest.output()),
-            hc.device(),
-        )?)
+        let product = |w: &Tensor| Folded::scaled(w, &vec![1.0; out], vec![0.0; out], false);
+        Abstraction::new(
+            self.radius,
+            product(w)?,
+            product(&w.narrow(1, 0, 3)?)?,
+            (
+                scale.to_dtype(DType::F32)?.to_vec1()?,
+                shift.to_dtype(DType::F32)?.to_vec1()?,
+            ),
+            Chain::new(out, rest)?,
+        )
     }
 }
 
@@ -124,20 +111,20 @@ impl FeaturePropagation {
         Ok(x)
     }
 
-    /// The layer in inference on the CPU, folded, for the coarse features `x`: their part of
-    /// the first layer applied and scaled by its batch norm once per coarse point, the rest
+    /// The layer folded for inference on the CPU: the coarse features' part of the first
+    /// layer scaled by its batch norm (applied once per coarse point), the skip part, the rest
     /// per fine point, then the layers `after` and the output layer `out` where given.
     fn folded(
         &self,
-        x: &Tensor,
         after: &[DenseBnRelu],
         out: Option<&Dense>,
         output: crate::folded::Output,
     ) -> Result<crate::folded::Propagation> {
         use crate::folded::{Chain, Folded, Propagation};
         let (scale, shift) = self.bn.inference_affine()?;
-        let coarse = self.coarse.forward(x)?.broadcast_mul(&scale)?.detach();
         let scale: Vec<f32> = scale.to_dtype(DType::F32)?.to_vec1()?;
+        let zeros = vec![0.0; scale.len()];
+        let coarse = Folded::scaled(self.coarse.weight(), &scale, zeros, false)?;
         let skip = Folded::scaled(
             self.skip.weight(),
             &scale,
@@ -151,12 +138,7 @@ impl FeaturePropagation {
         if let Some(d) = out {
             layers.push(Folded::dense(d)?);
         }
-        Propagation::new(
-            coarse.flatten_all()?.to_vec1()?,
-            skip,
-            Chain::new(scale.len(), layers)?,
-            output,
-        )
+        Propagation::new(coarse, skip, Chain::new(scale.len(), layers)?, output)
     }
 }
 
@@ -193,6 +175,54 @@ impl Mode {
 /// A batch run up to its first level's features ([`PointNet2::encode`]).
 pub struct Encoded(Tensor);
 
+/// Queries scored at once after a batch's encoding with tensor operations: bounds the memory
+/// of the last feature-propagation layer and the head whatever a tile's density (folded
+/// inference runs them a block of rows at a time anyway).
+const QUERY_PIECE: usize = 65_536;
+
+/// A network ready to score planned batches on a device ([`PointNet2::scorer`]): on the CPU
+/// folded once ([`crate::folded`]) for all the batches of a run, elsewhere with tensor
+/// operations.
+pub struct Scorer<'a> {
+    net: &'a PointNet2,
+    device: Device,
+    folded: Option<crate::folded::FoldedNet>,
+}
+
+impl Scorer<'_> {
+    /// Scores the points with inputs `queries` (as a submap's input points get them) of a
+    /// batch planned as `plan` with input features `features`, from their 3 nearest
+    /// first-level centroids `dense` (see [`PointNet2::scores_at`]).
+    pub fn dense(
+        &self,
+        plan: &BatchPlan,
+        features: &[[f32; INPUT_CHANNELS]],
+        queries: &[[f32; INPUT_CHANNELS]],
+        dense: &DensePlan,
+    ) -> Result<Vec<f32>> {
+        let (idx, w) = (&dense.interp_idx, &dense.interp_w);
+        if let Some(f) = &self.folded {
+            let x1 = f.encode(plan, features.as_flattened())?;
+            return f.scores(&x1, queries.as_flattened(), idx, w);
+        }
+        let encoded = self
+            .net
+            .encode(&BatchTensors::new(plan, features, &self.device)?)?;
+        let mut scores = Vec::with_capacity(queries.len());
+        for start in (0..queries.len()).step_by(QUERY_PIECE) {
+            let end = (start + QUERY_PIECE).min(queries.len());
+            let q = DenseQueries::new(
+                &queries[start..end],
+                &idx[start * 3..end * 3],
+                &w[start * 3..end * 3],
+                &self.device,
+            )?;
+            scores.extend(self.net.scores_at(&encoded, &q)?);
+        }
+        Ok(scores)
+    }
+}
+
 /// The network.
 pub struct PointNet2 {
     kind: ModelKind,
@@ -210,6 +240,8 @@ pub struct BatchTensors {
     group: Vec<Tensor>,
     interp_idx: Vec<Tensor>,
     interp_w: Vec<Tensor>,
+    /// On the CPU, the plan and the features as plain values too, for folded inference.
+    plain: Option<(BatchPlan, Vec<f32>)>,
 }
 
 fn xyz_tensor(xyz: &[[f32; 3]], device: &Device) -> Result<Tensor> {
@@ -224,7 +256,8 @@ impl BatchTensors {
         features: &[[f32; INPUT_CHANNELS]],
         device: &Device,
     ) -> Result<Self> {
-        let flat: Vec<f32> = features.iter().flatten().copied().collect();
+        let flat = features.as_flattened().to_vec();
+        let plain = device.is_cpu().then(|| (plan.clone(), flat.clone()));
         let features = Tensor::from_vec(flat, (features.len(), INPUT_CHANNELS), device)?;
         let mut xyz = vec![xyz_tensor(&plan.xyz, device)?];
         let mut group = Vec::new();
@@ -250,6 +283,7 @@ impl BatchTensors {
             group,
             interp_idx,
             interp_w,
+            plain,
         })
     }
 
@@ -379,6 +413,20 @@ impl PointNet2 {
         self.kind
     }
 
+    /// The network ready to score batches on `device`, with its current parameters (folded
+    /// on the CPU: build a new one after the parameters change).
+    pub fn scorer(&self, device: &Device) -> Result<Scorer<'_>> {
+        Ok(Scorer {
+            net: self,
+            device: device.clone(),
+            folded: if device.is_cpu() {
+                Some(self.folded()?)
+            } else {
+                None
+            },
+        })
+    }
+
     /// The raw outputs: `[batch * points, 1]` logits (regression; apply a sigmoid) or
     /// `[batch * points, 2]` log-probabilities (classifier).
     pub fn forward(&self, t: &BatchTensors, train: bool) -> Result<Tensor> {
@@ -422,7 +470,8 @@ impl PointNet2 {
     ) -> Result<Vec<f32>> {
         let (features, idx, w) = q;
         if mode == Mode::Folded {
-            return self.dense_head(x1)?.run(
+            return self.dense_head()?.run(
+                &x1.flatten_all()?.to_vec1::<f32>()?,
                 &features.flatten_all()?.to_vec1::<f32>()?,
                 &idx.to_vec1::<u32>()?,
                 &w.flatten_all()?.to_vec1::<f32>()?,
@@ -431,9 +480,8 @@ impl PointNet2 {
         self.to_scores(&self.decode_from_first_level(x1, features, idx, w, false)?)
     }
 
-    /// The last feature-propagation layer and the head folded for inference on the CPU, with
-    /// the first-level features `x1` through the layer's first part.
-    fn dense_head(&self, x1: &Tensor) -> Result<crate::folded::Propagation> {
+    /// The last feature-propagation layer and the head folded for inference on the CPU.
+    fn dense_head(&self) -> Result<crate::folded::Propagation> {
         use crate::folded::Output;
         let Some(last) = self.fp.last() else {
             return Err(crate::ModelError::Data(
@@ -444,12 +492,23 @@ impl PointNet2 {
             ModelKind::Regression => Output::Sigmoid,
             ModelKind::Classifier => Output::SecondOfTwo,
         };
-        last.folded(x1, &self.head, Some(&self.out), output)
+        last.folded(&self.head, Some(&self.out), output)
     }
 
     /// Set abstraction, then every feature-propagation layer but the last (the one that
     /// reaches the input points).
     fn encode_to_first_level(&self, t: &BatchTensors, mode: Mode) -> Result<Tensor> {
+        if mode == Mode::Folded {
+            let Some((plan, features)) = &t.plain else {
+                return Err(crate::ModelError::Data(
+                    "folded inference of a batch that is not on the CPU".into(),
+                ));
+            };
+            let x = self.folded()?.encode(plan, features)?;
+            let rows = plan.levels.first().map_or(0, |l| l.xyz.len());
+            let width = x.len().checked_div(rows).unwrap_or(0);
+            return Ok(Tensor::from_vec(x, (rows, width), t.features.device())?);
+        }
         let train = mode == Mode::Train;
         let mut feats = vec![t.features.clone()];
         for (i, l) in self.sa.iter().enumerate() {
@@ -465,12 +524,6 @@ impl PointNet2 {
             let hc = x_cent.matmul(&wx.t()?)?;
             let groups = hc.dim(0)?;
             let k = t.group[i].dim(0)? / groups.max(1);
-            if mode == Mode::Folded {
-                // Gather, centre, normalise, rectify, the rest of the MLP and the max pool in
-                // one pass over blocks of groups.
-                feats.push(l.folded(&input, &hc, &t.group[i], k)?);
-                continue;
-            }
             let h = input.matmul(&w.t()?)?;
             let g = crate::ops::group_centre(&h, &t.group[i], &hc)?;
             let mut x = off_graph(l.first.activate(&g, train)?, train);
@@ -485,17 +538,6 @@ impl PointNet2 {
         let mut x = feats[levels].clone();
         for (i, f) in self.fp.iter().take(levels.saturating_sub(1)).enumerate() {
             let coarse_level = levels - 1 - i; // index into interp tensors
-            if mode == Mode::Folded {
-                let p = f.folded(&x, &[], None, crate::folded::Output::Features)?;
-                let skip = &feats[coarse_level];
-                let v = p.run(
-                    &skip.flatten_all()?.to_vec1::<f32>()?,
-                    &t.interp_idx[coarse_level].to_vec1::<u32>()?,
-                    &t.interp_w[coarse_level].flatten_all()?.to_vec1::<f32>()?,
-                )?;
-                x = Tensor::from_vec(v, (skip.dim(0)?, p.width()), skip.device())?;
-                continue;
-            }
             x = f.forward(
                 &x,
                 &feats[coarse_level],
@@ -505,6 +547,22 @@ impl PointNet2 {
             )?;
         }
         Ok(x)
+    }
+
+    /// The whole network folded for inference on the CPU ([`crate::folded`]).
+    fn folded(&self) -> Result<crate::folded::FoldedNet> {
+        use crate::folded::Output;
+        let sa = self
+            .sa
+            .iter()
+            .map(SetAbstraction::folded)
+            .collect::<Result<Vec<_>>>()?;
+        let inner = self.fp.len().saturating_sub(1);
+        let fp = self.fp[..inner]
+            .iter()
+            .map(|f| f.folded(&[], None, Output::Features))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(crate::folded::FoldedNet::new(sa, fp, self.dense_head()?))
     }
 
     /// The last feature-propagation layer onto points with inputs `skip0`, their 3 nearest
@@ -612,12 +670,17 @@ mod tests {
                 "{kind}: scores {lo}..{hi} tell nothing apart"
             );
             // Rows 37..337 alone (across blocks of 256): the same scores to the bit.
-            let head = net.dense_head(&net.encode_to_first_level(&bt, Mode::Folded)?)?;
+            let head = net.dense_head()?;
+            let x1: Vec<f32> = net
+                .encode_to_first_level(&bt, Mode::Folded)?
+                .flatten_all()?
+                .to_vec1()?;
             let feats: Vec<f32> = bt.features.flatten_all()?.to_vec1()?;
             let idx: Vec<u32> = bt.interp_idx[0].to_vec1()?;
             let w: Vec<f32> = bt.interp_w[0].flatten_all()?.to_vec1()?;
             let (a, b) = (37, 337);
             let part = head.run(
+                &x1,
                 &feats[a * INPUT_CHANNELS..b * INPUT_CHANNELS],
                 &idx[a * 3..b * 3],
                 &w[a * 3..b * 3],

@@ -2,12 +2,15 @@
 //! and the predictions of overlapping submaps averaged per point (the paper's voting layer).
 
 use candle_core::Device;
+use rayon::prelude::*;
 
 use crate::config::{InferConfig, ModelConfig, Scoring};
-use crate::data::{Augment, Batch, MapInput, cover_tile, make_submap, sample_members, tiles};
+use crate::data::{
+    Augment, Batch, MapInput, Submap, cover_tile, make_submap, sample_members, tiles,
+};
 use crate::error::Result;
 use crate::geometry::DensePlan;
-use crate::network::{BatchTensors, DenseQueries, INPUT_CHANNELS, PointNet2};
+use crate::network::{BatchTensors, INPUT_CHANNELS, PointNet2, Scorer};
 use crate::params::Rng;
 
 /// Per-point averages of every prediction a point received.
@@ -72,10 +75,6 @@ fn passes(rotations: usize) -> impl Iterator<Item = Augment> {
     })
 }
 
-/// Queries scored at once after a batch's encoding: bounds the memory of the last
-/// feature-propagation layer and the head whatever a tile's density.
-const QUERY_PIECE: usize = 65_536;
-
 /// Scores every point of `map`: tiles as in training, `batch_size` tiles per forward pass, all
 /// of it `infer.rotations` times with the submaps turned about z by a further
 /// 360 degrees / `rotations` each time, and every point's scores averaged (over overlapping
@@ -99,23 +98,22 @@ pub fn predict_map(
     scorer(net, cfg, map, batch_size, infer.rotations, device, progress)
 }
 
-/// One batch of tiles planned for dense scoring: the sampled submaps with their plan, and
-/// every point of the tiles as queries.
-struct DenseBatch {
-    batch: Batch,
-    plan: DensePlan,
-    points: Vec<u32>,
-    features: Vec<[f32; INPUT_CHANNELS]>,
+/// One batch of tiles sampled for dense scoring: the submaps of their sampled points, and
+/// every point of the tiles as queries (in the submaps' frames).
+struct DenseSample {
+    submaps: Vec<Submap>,
+    queries: Vec<Submap>,
 }
 
-/// Samples and plans the tiles `chunk` (pass augmentation, tile index) of `map_tiles`.
-fn plan_dense(
+/// Samples the tiles `chunk` (pass augmentation, tile index) of `map_tiles`: the part of a
+/// batch that draws from the generator, so it runs batch after batch in order.
+fn sample_dense(
     cfg: &ModelConfig,
     map: &MapInput,
     map_tiles: &[crate::data::Tile],
     chunk: &[(Augment, usize)],
     rng: &mut Rng,
-) -> DenseBatch {
+) -> DenseSample {
     let mut submaps = Vec::with_capacity(chunk.len());
     let mut queries = Vec::with_capacity(chunk.len());
     for &(aug, k) in chunk {
@@ -124,21 +122,28 @@ fn plan_dense(
         submaps.push(make_submap(map, t, sample, aug, rng));
         queries.push(make_submap(map, t, t.members.clone(), aug, rng));
     }
-    let n = submaps.len();
-    let batch = Batch::new(cfg, vec![0; n], submaps);
+    DenseSample { submaps, queries }
+}
+
+/// Plans and scores a sampled batch: its points (map indices) and their scores, in the order
+/// of its tiles.
+fn score_dense(
+    scorer: &Scorer,
+    cfg: &ModelConfig,
+    sample: DenseSample,
+) -> Result<(Vec<u32>, Vec<f32>)> {
+    let DenseSample { submaps, queries } = sample;
+    let batch = Batch::new(cfg, vec![0; submaps.len()], submaps);
     let xyz: Vec<&[[f32; 3]]> = queries.iter().map(|q| q.xyz.as_slice()).collect();
     let plan = DensePlan::new(&batch.plan, &xyz);
     let points: Vec<u32> = queries
         .iter()
         .flat_map(|q| q.points.iter().copied())
         .collect();
-    let features = queries.into_iter().flat_map(|q| q.features).collect();
-    DenseBatch {
-        batch,
-        plan,
-        points,
-        features,
-    }
+    let features: Vec<[f32; INPUT_CHANNELS]> =
+        queries.into_iter().flat_map(|q| q.features).collect();
+    let scores = scorer.dense(&batch.plan, &batch.features, &features, &plan)?;
+    Ok((points, scores))
 }
 
 fn predict_dense(
@@ -158,17 +163,25 @@ fn predict_dense(
     progress.phase("scoring tiles", Some(total as u64), lts_core::Unit::Items);
     let mut votes = Votes::new(map.xyz.len());
     let per = batch_size.max(1);
-    // The next batches are sampled and planned on a thread of their own while the network
-    // runs (the planning is sequential in the generator, so the scores do not depend on the
-    // timing); two batches ahead at most.
+    let scorer = net.scorer(device)?;
+    // On the CPU, as many batches at once as there are threads: each plans and runs its
+    // network on one thread, and a thread done early takes work from inside the others, so
+    // the cores stay busy through the steps of a batch that run on one. A GPU takes one.
+    let wave = if device.is_cpu() {
+        rayon::current_num_threads().max(1)
+    } else {
+        1
+    };
+    // The batches are sampled on a thread of their own, in order (the generator is
+    // sequential, so the scores do not depend on the timing), and voted in order.
     std::thread::scope(|scope| -> Result<()> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<DenseBatch>(2);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<DenseSample>(2 * wave);
         let (jobs, map_tiles) = (&jobs, &map_tiles);
         scope.spawn(move || {
             let mut rng = Rng::new(cfg.train.seed ^ 0x5EED);
             for chunk in jobs.chunks(per) {
                 if tx
-                    .send(plan_dense(cfg, map, map_tiles, chunk, &mut rng))
+                    .send(sample_dense(cfg, map, map_tiles, chunk, &mut rng))
                     .is_err()
                 {
                     break; // the network stopped on an error
@@ -176,24 +189,18 @@ fn predict_dense(
             }
         });
         let mut done = 0;
-        for b in rx {
-            let encoded = net.encode(&BatchTensors::new(
-                &b.batch.plan,
-                &b.batch.features,
-                device,
-            )?)?;
-            for start in (0..b.points.len()).step_by(QUERY_PIECE) {
-                let end = (start + QUERY_PIECE).min(b.points.len());
-                let q = DenseQueries::new(
-                    &b.features[start..end],
-                    &b.plan.interp_idx[start * 3..end * 3],
-                    &b.plan.interp_w[start * 3..end * 3],
-                    device,
-                )?;
-                votes.add_distinct(&b.points[start..end], &net.scores_at(&encoded, &q)?);
+        let mut rx = rx.into_iter().peekable();
+        while rx.peek().is_some() {
+            let samples: Vec<DenseSample> = rx.by_ref().take(wave).collect();
+            let scored: Vec<(Vec<u32>, Vec<f32>)> = samples
+                .into_par_iter()
+                .map(|s| score_dense(&scorer, cfg, s))
+                .collect::<Result<_>>()?;
+            for (points, scores) in scored {
+                votes.add_distinct(&points, &scores);
+                done += per.min(total - done);
+                progress.position(done as u64);
             }
-            done += b.batch.submaps.len();
-            progress.position(done as u64);
         }
         Ok(())
     })?;

@@ -220,6 +220,22 @@ fn dense_scoring_ranks_points_as_scoring_every_point_does() -> lts_model::Result
             .zip(&scored[1])
             .any(|(a, b)| (a - b).abs() > 1e-3)
     );
+    // The same dense scores to the bit whatever the threads and the batch size: batches run
+    // side by side on the CPU, and are sampled and voted in order.
+    let infer = model.infer(Some(2), Some(Scoring::Dense));
+    for (threads, batch) in [(1, 1), (3, 4), (2, 3)] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("a thread pool");
+        let (s, _) = pool.install(|| model.predict(&val, batch, &infer, &NoProgress))?;
+        assert!(
+            s.iter()
+                .zip(&scored[1])
+                .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{threads} threads, batches of {batch}: other scores"
+        );
+    }
     Ok(())
 }
 
