@@ -21,6 +21,7 @@ pub mod coverage;
 pub mod decay;
 pub mod labels;
 pub mod nn;
+mod scan;
 pub mod shard;
 pub mod stage;
 pub mod tiled;

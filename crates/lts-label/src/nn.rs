@@ -559,8 +559,6 @@ impl Cursor<'_> {
 
 /// Queries per block of [`Blocks`].
 const BLOCK: usize = 16;
-/// Lanes of the brute-force scan (independent running minima).
-const LANES: usize = 8;
 
 /// Answers spatially sorted queries in blocks: the target points around a block of
 /// consecutive queries are gathered once into contiguous arrays and every query of the block
@@ -654,25 +652,8 @@ impl<'a> Blocks<'a> {
         let bh = bh.map(|v| v - ix.eps);
         let n = self.xs.len();
         let cap2 = ix.cap2;
-        // Fixed-size chunks: with no bounds to check inside, the lanes become vector operations.
-        let (xc, _) = self.xs.as_chunks::<LANES>();
-        let (yc, _) = self.ys.as_chunks::<LANES>();
-        let (zc, _) = self.zs.as_chunks::<LANES>();
         for (q, o) in qs.iter().zip(out.iter_mut()) {
-            let [qx, qy, qz] = *q;
-            let mut acc = [f32::INFINITY; LANES];
-            for ((x, y), z) in xc.iter().zip(yc).zip(zc) {
-                for k in 0..LANES {
-                    let dx = qx - x[k];
-                    let dy = qy - y[k];
-                    let dz = qz - z[k];
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    acc[k] = if d2 < acc[k] { d2 } else { acc[k] };
-                }
-            }
-            let mut best2 = acc
-                .iter()
-                .fold(f32::INFINITY, |m, v| if *v < m { *v } else { m });
+            let mut best2 = crate::scan::nearest2(*q, [&self.xs, &self.ys, &self.zs]);
             let mut g = f32::INFINITY;
             for a in 0..3 {
                 g = g.min(q[a] - bl[a]).min(bh[a] - q[a]);
@@ -687,37 +668,15 @@ impl<'a> Blocks<'a> {
     }
 
     /// Appends the index's stored points `range` that lie in the box `bl..=bh` to the scan
-    /// arrays. Every point is written and the end advances only past those inside: no branch
-    /// on the coordinates, which a cell's points make unpredictable.
+    /// arrays ([`crate::scan::keep_inside`]).
     fn keep_inside(&mut self, range: std::ops::Range<usize>, bl: [f32; 3], bh: [f32; 3]) {
         let ix = self.index;
-        let at = self.xs.len();
-        let grown = at + range.len();
-        self.xs.resize(grown, 0.0);
-        self.ys.resize(grown, 0.0);
-        self.zs.resize(grown, 0.0);
-        let (ox, oy, oz) = (&mut self.xs[at..], &mut self.ys[at..], &mut self.zs[at..]);
-        let (xs, ys, zs) = (&ix.xs[range.clone()], &ix.ys[range.clone()], &ix.zs[range]);
-        let mut w = 0;
-        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
-            ox[w] = x;
-            oy[w] = y;
-            oz[w] = z;
-            let inside = (x >= bl[0])
-                & (x <= bh[0])
-                & (y >= bl[1])
-                & (y <= bh[1])
-                & (z >= bl[2])
-                & (z <= bh[2]);
-            w += usize::from(inside);
-        }
-        self.xs.truncate(at + w);
-        self.ys.truncate(at + w);
-        self.zs.truncate(at + w);
+        let src = [&ix.xs[range.clone()], &ix.ys[range.clone()], &ix.zs[range]];
+        crate::scan::keep_inside(src, bl, bh, [&mut self.xs, &mut self.ys, &mut self.zs]);
     }
 
     /// Copies the points of cells `cl..=ch` (clamped to the grid) into the scan arrays,
-    /// padded to a multiple of [`LANES`] with far points.
+    /// padded to a multiple of [`crate::scan::CHUNK`] with far points.
     fn gather(&mut self, cl: [i32; 3], ch: [i32; 3], bl: [f32; 3], bh: [f32; 3]) {
         let ix = self.index;
         self.xs.clear();
@@ -762,7 +721,7 @@ impl<'a> Blocks<'a> {
                 }
             }
         }
-        let pad = self.xs.len().next_multiple_of(LANES) - self.xs.len();
+        let pad = self.xs.len().next_multiple_of(crate::scan::CHUNK) - self.xs.len();
         const FAR: f32 = 1.0e15;
         for _ in 0..pad {
             self.xs.push(FAR);
