@@ -16,20 +16,138 @@ pub fn farthest_point_sampling(pts: &[[f32; 3]], m: usize) -> Vec<u32> {
         return Vec::new();
     }
     let mut out = Vec::with_capacity(m);
-    // Coordinates apart and distances in lanes, so that each step's update and search for the
-    // farthest run on vectors.
-    let axes: [Vec<f32>; 3] = [0, 1, 2].map(|a| pts.iter().map(|p| p[a]).collect());
-    let mut best = vec![f32::INFINITY; n];
-    let mut cur = 0usize;
-    for _ in 0..m.min(n) {
-        out.push(cur as u32);
-        cur = farthest_after(&axes, &mut best, pts[cur]);
+    if n >= GRID_FPS_POINTS && pts.iter().flatten().all(|v| v.is_finite()) {
+        let mut grid = FpsGrid::new(pts);
+        let mut cur = 0usize;
+        for _ in 0..m.min(n) {
+            out.push(cur as u32);
+            cur = grid.farthest_after(pts[cur]);
+        }
+    } else {
+        // Coordinates apart and distances in lanes, so that each step's update and search for
+        // the farthest run on vectors.
+        let axes: [Vec<f32>; 3] = [0, 1, 2].map(|a| pts.iter().map(|p| p[a]).collect());
+        let mut best = vec![f32::INFINITY; n];
+        let mut cur = 0usize;
+        for _ in 0..m.min(n) {
+            out.push(cur as u32);
+            cur = farthest_after(&axes, &mut best, pts[cur]);
+        }
     }
     let k = out.len();
     for i in k..m {
         out.push(out[i % k]);
     }
     out
+}
+
+/// Points from which [`farthest_point_sampling`] works cell by cell ([`FpsGrid`]).
+const GRID_FPS_POINTS: usize = 256;
+
+/// Farthest point sampling's state on a planar grid of about 16 points a cell: each cell's
+/// points (in index order), their distances to the chosen set, and per cell the largest of
+/// those with its first point and the box of its points in x and y. A new centre can only lower
+/// the distances of the cells it is nearer to than their largest: the others are left as they
+/// are, so later steps touch a few cells instead of every point.
+struct FpsGrid {
+    /// Where each cell's points start (one more than the cells).
+    starts: Vec<u32>,
+    /// The points' coordinates and indices, cell after cell.
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    index: Vec<u32>,
+    /// Squared distance of each point (same order) to the nearest chosen centre.
+    best: Vec<f32>,
+    /// Per cell: the largest of its `best` and its first point with it (-1 where empty).
+    top: Vec<(f32, u32)>,
+    /// Per cell: the least and the largest x and y of its points.
+    bounds: Vec<[f32; 4]>,
+}
+
+impl FpsGrid {
+    fn new(pts: &[[f32; 3]]) -> Self {
+        let grid = PlanarGrid::per_cell(pts, 16.0);
+        let cells = grid.starts.len() - 1;
+        let coord = |a: usize| grid.entries.iter().map(|(p, _)| p[a]).collect::<Vec<f32>>();
+        let (xs, ys, zs) = (coord(0), coord(1), coord(2));
+        let bounds = (0..cells)
+            .map(|c| {
+                let (s, e) = (grid.starts[c] as usize, grid.starts[c + 1] as usize);
+                let mut b = [
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                    f32::INFINITY,
+                    f32::NEG_INFINITY,
+                ];
+                for j in s..e {
+                    b = [
+                        b[0].min(xs[j]),
+                        b[1].max(xs[j]),
+                        b[2].min(ys[j]),
+                        b[3].max(ys[j]),
+                    ];
+                }
+                b
+            })
+            .collect();
+        let top = (0..cells)
+            .map(|c| {
+                if grid.starts[c] < grid.starts[c + 1] {
+                    (f32::INFINITY, grid.entries[grid.starts[c] as usize].1)
+                } else {
+                    (-1.0, u32::MAX)
+                }
+            })
+            .collect();
+        FpsGrid {
+            best: vec![f32::INFINITY; xs.len()],
+            index: grid.entries.iter().map(|&(_, i)| i).collect(),
+            starts: grid.starts,
+            xs,
+            ys,
+            zs,
+            top,
+            bounds,
+        }
+    }
+
+    /// Lowers the distances to the chosen set by the centre `c` and returns the first point
+    /// whose distance is then the largest, as [`farthest_after`] does over every point. A cell
+    /// whose box lies at least as far from `c` (squared, computed as a point's distance is, so
+    /// never above any of its points') as its largest distance cannot change.
+    fn farthest_after(&mut self, c: [f32; 3]) -> usize {
+        let (mut far_d, mut far) = (-1.0f32, u32::MAX);
+        for cell in 0..self.top.len() {
+            let (s, e) = (self.starts[cell] as usize, self.starts[cell + 1] as usize);
+            if s == e {
+                continue;
+            }
+            let b = self.bounds[cell];
+            let gx = (b[0] - c[0]).max(c[0] - b[1]).max(0.0);
+            let gy = (b[2] - c[1]).max(c[1] - b[3]).max(0.0);
+            let reach = gx * gx + gy * gy;
+            if reach < self.top[cell].0 {
+                let mut top = (-1.0f32, u32::MAX);
+                for j in s..e {
+                    let (dx, dy, dz) = (self.xs[j] - c[0], self.ys[j] - c[1], self.zs[j] - c[2]);
+                    let d = dx * dx + dy * dy + dz * dz;
+                    let nb = if d < self.best[j] { d } else { self.best[j] };
+                    self.best[j] = nb;
+                    // Points in index order within a cell: the first of equal largest stays.
+                    if nb > top.0 {
+                        top = (nb, self.index[j]);
+                    }
+                }
+                self.top[cell] = top;
+            }
+            let (d, i) = self.top[cell];
+            if d > far_d || (d == far_d && i < far) {
+                (far_d, far) = (d, i);
+            }
+        }
+        far as usize
+    }
 }
 
 /// Lanes of [`farthest_after`]'s search.
@@ -616,6 +734,32 @@ mod tests {
         let few = cloud(5, 3);
         let f = farthest_point_sampling(&few, 8);
         assert_eq!(&f[5..], &f[..3]);
+        // From GRID_FPS_POINTS points on, the sampling works cell by cell: a cloud, a cloud
+        // whose points repeat, clusters far apart with empty cells between, and a lattice
+        // whose distances tie everywhere (also across cells), every centroid of each.
+        let mut repeated = cloud(400, 11);
+        repeated.extend_from_within(..300);
+        let clusters: Vec<[f32; 3]> = cloud(900, 12)
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| [p[0] + (i % 3) as f32 * 40.0, p[1], p[2]])
+            .collect();
+        let lattice: Vec<[f32; 3]> = (0..600)
+            .map(|i| [(i % 10) as f32, (i / 10 % 12) as f32, (i / 120) as f32])
+            .collect();
+        for (name, pts, m) in [
+            ("cloud", cloud(GRID_FPS_POINTS, 10), 90),
+            ("repeated", repeated, 120),
+            ("clusters", clusters, 150),
+            ("lattice", lattice, 600),
+        ] {
+            assert!(pts.len() >= GRID_FPS_POINTS);
+            assert_eq!(
+                farthest_point_sampling(&pts, m),
+                fps_brute(&pts, m),
+                "{name}"
+            );
+        }
     }
 
     #[test]
