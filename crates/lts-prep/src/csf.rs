@@ -57,6 +57,9 @@ const DAMPING: f64 = 0.01;
 /// Height differences below which slope post-processing sticks a particle, metres.
 const SMOOTH_THRESHOLD: f64 = 0.3;
 const HEIGHT_THRESHOLD: f64 = 0.3;
+/// The most pieces the cloud is rasterised in, side by side.
+const RASTER_PIECES: usize = 4;
+
 /// Spring neighbours: direct, diagonal and second neighbours.
 const NEIGHBOURS: [(i64, i64); 12] = [
     (1, 0),
@@ -183,25 +186,41 @@ pub fn simulate_cloth(points: &[[f32; 3]], p: &CsfParams) -> Result<Cloth> {
         })?;
     let origin = [minx - buffer as f64 * res, miny - buffer as f64 * res];
 
-    // rasterise: per particle, the highest inverted point (lowest point) of its cell
-    let keys: Vec<(u32, f32)> = points
-        .par_iter()
-        .map(|q| {
-            let fx = (f64::from(q[0]) - origin[0]) / res;
-            let fy = (f64::from(q[1]) - origin[1]) / res;
-            let i = (fx.round() as usize).min(nx - 1);
-            let j = (fy.round() as usize).min(ny - 1);
-            ((j * nx + i) as u32, -q[2])
+    // rasterise: per particle, the highest inverted point (lowest point) of its cell. A few
+    // pieces of the cloud in parallel, each into a raster of its own, then merged (maxima, in
+    // any order); no more pieces than keep the rasters within 8 bytes a point.
+    let cell_of = |q: &[f32; 3]| {
+        let fx = (f64::from(q[0]) - origin[0]) / res;
+        let fy = (f64::from(q[1]) - origin[1]) / res;
+        let i = (fx.round() as usize).min(nx - 1);
+        let j = (fy.round() as usize).min(ny - 1);
+        j * nx + i
+    };
+    let pieces = rayon::current_num_threads()
+        .min(RASTER_PIECES)
+        .min(2 * points.len() / cells)
+        .max(1);
+    let rasters: Vec<Vec<f32>> = points
+        .par_chunks(points.len().div_ceil(pieces))
+        .map(|piece| {
+            let mut r = vec![f32::NAN; cells];
+            for q in piece {
+                let b = &mut r[cell_of(q)];
+                if b.is_nan() || -q[2] > *b {
+                    *b = -q[2];
+                }
+            }
+            r
         })
         .collect();
     let mut surface = vec![f64::NAN; cells];
-    for &(c, h) in &keys {
-        let b = &mut surface[c as usize];
-        if b.is_nan() || f64::from(h) > *b {
-            *b = f64::from(h);
+    for r in rasters {
+        for (b, h) in surface.iter_mut().zip(r) {
+            if !h.is_nan() && (b.is_nan() || f64::from(h) > *b) {
+                *b = f64::from(h);
+            }
         }
     }
-    drop(keys);
     fill_holes(&mut surface, nx, ny);
 
     // simulate
@@ -452,5 +471,29 @@ mod tests {
         );
         let one = csf_ground(&[[1.0, 2.0, 3.0]], &CsfParams::default()).unwrap();
         assert_eq!(one, vec![true]);
+    }
+
+    #[test]
+    fn the_cloth_is_the_same_on_any_number_of_threads() {
+        // Rasterised in one piece on one thread and in pieces on four: the same lowest point
+        // under every particle, so the same cloth to the bit.
+        let sp = SceneParams {
+            points: 60_000,
+            noise_m: 0.02,
+            sloped: true,
+            ..SceneParams::default()
+        };
+        let s = scene(&sp, 5);
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| simulate_cloth(&s.points, &CsfParams::default()).unwrap())
+        };
+        let (one, four) = (on(1), on(4));
+        let bits = |c: &Cloth| c.height.iter().map(|h| h.to_bits()).collect::<Vec<u64>>();
+        assert_eq!((one.nx, one.ny, one.steps), (four.nx, four.ny, four.steps));
+        assert!(bits(&one) == bits(&four));
     }
 }

@@ -44,6 +44,9 @@ const MAX_DEPTH: u32 = 8;
 /// A block holding more candidates than this leaves its queries to the level above, or the k-d
 /// tree (a knot of duplicates, where no split thins it out).
 const MAX_CANDIDATES: usize = 4096;
+/// The cells are answered in this many batches, each put in place before the next, so that the
+/// answers waiting to be placed are a sixteenth of the cloud's.
+const ANSWER_BATCHES: usize = 16;
 
 /// Orders neighbours by squared distance, then by index.
 fn by_distance(a: &(usize, f32), b: &(usize, f32)) -> Ordering {
@@ -329,21 +332,24 @@ where
     if reach / cell >= f64::from(1u32 << 30) {
         return all_from_tree(tally);
     }
-    // The points in cell order: runs of equal keys.
+    // The points in cell order: runs of equal keys. Once the runs are found only the indices are
+    // kept (4 bytes a point rather than 16 through the search).
     let top = grid(cell);
-    let mut order: Vec<([i32; 3], u32)> = points
+    let mut keyed: Vec<([i32; 3], u32)> = points
         .par_iter()
         .enumerate()
         .map(|(i, p)| (top.key(*p).map(|v| v as i32), i as u32))
         .collect();
-    order.par_sort_unstable();
+    keyed.par_sort_unstable();
     let mut cells: Vec<([i32; 3], usize, usize)> = Vec::new();
-    for (at, (key, _)) in order.iter().enumerate() {
+    for (at, (key, _)) in keyed.iter().enumerate() {
         match cells.last_mut() {
             Some(last) if last.0 == *key => last.2 = at + 1,
             _ => cells.push((*key, at, at + 1)),
         }
     }
+    let order: Vec<u32> = keyed.par_iter().map(|&(_, i)| i).collect();
+    drop(keyed);
     let wide = |k: [i32; 3]| k.map(i64::from);
     let mut index: VoxelMap<usize> = VoxelMap::default();
     index.reserve(cells.len());
@@ -356,26 +362,32 @@ where
         f: &f,
         tally: &tally,
     };
-    let answers: Vec<(u32, R)> = cells
-        .par_iter()
-        .flat_map_iter(|&(key, start, end)| {
-            let key = wide(key);
-            let mut cand: Vec<usize> = Vec::new();
-            for nb in block_of(key) {
-                if let Some(&c) = index.get(&nb) {
-                    let (s, e) = (cells[c].1, cells[c].2);
-                    cand.extend(order[s..e].iter().map(|&(_, j)| j as usize));
-                }
+    let answer_cell = |&(key, start, end): &([i32; 3], usize, usize)| {
+        let key = wide(key);
+        let mut cand: Vec<usize> = Vec::new();
+        for nb in block_of(key) {
+            if let Some(&c) = index.get(&nb) {
+                let (s, e) = (cells[c].1, cells[c].2);
+                cand.extend(order[s..e].iter().map(|&j| j as usize));
             }
-            let queries: Vec<usize> = order[start..end].iter().map(|&(_, i)| i as usize).collect();
-            let mut got = Vec::with_capacity(queries.len());
-            let mut missed = Vec::new();
-            run.block(key, cell, 0, &queries, &cand, &mut got, &mut missed);
-            tally.from_tree.fetch_add(missed.len(), Relaxed);
-            got.extend(missed.into_iter().map(|i| (i as u32, from_tree(i))));
-            got
-        })
-        .collect();
+        }
+        let queries: Vec<usize> = order[start..end].iter().map(|&i| i as usize).collect();
+        let mut got = Vec::with_capacity(queries.len());
+        let mut missed = Vec::new();
+        run.block(key, cell, 0, &queries, &cand, &mut got, &mut missed);
+        tally.from_tree.fetch_add(missed.len(), Relaxed);
+        got.extend(missed.into_iter().map(|i| (i as u32, from_tree(i))));
+        got
+    };
+    // The cells a batch at a time, each batch's answers put in place before the next: the
+    // answers in flight (index and result) stay a fraction of the cloud's.
+    let mut out = vec![R::default(); n];
+    for batch in cells.chunks(cells.len().div_ceil(ANSWER_BATCHES).max(1)) {
+        let answers: Vec<(u32, R)> = batch.par_iter().flat_map_iter(answer_cell).collect();
+        for (i, r) in answers {
+            out[i as usize] = r;
+        }
+    }
     tracing::debug!(
         points = n,
         k,
@@ -386,11 +398,6 @@ where
         mean_candidates = tally.candidates.load(Relaxed) as f64 / n as f64,
         "k nearest on a grid"
     );
-    drop((cells, index, order));
-    let mut out = vec![R::default(); n];
-    for (i, r) in answers {
-        out[i as usize] = r;
-    }
     (out, tally)
 }
 

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::Result;
 use crate::csf::{CsfParams, csf_ground};
 use crate::knn::Tree;
-use crate::normals::{NormalParams, check_normal_inputs, normals_in};
+use crate::normals::{NormalParams, Sensors, check_normal_inputs, normals_in};
 
 /// Parameters of [`ground_filter`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,7 +53,7 @@ pub fn ground_filter(
     }
     crate::check_finite(points)?;
     let tree = Tree::new(points)?;
-    ground_filter_in(points, tree, sensor, p, normals)
+    ground_filter_in(points, tree, sensor.map(Sensors::PerPoint), p, normals)
 }
 
 /// [`ground_filter`] with the k-d tree over `points` already built (prep builds it once, for
@@ -63,13 +63,13 @@ pub fn ground_filter(
 pub(crate) fn ground_filter_in(
     points: &[[f32; 3]],
     tree: Tree,
-    sensor: Option<&[[f32; 3]]>,
+    sensor: Option<Sensors>,
     p: &GroundParams,
     normals: &NormalParams,
 ) -> Result<(Vec<bool>, Vec<[f32; 3]>)> {
     let start = std::time::Instant::now();
     debug_assert!(points.len() > normals.k);
-    check_normal_inputs(points, sensor, normals)?;
+    check_normal_inputs(points, sensor.as_ref(), normals)?;
     let n = normals_in(points, &tree, sensor, normals);
     drop(tree);
     let normals_s = start.elapsed().as_secs_f64();

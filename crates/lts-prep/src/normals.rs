@@ -85,6 +85,60 @@ pub(crate) fn covariance(
     Some(cov / n as f64)
 }
 
+/// Where each point was measured from, to orient its normal towards.
+#[derive(Debug, Clone, Copy)]
+pub enum Sensors<'a> {
+    /// One sensor position per point.
+    PerPoint(&'a [[f32; 3]]),
+    /// The position of each point's scan, `positions[scan[i]]`; a point whose scan has none is
+    /// taken as seen from 10 m above it. A session's points need only their scan index (4 bytes
+    /// a point, where a position is 12).
+    PerScan {
+        /// Each point's scan.
+        scan: &'a [u32],
+        /// Each scan's sensor position.
+        positions: &'a [[f32; 3]],
+    },
+}
+
+impl Sensors<'_> {
+    /// Points it has a position for.
+    pub fn len(&self) -> usize {
+        match self {
+            Self::PerPoint(s) => s.len(),
+            Self::PerScan { scan, .. } => scan.len(),
+        }
+    }
+
+    /// Whether it has no position.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The sensor position of point `i`, at `q`.
+    pub fn at(&self, i: usize, q: &[f32; 3]) -> [f32; 3] {
+        match self {
+            Self::PerPoint(s) => s[i],
+            Self::PerScan { scan, positions } => positions
+                .get(scan[i] as usize)
+                .copied()
+                .unwrap_or([q[0], q[1], q[2] + 10.0]),
+        }
+    }
+
+    /// One position per point, as a vector.
+    pub fn per_point(&self, points: &[[f32; 3]]) -> Vec<[f32; 3]> {
+        match self {
+            Self::PerPoint(s) => s.to_vec(),
+            Self::PerScan { .. } => points
+                .par_iter()
+                .enumerate()
+                .map(|(i, q)| self.at(i, q))
+                .collect(),
+        }
+    }
+}
+
 /// Unit normals, one per point. Oriented toward `sensor[i]` (the sensor position when point `i`
 /// was measured) when given, else with a non-negative z (upwards). A point whose neighbourhood is
 /// degenerate (fewer than 3 neighbours, all collinear) gets +z.
@@ -113,7 +167,8 @@ fn estimate(
     p: &NormalParams,
     by_tree: bool,
 ) -> Result<Vec<[f32; 3]>> {
-    check_normal_inputs(points, sensor, p)?;
+    let sensor = sensor.map(Sensors::PerPoint);
+    check_normal_inputs(points, sensor.as_ref(), p)?;
     let tree = Tree::new(points)?;
     Ok(normals_with(points, &tree, sensor, p, by_tree))
 }
@@ -122,7 +177,7 @@ fn estimate(
 /// not one per point, points that are not finite.
 pub(crate) fn check_normal_inputs(
     points: &[[f32; 3]],
-    sensor: Option<&[[f32; 3]]>,
+    sensor: Option<&Sensors>,
     p: &NormalParams,
 ) -> Result<()> {
     if p.k < 3 {
@@ -159,7 +214,7 @@ pub(crate) fn check_normal_inputs(
 pub(crate) fn normals_in(
     points: &[[f32; 3]],
     tree: &Tree,
-    sensor: Option<&[[f32; 3]]>,
+    sensor: Option<Sensors>,
     p: &NormalParams,
 ) -> Vec<[f32; 3]> {
     normals_with(points, tree, sensor, p, false)
@@ -169,7 +224,7 @@ pub(crate) fn normals_in(
 fn normals_with(
     points: &[[f32; 3]],
     tree: &Tree,
-    sensor: Option<&[[f32; 3]]>,
+    sensor: Option<Sensors>,
     p: &NormalParams,
     by_tree: bool,
 ) -> Vec<[f32; 3]> {
@@ -180,10 +235,11 @@ fn normals_with(
         };
         let flip = match sensor {
             Some(s) => {
+                let s = s.at(i, q);
                 let to_sensor = Vector3::new(
-                    f64::from(s[i][0] - q[0]),
-                    f64::from(s[i][1] - q[1]),
-                    f64::from(s[i][2] - q[2]),
+                    f64::from(s[0] - q[0]),
+                    f64::from(s[1] - q[1]),
+                    f64::from(s[2] - q[2]),
                 );
                 n.dot(&to_sensor) < 0.0
             }
@@ -224,6 +280,48 @@ mod tests {
     fn angle_deg(a: [f32; 3], b: [f64; 3]) -> f64 {
         let d = f64::from(a[0]) * b[0] + f64::from(a[1]) * b[1] + f64::from(a[2]) * b[2];
         d.clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn sensors_by_scan_orient_as_positions_per_point() {
+        // Two walls seen from either side by scans 0 and 1, and points of a scan 7 with no pose
+        // (seen from 10 m above them): looked up by scan or given per point, the same normals.
+        let mut rng = Rng::new(4);
+        let mut pts = Vec::new();
+        let mut scan = Vec::new();
+        for s in 0..3u32 {
+            for _ in 0..1500 {
+                let (a, b) = (rng.range(0.0, 4.0) as f32, rng.range(0.0, 2.0) as f32);
+                pts.push(match s {
+                    0 => [a, 0.01 * b, b],
+                    1 => [a, 5.0 + 0.01 * b, b],
+                    _ => [a, 1.0 + b, 0.01 * a],
+                });
+                scan.push(if s == 2 { 7 } else { s });
+            }
+        }
+        let positions = [[2.0f32, -3.0, 1.0], [2.0, 9.0, 1.0]];
+        let by_scan = Sensors::PerScan {
+            scan: &scan,
+            positions: &positions,
+        };
+        let per_point = by_scan.per_point(&pts);
+        assert_eq!(per_point[0], positions[0]);
+        assert_eq!(
+            per_point[4000],
+            [pts[4000][0], pts[4000][1], pts[4000][2] + 10.0]
+        );
+        let p = NormalParams::default();
+        let tree = Tree::new(&pts).unwrap();
+        let a = normals_in(&pts, &tree, Some(by_scan), &p);
+        let b = normals_in(&pts, &tree, Some(Sensors::PerPoint(&per_point)), &p);
+        let bits =
+            |v: &[[f32; 3]]| -> Vec<u32> { v.iter().flatten().map(|x| x.to_bits()).collect() };
+        assert!(bits(&a) == bits(&b));
+        // Each wall's normals face its own sensor, the unposed floor's face up.
+        assert!(a[..1500].iter().all(|n| n[1] < -0.9));
+        assert!(a[1500..3000].iter().all(|n| n[1] > 0.9));
+        assert!(a[3000..].iter().all(|n| n[2] > 0.9));
     }
 
     #[test]

@@ -10,7 +10,7 @@ use crate::derived::{Derived, SOR_K};
 use crate::ground::{GroundParams, ground_filter, ground_filter_in};
 use crate::icp::{GlobalParams, IcpParams, Registration, Start, register_levelled, residual};
 use crate::level::{LevelParams, tilted};
-use crate::normals::NormalParams;
+use crate::normals::{NormalParams, Sensors};
 use crate::sor::{SorParams, sor_outliers};
 use lts_core::pose::transform_points;
 
@@ -121,6 +121,15 @@ pub fn prepare_points(
     sensor: Option<&[[f32; 3]]>,
     cfg: &PrepConfig,
 ) -> Result<Prepared, crate::error::PrepError> {
+    prepare_points_seen(xyz, sensor.map(Sensors::PerPoint), cfg)
+}
+
+/// [`prepare_points`] with the sensor positions given in either form ([`Sensors`]).
+pub fn prepare_points_seen(
+    xyz: Vec<[f32; 3]>,
+    sensor: Option<Sensors>,
+    cfg: &PrepConfig,
+) -> Result<Prepared, crate::error::PrepError> {
     crate::check_finite(&xyz)?;
     let Some(level) = tilted(&xyz, &cfg.level) else {
         return prepare_upright(xyz, sensor, cfg);
@@ -131,8 +140,8 @@ pub fn prepare_points(
         "the ground is tilted from the frame's z: prepared levelled"
     );
     let levelled = transform_points(&turn, &xyz);
-    let sensor = sensor.map(|s| transform_points(&turn, s));
-    let mut out = prepare_upright(levelled, sensor.as_deref(), cfg)?;
+    let sensor = sensor.map(|s| transform_points(&turn, &s.per_point(&xyz)));
+    let mut out = prepare_upright(levelled, sensor.as_deref().map(Sensors::PerPoint), cfg)?;
     out.map.normal = transform_points(&turn.inverse(), &out.map.normal);
     out.map.xyz = xyz;
     out.derived.level = Some(level);
@@ -154,7 +163,7 @@ pub(crate) fn derived_of(xyz: &[[f32; 3]], cfg: &PrepConfig) -> Derived {
 /// [`prepare_points`] for a cloud whose z is up.
 fn prepare_upright(
     xyz: Vec<[f32; 3]>,
-    sensor: Option<&[[f32; 3]]>,
+    sensor: Option<Sensors>,
     cfg: &PrepConfig,
 ) -> Result<Prepared, crate::error::PrepError> {
     let start = std::time::Instant::now();
@@ -173,7 +182,10 @@ fn prepare_upright(
         Some(t) if xyz.len() > cfg.normals.k => {
             ground_filter_in(&xyz, t, sensor, &cfg.ground, &cfg.normals)?
         }
-        _ => ground_filter(&xyz, sensor, &cfg.ground, &cfg.normals)?,
+        _ => {
+            let per_point = sensor.map(|s| s.per_point(&xyz));
+            ground_filter(&xyz, per_point.as_deref(), &cfg.ground, &cfg.normals)?
+        }
     };
     let ground_s = start.elapsed().as_secs_f64();
     let k_needed = cfg.sor.k.unwrap_or(SOR_K).max(cfg.normals.k);
@@ -243,25 +255,22 @@ pub fn prepare_session_map(
     // Only the points and their scans are needed (the intensities are not kept in memory).
     let lts_core::SessionMap { xyz, scan, .. } = map;
     // Normals of every point (the ground check needs them), oriented towards the sensor of its
-    // scan; a point whose scan has no pose, upwards (a sensor 10 m above it). With no pose at
-    // all (a map, as SLAM tools export them) that is the orientation without sensors, which
-    // then saves a position per point.
+    // scan, looked up from its scan index when needed rather than kept a position per point; a
+    // point whose scan has no pose, upwards (a sensor 10 m above it). With no pose at all (a map,
+    // as SLAM tools export them) that is the orientation without sensors.
     let posed = scan.iter().any(|&s| (s as usize) < poses.len());
-    let sensor: Option<Vec<[f32; 3]>> = posed.then(|| {
-        xyz.iter()
-            .zip(&scan)
-            .map(|(q, &s)| {
-                poses
-                    .get(s as usize)
-                    .map_or([q[0], q[1], q[2] + 10.0], |p| {
-                        let t = p.local_from_sensor.translation.vector;
-                        [t.x as f32, t.y as f32, t.z as f32]
-                    })
-            })
-            .collect()
+    let positions: Vec<[f32; 3]> = poses
+        .iter()
+        .map(|p| {
+            let t = p.local_from_sensor.translation.vector;
+            [t.x as f32, t.y as f32, t.z as f32]
+        })
+        .collect();
+    let sensor = posed.then_some(Sensors::PerScan {
+        scan: &scan,
+        positions: &positions,
     });
-    drop(scan);
-    prepare_points(xyz, sensor.as_deref(), cfg)
+    prepare_points_seen(xyz, sensor, cfg)
 }
 
 /// Writes the prepared maps of sessions of `site` (each with the points version it was computed
