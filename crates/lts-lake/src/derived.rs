@@ -347,10 +347,21 @@ impl Lake {
         filters: &[(&str, &str)],
         version: Option<i64>,
     ) -> Result<Vec<(DataFile, Vec<RecordBatch>)>> {
+        let fetched = self.fetch_partition(spec, filters, version).await?;
+        files::decode(spec.name, fetched)
+    }
+
+    /// The bytes of the data files of `spec` whose partition values match `filters`, in the
+    /// order they were written, not yet checked nor decoded.
+    pub(crate) async fn fetch_partition(
+        &self,
+        spec: &TableSpec,
+        filters: &[(&str, &str)],
+        version: Option<i64>,
+    ) -> Result<Vec<(DataFile, bytes::Bytes)>> {
         let table = self.load(spec, version).await?;
         let list = files::list_in_write_order(spec.name, &table, filters).await?;
-        let fetched = files::fetch(spec.name, &table, &list).await?;
-        files::decode(spec.name, fetched)
+        files::fetch(spec.name, &table, &list).await
     }
 
     /// Stores the prepared points of a session (replacing earlier ones) in one commit.

@@ -6,6 +6,8 @@ use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, RecordBatch};
 use deltalake::DeltaTable;
 use deltalake::kernel::Add;
 use lts_core::{SessionId, SessionMap, SiteId};
+use parquet::arrow::ProjectionMask;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
 
 use crate::error::{LakeError, Result};
@@ -168,48 +170,93 @@ impl Lake {
     /// Reads back the points of a session, in stored (spatial) order, at the latest points
     /// version or at `version`: its files in the order they were written (see
     /// [`PointsWriter`]), each file's rows in order.
+    ///
+    /// The files are decoded side by side, each a batch at a time straight into vectors of its
+    /// own, and only the columns a [`SessionMap`] holds: a session's batches are never all in
+    /// memory at once, nor its partition columns decoded.
     pub fn read_points(
         &self,
         site: &SiteId,
         session: &SessionId,
         version: Option<i64>,
     ) -> Result<SessionMap> {
-        let decoded = self.block_on(self.read_session(&POINTS, site, session, version))?;
-        let mut out = SessionMap::default();
-        let mut all_intensity = true;
-        let mut intensity = Vec::new();
-        for (file, batches) in &decoded {
-            for b in batches {
-                let (x, y, z) = (
-                    f32_column(b, "x", &file.path)?,
-                    f32_column(b, "y", &file.path)?,
-                    f32_column(b, "z", &file.path)?,
-                );
-                let i = f32_column(b, "intensity", &file.path)?;
-                let scan = b
-                    .column_by_name("scan")
-                    .and_then(|c| c.as_any().downcast_ref::<Int32Array>())
-                    .ok_or_else(|| LakeError::DataFile {
-                        table: POINTS.name.into(),
-                        file: file.path.clone(),
-                        message: "column scan missing or not int".into(),
-                    })?;
-                for r in 0..b.num_rows() {
-                    out.xyz.push([x.value(r), y.value(r), z.value(r)]);
-                    out.scan.push(scan.value(r).max(0) as u32);
-                }
-                if i.null_count() > 0 {
-                    all_intensity = false;
-                } else if all_intensity {
-                    intensity.extend_from_slice(i.values());
-                }
+        let filters = [("site", site.as_str()), ("session", session.as_str())];
+        let fetched = self.block_on(self.fetch_partition(&POINTS, &filters, version))?;
+        let pieces: Vec<SessionMap> = fetched
+            .into_par_iter()
+            .map(|(file, bytes)| points_of_file(&file.path, bytes))
+            .collect::<Result<_>>()?;
+        let rows: usize = pieces.iter().map(SessionMap::len).sum();
+        let all_intensity = pieces.iter().all(|p| p.intensity.is_some());
+        let mut out = SessionMap {
+            xyz: Vec::with_capacity(rows),
+            scan: Vec::with_capacity(rows),
+            intensity: (all_intensity && rows > 0).then(|| Vec::with_capacity(rows)),
+        };
+        for piece in pieces {
+            out.xyz.extend_from_slice(&piece.xyz);
+            out.scan.extend_from_slice(&piece.scan);
+            if let (Some(all), Some(i)) = (out.intensity.as_mut(), &piece.intensity) {
+                all.extend_from_slice(i);
             }
-        }
-        if all_intensity && !out.is_empty() {
-            out.intensity = Some(intensity);
         }
         Ok(out)
     }
+}
+
+/// The points of one data file of the points table (`path`, its bytes), checked against the
+/// SHA-256 its name records and decoded a batch at a time; its intensities only when none is
+/// null.
+fn points_of_file(path: &str, bytes: bytes::Bytes) -> Result<SessionMap> {
+    let err = |message: String| LakeError::DataFile {
+        table: POINTS.name.into(),
+        file: path.into(),
+        message,
+    };
+    crate::checksum::check(POINTS.name, path, &bytes)?;
+    let builder =
+        ParquetRecordBatchReaderBuilder::try_new(bytes).map_err(|e| err(e.to_string()))?;
+    let rows = builder.metadata().file_metadata().num_rows().max(0) as usize;
+    let mask = ProjectionMask::columns(
+        builder.parquet_schema(),
+        ["x", "y", "z", "intensity", "scan"],
+    );
+    let reader = builder
+        .with_projection(mask)
+        .with_batch_size(64 * 1024)
+        .build()
+        .map_err(|e| err(e.to_string()))?;
+    let mut out = SessionMap {
+        xyz: Vec::with_capacity(rows),
+        scan: Vec::with_capacity(rows),
+        intensity: None,
+    };
+    let mut intensity = Vec::with_capacity(rows);
+    let mut all_intensity = true;
+    for b in reader {
+        let b = b.map_err(|e| err(e.to_string()))?;
+        let (x, y, z) = (
+            f32_column(&b, "x", path)?,
+            f32_column(&b, "y", path)?,
+            f32_column(&b, "z", path)?,
+        );
+        let i = f32_column(&b, "intensity", path)?;
+        let scan = b
+            .column_by_name("scan")
+            .and_then(|c| c.as_any().downcast_ref::<Int32Array>())
+            .ok_or_else(|| err("column scan missing or not int".into()))?;
+        for r in 0..b.num_rows() {
+            out.xyz.push([x.value(r), y.value(r), z.value(r)]);
+            out.scan.push(scan.value(r).max(0) as u32);
+        }
+        if i.null_count() > 0 {
+            all_intensity = false;
+        } else if all_intensity {
+            intensity.extend_from_slice(i.values());
+        }
+    }
+    out.intensity = all_intensity.then_some(intensity);
+    Ok(out)
 }
 
 #[cfg(test)]
