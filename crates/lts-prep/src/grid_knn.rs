@@ -15,8 +15,11 @@
 //! is split in eight, and each half-width cell's queries are answered from the candidates of its
 //! own 27 cells, which lie among its parent's; so on down, each level keeping what it answers
 //! exactly and handing the rest back to the level above. What no level answers (sparse places,
-//! the edges of the cloud, knots of duplicates) the k-d tree answers. Both give the same
-//! neighbours, up to the choice between points at exactly the same distance.
+//! the edges of the cloud) is tried once more on the 125 cells within two cells of its own,
+//! unless they hold more than [`MAX_CANDIDATES`]; on an 8.2 M-point session that left the k-d
+//! tree 120 k of the normals' queries instead of 646 k. What is left (knots of duplicates, the
+//! sparsest places) the k-d tree answers. Both give the same neighbours, up to the choice between
+//! points at exactly the same distance.
 
 use std::cmp::Ordering;
 use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
@@ -89,6 +92,18 @@ fn grid(edge: f64) -> VoxelGrid {
     VoxelGrid::new(edge, VoxelRounding::Divided)
 }
 
+/// The 125 keys within two cells of `key`, itself included: the wider block a cell's leftover
+/// queries are tried on before the k-d tree.
+fn wide_block_of(key: [i64; 3]) -> impl Iterator<Item = [i64; 3]> {
+    (0..125).map(move |c: i64| {
+        [
+            key[0] + c / 25 - 2,
+            key[1] + (c / 5) % 5 - 2,
+            key[2] + c % 5 - 2,
+        ]
+    })
+}
+
 /// The 27 keys around `key`, itself included.
 fn block_of(key: [i64; 3]) -> impl Iterator<Item = [i64; 3]> {
     (0..27).map(move |c: i64| {
@@ -98,6 +113,14 @@ fn block_of(key: [i64; 3]) -> impl Iterator<Item = [i64; 3]> {
             key[2] + c % 3 - 1,
         ]
     })
+}
+
+/// The cells within `reach` cells of the cell `key` of the grid `edge` wide.
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    key: [i64; 3],
+    edge: f64,
+    reach: i64,
 }
 
 /// What a search did, for the log and the tests.
@@ -161,7 +184,12 @@ where
                 return;
             }
         }
-        self.direct(key, edge, &pending, cand, out, missed);
+        let block = Block {
+            key,
+            edge,
+            reach: 1,
+        };
+        self.direct(block, &pending, cand, out, missed);
     }
 
     /// Hands `queries` to the halves of their cell, each with the candidates of its own block
@@ -211,12 +239,11 @@ where
     }
 
     /// Answers `queries` from `cand` by measuring every candidate, keeping each answer whose
-    /// k-th neighbour lies nearer than the outside of the block around `key`. A query at the
-    /// place of the one before it gets the same answer without measuring again.
+    /// k-th neighbour lies nearer than the outside of `block`, which holds every candidate. A
+    /// query at the place of the one before it gets the same answer without measuring again.
     fn direct(
         &self,
-        key: [i64; 3],
-        edge: f64,
+        block: Block,
         queries: &[usize],
         cand: &[usize],
         out: &mut Vec<(u32, R)>,
@@ -228,9 +255,9 @@ where
             .fetch_add(cand.len() * queries.len(), Relaxed);
         let whole = cand.len() == points.len();
         // The block's faces: a point outside it is at least this far on some axis.
-        let lo = key.map(|v| (v as f64 - 1.0) * edge);
-        let hi = key.map(|v| (v as f64 + 2.0) * edge);
-        let slack = edge * 1e-4;
+        let lo = block.key.map(|v| (v - block.reach) as f64 * block.edge);
+        let hi = block.key.map(|v| (v + 1 + block.reach) as f64 * block.edge);
+        let slack = block.edge * 1e-4;
         let cand_xyz: Vec<[f32; 3]> = cand.iter().map(|&j| points[j]).collect();
         let mut buf: Vec<(usize, f32)> = Vec::with_capacity(cand.len());
         // The previous query and its k-th distance among the candidates: by the triangle
@@ -375,6 +402,28 @@ where
         let mut got = Vec::with_capacity(queries.len());
         let mut missed = Vec::new();
         run.block(key, cell, 0, &queries, &cand, &mut got, &mut missed);
+        if !missed.is_empty() {
+            // The leftovers on the block two cells wide, unless it is crowded.
+            cand.clear();
+            for nb in wide_block_of(key) {
+                if let Some(&c) = index.get(&nb) {
+                    let (s, e) = (cells[c].1, cells[c].2);
+                    cand.extend(order[s..e].iter().map(|&j| j as usize));
+                    if cand.len() > MAX_CANDIDATES {
+                        break;
+                    }
+                }
+            }
+            if cand.len() <= MAX_CANDIDATES {
+                let left = std::mem::take(&mut missed);
+                let block = Block {
+                    key,
+                    edge: cell,
+                    reach: 2,
+                };
+                run.direct(block, &left, &cand, &mut got, &mut missed);
+            }
+        }
         tally.from_tree.fetch_add(missed.len(), Relaxed);
         got.extend(missed.into_iter().map(|i| (i as u32, from_tree(i))));
         got
@@ -457,6 +506,47 @@ mod tests {
             assert_eq!(got.len(), pts.len());
             assert!(got.iter().all(|g| g[0] == k as f32));
         }
+    }
+
+    #[test]
+    fn sparse_places_are_answered_on_the_wider_block() {
+        // A dense plane sizes the cells; beside it a sparser patch, whose k-th neighbours lie one
+        // to two cells away: the 27 cells cannot vouch for them (the plane lies about a cell
+        // from the faces of its block), the 125 within two cells can, so the k-d tree answers
+        // fewer of them than there are. Every answer is brute force's.
+        let mut r = Rng::new(12);
+        let k = 8;
+        let mut pts: Vec<[f32; 3]> = (0..4000)
+            .map(|_| [r.range(0.0, 2.0) as f32, r.range(0.0, 2.0) as f32, 0.0])
+            .collect();
+        for i in 0..20 {
+            for j in 0..20 {
+                pts.push([
+                    (3.0 + 0.07 * f64::from(i) + r.range(-0.005, 0.005)) as f32,
+                    (0.07 * f64::from(j) + r.range(-0.005, 0.005)) as f32,
+                    0.0,
+                ]);
+            }
+        }
+        let tree = Tree::new(&pts).unwrap();
+        let edge = cell_edge(&pts, &tree, k).unwrap();
+        let (got, tally) = search(&pts, &tree, k, |i, nn| {
+            assert_eq!(nn, &brute(&pts, i, k)[..], "point {i}");
+            f64::from(nn[k - 1].1).sqrt()
+        });
+        let beyond_a_cell = got[4000..]
+            .iter()
+            .filter(|&&d| d > edge && d < 1.9 * edge)
+            .count();
+        assert!(
+            beyond_a_cell > 100,
+            "{beyond_a_cell} of the patch's queries, cells {edge}"
+        );
+        assert!(
+            tally.from_tree.load(Relaxed) < beyond_a_cell,
+            "{} from the tree",
+            tally.from_tree.load(Relaxed)
+        );
     }
 
     #[test]
