@@ -92,25 +92,16 @@ fn grid(edge: f64) -> VoxelGrid {
     VoxelGrid::new(edge, VoxelRounding::Divided)
 }
 
-/// The 125 keys within two cells of `key`, itself included: the wider block a cell's leftover
-/// queries are tried on before the k-d tree.
-fn wide_block_of(key: [i64; 3]) -> impl Iterator<Item = [i64; 3]> {
-    (0..125).map(move |c: i64| {
+/// The keys within `reach` cells of `key` on every axis, itself included, in x, y, z order: 27
+/// for a reach of 1 (the block a cell's queries are answered from), 125 for 2 (the wider block
+/// its leftover queries are tried on before the k-d tree).
+fn block_of(key: [i64; 3], reach: i64) -> impl Iterator<Item = [i64; 3]> {
+    let side = 2 * reach + 1;
+    (0..side * side * side).map(move |c: i64| {
         [
-            key[0] + c / 25 - 2,
-            key[1] + (c / 5) % 5 - 2,
-            key[2] + c % 5 - 2,
-        ]
-    })
-}
-
-/// The 27 keys around `key`, itself included.
-fn block_of(key: [i64; 3]) -> impl Iterator<Item = [i64; 3]> {
-    (0..27).map(move |c: i64| {
-        [
-            key[0] + c / 9 - 1,
-            key[1] + (c / 3) % 3 - 1,
-            key[2] + c % 3 - 1,
+            key[0] + c / (side * side) - reach,
+            key[1] + (c / side) % side - reach,
+            key[2] + c % side - reach,
         ]
     })
 }
@@ -219,7 +210,7 @@ where
         for run in by_cell.chunk_by(|a, b| a.0 == b.0) {
             let sub = run[0].0;
             sub_cand.clear();
-            for nb in block_of(sub) {
+            for nb in block_of(sub, 1) {
                 let from = binned.partition_point(|(k, _)| *k < nb);
                 let to = from + binned[from..].partition_point(|(k, _)| *k == nb);
                 sub_cand.extend(binned[from..to].iter().map(|&(_, j)| j));
@@ -389,40 +380,38 @@ where
         f: &f,
         tally: &tally,
     };
-    let answer_cell = |&(key, start, end): &([i32; 3], usize, usize)| {
-        let key = wide(key);
-        let mut cand: Vec<usize> = Vec::new();
-        for nb in block_of(key) {
+    // The points of the cells within `reach` of `key` into `cand`; false, and stopped, once they
+    // are more than `cap`.
+    let gather = |key: [i64; 3], reach: i64, cap: usize, cand: &mut Vec<usize>| {
+        cand.clear();
+        for nb in block_of(key, reach) {
             if let Some(&c) = index.get(&nb) {
                 let (s, e) = (cells[c].1, cells[c].2);
                 cand.extend(order[s..e].iter().map(|&j| j as usize));
+                if cand.len() > cap {
+                    return false;
+                }
             }
         }
+        true
+    };
+    let answer_cell = |&(key, start, end): &([i32; 3], usize, usize)| {
+        let key = wide(key);
+        let mut cand: Vec<usize> = Vec::new();
+        gather(key, 1, usize::MAX, &mut cand);
         let queries: Vec<usize> = order[start..end].iter().map(|&i| i as usize).collect();
         let mut got = Vec::with_capacity(queries.len());
         let mut missed = Vec::new();
         run.block(key, cell, 0, &queries, &cand, &mut got, &mut missed);
-        if !missed.is_empty() {
-            // The leftovers on the block two cells wide, unless it is crowded.
-            cand.clear();
-            for nb in wide_block_of(key) {
-                if let Some(&c) = index.get(&nb) {
-                    let (s, e) = (cells[c].1, cells[c].2);
-                    cand.extend(order[s..e].iter().map(|&j| j as usize));
-                    if cand.len() > MAX_CANDIDATES {
-                        break;
-                    }
-                }
-            }
-            if cand.len() <= MAX_CANDIDATES {
-                let left = std::mem::take(&mut missed);
-                let block = Block {
-                    key,
-                    edge: cell,
-                    reach: 2,
-                };
-                run.direct(block, &left, &cand, &mut got, &mut missed);
-            }
+        // The leftovers on the block two cells wide, unless it is crowded.
+        if !missed.is_empty() && gather(key, 2, MAX_CANDIDATES, &mut cand) {
+            let left = std::mem::take(&mut missed);
+            let block = Block {
+                key,
+                edge: cell,
+                reach: 2,
+            };
+            run.direct(block, &left, &cand, &mut got, &mut missed);
         }
         tally.from_tree.fetch_add(missed.len(), Relaxed);
         got.extend(missed.into_iter().map(|i| (i as u32, from_tree(i))));
