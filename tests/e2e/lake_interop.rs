@@ -210,7 +210,7 @@ fn files_of_an_uncommitted_ingest_are_invisible_and_vacuumed() {
         .read_points(&site, &SessionId::new("s1").unwrap(), None)
         .unwrap();
     w.write_chunk(&map).unwrap();
-    drop(w.finish());
+    w.finish().unwrap();
     assert_eq!(versions(&lake), before);
     assert!(lake.session(&site, &session).unwrap().is_none());
     assert!(lake.read_points(&site, &session, None).unwrap().is_empty());
@@ -255,7 +255,7 @@ fn a_sessions_point_files_read_back_in_the_order_they_were_written() {
         for c in &chunks {
             w.write_chunk(c).unwrap();
         }
-        let pending = w.finish();
+        let pending = w.finish().unwrap();
         assert_eq!(pending.files(), 8);
         let record = lts_lake::SessionRecord {
             session: session.clone(),

@@ -108,7 +108,7 @@ fn verify_repair_and_vacuum_on_a_bucket() {
         .unwrap();
     let mut w = lake.points_writer(&site, &session).unwrap();
     w.write_chunk(&map).unwrap();
-    drop(w.finish());
+    w.finish().unwrap();
     let young = remote.ok(&["vacuum", "--dry-run"]);
     assert!(young.contains("found 0 unreferenced"), "{young}");
     let found = lake.vacuum(true, std::time::Duration::ZERO).unwrap();

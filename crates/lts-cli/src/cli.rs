@@ -173,7 +173,7 @@ pub enum BenchWhat {
         /// Points per scan.
         #[arg(long, default_value_t = 100_000)]
         scan_points: u64,
-        /// Where to write the recordings and lakes (default: a temporary folder).
+        /// Where to write the recordings and lakes, which are then kept (default: a temporary folder, removed).
         #[arg(long)]
         out: Option<PathBuf>,
     },

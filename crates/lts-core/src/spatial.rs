@@ -186,9 +186,23 @@ pub fn morton3(ix: u32, iy: u32, iz: u32) -> u64 {
     spread3(ix as u64) | (spread3(iy as u64) << 1) | (spread3(iz as u64) << 2)
 }
 
+/// `v.floor()`, bit for bit (signed zeros, infinities and NaN included), without the library
+/// call that `f64::floor` is on x86-64 CPUs without SSE4.1 (the baseline Rust builds for): a
+/// truncation, and one less where it went up. Ingest and the voxel grids floor every
+/// coordinate, and the call was a twentieth of ingest's time.
+#[inline]
+pub fn floor(v: f64) -> f64 {
+    // From 2^52 on (and for infinities and NaN) a float is already whole.
+    if v.abs() >= 4_503_599_627_370_496.0 || v.is_nan() {
+        return v;
+    }
+    let t = v as i64 as f64;
+    if t > v { t - 1.0 } else { t.copysign(v) }
+}
+
 /// The cell index of a coordinate on a grid of `cell` metres that starts at `min` (clamped to 0).
 pub fn cell_index(v: f64, min: f64, cell: f64) -> u32 {
-    let i = ((v - min) / cell).floor();
+    let i = floor((v - min) / cell);
     if i <= 0.0 {
         0
     } else if i >= u32::MAX as f64 {
@@ -210,6 +224,58 @@ mod tests {
         assert_eq!(morton3(0, 1, 0), 2);
         assert_eq!(morton3(0, 0, 1), 4);
         assert_eq!(morton3(3, 0, 0), 0b1001);
+    }
+
+    #[test]
+    fn floor_is_the_library_floor_bit_for_bit() {
+        let same = |v: f64| {
+            let (a, b) = (floor(v), v.floor());
+            assert!(
+                a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()),
+                "floor({v:e}) = {a:e}, the library says {b:e}"
+            );
+        };
+        let edges = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            f64::EPSILON,
+            1.0 - f64::EPSILON / 2.0,
+            -(1.0 - f64::EPSILON / 2.0),
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            -4_503_599_627_370_497.0,
+            9.3e18,
+            -9.3e18,
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+        ];
+        for v in edges {
+            same(v);
+            same(f64::from_bits(v.to_bits().wrapping_add(1)));
+            same(f64::from_bits(v.to_bits().wrapping_sub(1)));
+        }
+        // Whole numbers and their neighbours, and random bit patterns of every exponent.
+        for i in -3000i64..3000 {
+            let v = i as f64 / 8.0;
+            same(v);
+            same(f64::from_bits(v.to_bits() + 1));
+            same(f64::from_bits(v.to_bits().saturating_sub(1)));
+        }
+        let mut rng = crate::rng::SplitMix64::new(11);
+        for _ in 0..200_000 {
+            same(f64::from_bits(rng.next_u64()));
+            same((rng.next_u64() >> 11) as f64 / (1u64 << 40) as f64 - 4096.0);
+        }
     }
 
     #[test]

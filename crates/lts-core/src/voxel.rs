@@ -42,8 +42,8 @@ impl VoxelGrid {
     #[inline]
     pub fn floor(&self, c: f32) -> f64 {
         match self.rounding {
-            VoxelRounding::TimesReciprocal => (f64::from(c) * self.inv).floor(),
-            VoxelRounding::Divided => (f64::from(c) / self.edge).floor(),
+            VoxelRounding::TimesReciprocal => crate::spatial::floor(f64::from(c) * self.inv),
+            VoxelRounding::Divided => crate::spatial::floor(f64::from(c) / self.edge),
         }
     }
 

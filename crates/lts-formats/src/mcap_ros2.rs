@@ -905,6 +905,7 @@ fn sort_summary_records(file: &mut File) -> io::Result<()> {
     file.flush()
 }
 
+mod ahead;
 mod read;
 
 #[cfg(test)]

@@ -10,12 +10,13 @@
 use std::collections::HashMap;
 use std::fs::OpenOptions;
 use std::hash::BuildHasherDefault;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use lts_core::SessionMap;
-use lts_core::spatial::morton2;
+use lts_core::spatial::{floor, morton2};
 use lts_core::voxel::{KeyHasher, VoxelAccumulator, VoxelGrid, VoxelRounding};
+use rayon::prelude::*;
 
 /// Side of a spill tile, metres.
 pub const TILE_M: f64 = 16.0;
@@ -60,7 +61,9 @@ pub struct Binner {
     voxel: Option<VoxelGrid>,
     budget: usize,
     buffered: usize,
-    tiles: TileMap<Vec<Rec>>,
+    /// Each tile's buffered records, in the pieces they were grouped in (in arrival order): a
+    /// scan's pieces are kept as they are, not copied onto the tile's earlier ones.
+    tiles: TileMap<Vec<Vec<Rec>>>,
     spilled: TileMap<PathBuf>,
     spill_dir: PathBuf,
     has_intensity: Option<bool>,
@@ -85,8 +88,60 @@ fn tile_of_key(k: u64) -> (i32, i32) {
 }
 
 fn tile_of(x: f64, y: f64) -> (i32, i32) {
-    let c = |v: f64| (v / TILE_M).floor().clamp(i32::MIN as f64, i32::MAX as f64) as i32;
+    let c = |v: f64| floor(v / TILE_M).clamp(i32::MIN as f64, i32::MAX as f64) as i32;
     (c(x), c(y))
+}
+
+/// The tile a point belongs to: with voxels, that of its voxel's centre, so that a voxel never
+/// straddles two tiles.
+fn tile_for(voxel: Option<VoxelGrid>, p: [f32; 3]) -> (i32, i32) {
+    match voxel {
+        Some(g) => tile_of(g.centre(p[0]), g.centre(p[1])),
+        None => tile_of(p[0] as f64, p[1] as f64),
+    }
+}
+
+/// A scan's points grouped by tile ([`Binner::group`]), waiting for [`Binner::add_groups`].
+pub struct TileGroups {
+    /// Per part of the scan, in order: each tile's records in arrival order.
+    parts: Vec<Vec<(u64, Vec<Rec>)>>,
+    points: usize,
+    with_intensity: bool,
+}
+
+/// Points of a scan grouped by parts in parallel ([`Binner::group`]).
+const GROUP_PART: usize = 16 * 1024;
+
+/// The points `xyz` of scan `scan` (its `base`-th point on) as records grouped by tile: one list per
+/// tile, in the order of each tile's first point, each in arrival order.
+fn group_by_tile(
+    voxel: Option<VoxelGrid>,
+    scan: u32,
+    xyz: &[[f32; 3]],
+    base: usize,
+    intensity: Option<&[f32]>,
+) -> Vec<(u64, Vec<Rec>)> {
+    let mut groups: Vec<(u64, Vec<Rec>)> = Vec::new();
+    let mut index: TileMap<usize> = TileMap::default();
+    let mut last = usize::MAX;
+    for (k, p) in xyz.iter().enumerate() {
+        let key = tile_key(tile_for(voxel, *p));
+        // A scan's points come in runs within one tile: one lookup a run.
+        if groups.get(last).is_none_or(|g| g.0 != key) {
+            last = *index.entry(key).or_insert_with(|| {
+                groups.push((key, Vec::new()));
+                groups.len() - 1
+            });
+        }
+        groups[last].1.push(Rec {
+            xyz: *p,
+            intensity: intensity
+                .and_then(|i| i.get(base + k).copied())
+                .unwrap_or(0.0),
+            scan,
+        });
+    }
+    groups
 }
 
 impl Binner {
@@ -105,72 +160,87 @@ impl Binner {
         }
     }
 
-    /// The tile a point belongs to: with voxels, that of its voxel's centre, so that a voxel
-    /// never straddles two tiles.
-    fn tile_for(&self, p: [f32; 3]) -> (i32, i32) {
-        match self.voxel {
-            Some(g) => tile_of(g.centre(p[0]), g.centre(p[1])),
-            None => tile_of(p[0] as f64, p[1] as f64),
-        }
-    }
-
-    /// Adds the points of one scan (local frame).
+    /// Adds the points of one scan (local frame): [`Binner::group`], then
+    /// [`Binner::add_groups`].
     pub fn add_scan(
         &mut self,
         scan: u32,
         xyz: &[[f32; 3]],
         intensity: Option<&[f32]>,
     ) -> std::io::Result<()> {
-        let with_i = intensity.is_some();
-        self.has_intensity = Some(self.has_intensity.unwrap_or(with_i) && with_i);
-        // A scan's points come in runs within one tile: one lookup a run.
-        let mut start = 0;
-        while start < xyz.len() {
-            let tile = self.tile_for(xyz[start]);
-            let end = start
-                + 1
-                + xyz[start + 1..]
-                    .iter()
-                    .take_while(|p| self.tile_for(**p) == tile)
-                    .count();
-            let recs = self.tiles.entry(tile_key(tile)).or_default();
-            recs.extend((start..end).map(|k| Rec {
-                xyz: xyz[k],
-                intensity: intensity.and_then(|i| i.get(k).copied()).unwrap_or(0.0),
-                scan,
-            }));
-            start = end;
+        let groups = self.group(scan, xyz, intensity);
+        self.add_groups(groups)
+    }
+
+    /// The points of scan `scan` (local frame) grouped by tile, in parts, in parallel, for
+    /// [`Binner::add_groups`]. It only reads the binner, so several scans can be grouped at
+    /// once.
+    pub fn group(&self, scan: u32, xyz: &[[f32; 3]], intensity: Option<&[f32]>) -> TileGroups {
+        let voxel = self.voxel;
+        let parts: Vec<Vec<(u64, Vec<Rec>)>> = xyz
+            .par_chunks(GROUP_PART)
+            .enumerate()
+            .map(|(k, part)| group_by_tile(voxel, scan, part, k * GROUP_PART, intensity))
+            .collect();
+        TileGroups {
+            parts,
+            points: xyz.len(),
+            with_intensity: intensity.is_some(),
         }
-        self.buffered += xyz.len();
-        self.added += xyz.len() as u64;
+    }
+
+    /// Appends a scan's groups ([`Binner::group`]) to their tiles, part by part: each tile gets
+    /// its points in arrival order, as adding them one at a time gives. Scans must come in the
+    /// order they are numbered.
+    pub fn add_groups(&mut self, groups: TileGroups) -> std::io::Result<()> {
+        let with_i = groups.with_intensity;
+        self.has_intensity = Some(self.has_intensity.unwrap_or(with_i) && with_i);
+        for (key, recs) in groups.parts.into_iter().flatten() {
+            self.tiles.entry(key).or_default().push(recs);
+        }
+        self.buffered += groups.points;
+        self.added += groups.points as u64;
         if self.buffered > self.budget {
             self.spill()?;
         }
         Ok(())
     }
 
+    /// Appends every tile's buffer to its spill file, tiles in key order. The records become
+    /// bytes in parallel, a few tiles at a time (so that the bytes waiting to be written stay
+    /// a small part of the buffers).
     fn spill(&mut self) -> std::io::Result<()> {
         let mut keys: Vec<_> = self.tiles.keys().copied().collect();
         keys.sort_unstable();
-        for key in keys {
-            let Some(recs) = self.tiles.remove(&key) else {
-                continue;
-            };
-            let path = self
-                .spilled
-                .entry(key)
-                .or_insert_with(|| {
+        let at_once = 2 * rayon::current_num_threads().max(1);
+        for batch in keys.chunks(at_once) {
+            let pieces: Vec<(u64, Vec<Vec<Rec>>)> = batch
+                .iter()
+                .filter_map(|&key| Some((key, self.tiles.remove(&key)?)))
+                .collect();
+            let bytes: Vec<(u64, Vec<u8>)> = pieces
+                .into_par_iter()
+                .map(|(key, pieces)| {
+                    let n: usize = pieces.iter().map(Vec::len).sum();
+                    let mut bytes = Vec::with_capacity(n * REC_BYTES);
+                    for r in pieces.iter().flatten() {
+                        bytes.extend_from_slice(&r.to_bytes());
+                    }
+                    (key, bytes)
+                })
+                .collect();
+            for (key, bytes) in bytes {
+                let path = self.spilled.entry(key).or_insert_with(|| {
                     let (x, y) = tile_of_key(key);
                     self.spill_dir.join(format!("tile_{x}_{y}.bin"))
-                })
-                .clone();
-            let file = OpenOptions::new().create(true).append(true).open(&path)?;
-            let mut w = BufWriter::with_capacity(1 << 20, file);
-            for r in &recs {
-                w.write_all(&r.to_bytes())?;
+                });
+                OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(&*path)?
+                    .write_all(&bytes)?;
+                self.spilled_bytes += bytes.len() as u64;
             }
-            w.flush()?;
-            self.spilled_bytes += (recs.len() * REC_BYTES) as u64;
         }
         self.buffered = 0;
         Ok(())
@@ -197,18 +267,23 @@ impl Binner {
         let bias = |v: i32| (v as i64 - i32::MIN as i64) as u32;
         keys.sort_by_key(|k| morton2(bias(k.0), bias(k.1)));
         let with_i = self.has_intensity();
-        let mut chunk = SessionMap {
-            intensity: with_i.then(Vec::new),
-            ..Default::default()
+        let empty_chunk = || SessionMap {
+            xyz: Vec::with_capacity(CHUNK_POINTS),
+            scan: Vec::with_capacity(CHUNK_POINTS),
+            intensity: with_i.then(|| Vec::with_capacity(CHUNK_POINTS)),
         };
+        let mut chunk = empty_chunk();
         let mut total = 0u64;
         for key in keys {
             let mut recs = match self.spilled.get(&tile_key(key)) {
                 Some(p) => read_spill(p)?,
                 None => Vec::new(),
             };
-            if let Some(mut b) = self.tiles.remove(&tile_key(key)) {
-                recs.append(&mut b);
+            if let Some(pieces) = self.tiles.remove(&tile_key(key)) {
+                recs.reserve(pieces.iter().map(Vec::len).sum());
+                for piece in pieces {
+                    recs.extend_from_slice(&piece);
+                }
             }
             if let Some(g) = self.voxel {
                 recs = voxelize(recs, g);
@@ -223,11 +298,7 @@ impl Binner {
             }
             if chunk.len() >= CHUNK_POINTS {
                 total += chunk.len() as u64;
-                let next = SessionMap {
-                    intensity: with_i.then(Vec::new),
-                    ..Default::default()
-                };
-                emit(std::mem::replace(&mut chunk, next))?;
+                emit(std::mem::replace(&mut chunk, empty_chunk()))?;
             }
         }
         if !chunk.is_empty() {
@@ -277,9 +348,8 @@ fn sort_tile(recs: &mut Vec<Rec>, key: (i32, i32)) {
     const CELLS: u32 = (TILE_M / CELL_M) as u32;
     const CODES: usize = (CELLS * CELLS) as usize;
     let (x0, y0) = (key.0 as f64 * TILE_M, key.1 as f64 * TILE_M);
-    let cell = |v: f32, o: f64| {
-        (((v as f64 - o) / CELL_M).floor() as i64).clamp(0, CELLS as i64 - 1) as u32
-    };
+    let cell =
+        |v: f32, o: f64| (floor((v as f64 - o) / CELL_M) as i64).clamp(0, CELLS as i64 - 1) as u32;
     let codes: Vec<u16> = recs
         .iter()
         .map(|r| morton2(cell(r.xyz[0], x0), cell(r.xyz[1], y0)) as u16)
@@ -383,6 +453,26 @@ mod tests {
         x.sort_unstable();
         y.sort_unstable();
         assert_eq!(x, y);
+    }
+
+    #[test]
+    fn a_scan_grouped_in_parallel_parts_is_binned_as_point_by_point() {
+        // Points jumping between tiles, over several parts of a scan: each tile must get its
+        // points in arrival order, as adding them one at a time gives.
+        let dir = tempfile::tempdir().unwrap();
+        let pts = pseudo_points(3 * GROUP_PART + 123, 5);
+        let intensity: Vec<f32> = (0..pts.len()).map(|i| i as f32).collect();
+        for voxel in [None, Some(0.5)] {
+            let mut whole = Binner::new(dir.path(), 1 << 30, voxel);
+            whole.add_scan(4, &pts, Some(&intensity)).unwrap();
+            let mut one_by_one = Binner::new(dir.path(), 1 << 30, voxel);
+            for (p, i) in pts.iter().zip(&intensity) {
+                one_by_one
+                    .add_scan(4, std::slice::from_ref(p), Some(std::slice::from_ref(i)))
+                    .unwrap();
+            }
+            assert_eq!(collect(whole), collect(one_by_one));
+        }
     }
 
     #[test]

@@ -19,7 +19,7 @@ use lts_core::{Aabb, LocalFrame, Pose, Progress, Scan, SessionId, SessionMap, Si
 use lts_lake::{CommitReport, Lake, PoseRow, SessionRecord, SkippedScan, SourceFile};
 use rayon::prelude::*;
 
-use crate::binner::Binner;
+use crate::binner::{Binner, TileGroups};
 use crate::source::{McapSource, ScanSink, SourceKind, Unplaced, WorldScan};
 
 /// Why an ingest failed.
@@ -172,6 +172,75 @@ struct Accumulator<'p> {
     no_return: u64,
 }
 
+/// A scan moved into the site frame and grouped by tile, not yet binned.
+struct Placed {
+    groups: TileGroups,
+    /// The box of its world coordinates.
+    bbox: Aabb,
+    /// Its points kept, and the no-return marks left out.
+    points: usize,
+    no_return: u64,
+}
+
+impl Placed {
+    /// Moves `points` by `t` into the world and the site frame `frame`, leaving out the
+    /// no-return marks, and groups them by tile as scan `scan` of `binner`.
+    fn new(
+        binner: &Binner,
+        frame: LocalFrame,
+        t: &Pose,
+        points: &[[f64; 3]],
+        intensity: Option<&[f32]>,
+        scan: u32,
+    ) -> Self {
+        // Drivers write a no-return as a point at zero range, (0, 0, 0) in the sensor's
+        // coordinates (an organised Ouster cloud: a seventh of a street scan): a knot of
+        // thousands of copies that no surface holds. They are dropped and counted.
+        let kept: (Vec<[f64; 3]>, Option<Vec<f32>>);
+        let mut no_return = 0;
+        let (points, intensity) = if points.par_iter().any(is_no_return) {
+            let keep: Vec<usize> = (0..points.len())
+                .filter(|&i| !is_no_return(&points[i]))
+                .collect();
+            no_return = (points.len() - keep.len()) as u64;
+            kept = (
+                keep.iter().map(|&i| points[i]).collect(),
+                intensity.map(|v| keep.iter().map(|&i| v[i]).collect()),
+            );
+            (&kept.0[..], kept.1.as_deref())
+        } else {
+            (points, intensity)
+        };
+        // In parallel; the box of the world coordinates is the same whatever order they are
+        // grown in.
+        const PART: usize = 16 * 1024;
+        let mut local = vec![[0f32; 3]; points.len()];
+        let bbox = local
+            .par_chunks_mut(PART)
+            .zip(points.par_chunks(PART))
+            .map(|(out, points)| {
+                let mut bbox = Aabb::empty();
+                for (o, p) in out.iter_mut().zip(points) {
+                    let w = t * nalgebra::Point3::new(p[0], p[1], p[2]);
+                    let w = [w.x, w.y, w.z];
+                    bbox.grow(w);
+                    *o = frame.to_local(w);
+                }
+                bbox
+            })
+            .reduce(Aabb::empty, |mut a, b| {
+                a.union(&b);
+                a
+            });
+        Placed {
+            groups: binner.group(scan, &local, intensity),
+            bbox,
+            points: local.len(),
+            no_return,
+        }
+    }
+}
+
 impl Accumulator<'_> {
     /// One more scan read (placed or skipped): the count beside the bar.
     fn count_scan(&mut self) {
@@ -209,47 +278,54 @@ impl Accumulator<'_> {
         intensity: Option<&[f32]>,
         scan: u32,
     ) -> Result<usize> {
-        // Drivers write a no-return as a point at zero range, (0, 0, 0) in the sensor's
-        // coordinates (an organised Ouster cloud: a seventh of a street scan): a knot of
-        // thousands of copies that no surface holds. They are dropped and counted.
-        let kept: (Vec<[f64; 3]>, Option<Vec<f32>>);
-        let (points, intensity) = if points.par_iter().any(is_no_return) {
-            let keep: Vec<usize> = (0..points.len())
-                .filter(|&i| !is_no_return(&points[i]))
-                .collect();
-            self.no_return += (points.len() - keep.len()) as u64;
-            kept = (
-                keep.iter().map(|&i| points[i]).collect(),
-                intensity.map(|v| keep.iter().map(|&i| v[i]).collect()),
-            );
-            (&kept.0[..], kept.1.as_deref())
-        } else {
-            (points, intensity)
-        };
-        // In parallel; the box of the world coordinates is the same whatever order they are
-        // grown in.
-        const PART: usize = 16 * 1024;
-        let mut local = vec![[0f32; 3]; points.len()];
-        let bbox = local
-            .par_chunks_mut(PART)
-            .zip(points.par_chunks(PART))
-            .map(|(out, points)| {
-                let mut bbox = Aabb::empty();
-                for (o, p) in out.iter_mut().zip(points) {
-                    let w = t * nalgebra::Point3::new(p[0], p[1], p[2]);
-                    let w = [w.x, w.y, w.z];
-                    bbox.grow(w);
-                    *o = frame.to_local(w);
-                }
-                bbox
+        let placed = Placed::new(&self.binner, frame, t, points, intensity, scan);
+        self.bin(placed)
+    }
+
+    /// Bins a placed scan (the scans in the order they are numbered) and grows the box;
+    /// returns its points.
+    fn bin(&mut self, placed: Placed) -> Result<usize> {
+        self.no_return += placed.no_return;
+        self.bbox.union(&placed.bbox);
+        let points = placed.points;
+        self.binner.add_groups(placed.groups)?;
+        Ok(points)
+    }
+
+    /// [`ScanSink::scan`] for several scans at once: their frames in order, then each moved
+    /// into the site frame and grouped by tile side by side, then binned and recorded in
+    /// order. The same session as one scan at a time; small scans keep both cores busy.
+    fn scans(&mut self, batch: Vec<WorldScan>) -> Result<()> {
+        let base = self.poses.len();
+        let frames: Vec<LocalFrame> = batch
+            .iter()
+            .map(|s| {
+                let first = s
+                    .scan
+                    .points
+                    .iter()
+                    .find(|p| p.iter().all(|v| v.is_finite()))
+                    .copied();
+                self.frame_for(&s.world_from_points, first)
             })
-            .reduce(Aabb::empty, |mut a, b| {
-                a.union(&b);
-                a
-            });
-        self.bbox.union(&bbox);
-        self.binner.add_scan(scan, &local, intensity)?;
-        Ok(local.len())
+            .collect();
+        let binner = &self.binner;
+        let placed: Vec<Placed> = batch
+            .par_iter()
+            .zip(frames)
+            .enumerate()
+            .map(|(k, (s, frame))| {
+                let (points, intensity) = (&s.scan.points, s.scan.intensity.as_deref());
+                let scan = (base + k) as u32;
+                Placed::new(binner, frame, &s.world_from_points, points, intensity, scan)
+            })
+            .collect();
+        for (k, (s, placed)) in batch.into_iter().zip(placed).enumerate() {
+            let points = self.bin(placed)?;
+            let scan = (base + k) as u32;
+            self.record(scan, &s.scan, s.world_from_sensor, points, s.bytes);
+        }
+        Ok(())
     }
 
     /// Records scan `scan` (its `points` placed): its pose row, the first stamp and sensor
@@ -303,18 +379,7 @@ impl Accumulator<'_> {
 
 impl ScanSink for Accumulator<'_> {
     fn scan(&mut self, s: WorldScan) -> Result<()> {
-        let t = s.world_from_points;
-        let first = s
-            .scan
-            .points
-            .iter()
-            .find(|p| p.iter().all(|v| v.is_finite()))
-            .copied();
-        let frame = self.frame_for(&t, first);
-        let scan = self.poses.len() as u32;
-        let points = self.place(frame, &t, &s.scan.points, s.scan.intensity.as_deref(), scan)?;
-        self.record(scan, &s.scan, s.world_from_sensor, points, s.bytes);
-        Ok(())
+        self.scans(vec![s])
     }
 
     fn unplaced(&mut self, u: Unplaced) -> Result<()> {
@@ -611,13 +676,36 @@ fn run_beside<'p>(
     acc: Accumulator<'p>,
 ) -> Result<(Accumulator<'p>, Option<String>)> {
     std::thread::scope(|scope| {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(4);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(8);
         let consumer = scope.spawn(move || -> Result<Accumulator<'p>> {
             let mut acc = acc;
-            for item in rx {
+            // The scans waiting when the accumulator gets to them are placed together
+            // (`Accumulator::scans`), up to a few hundred thousand points.
+            const BATCH_POINTS: usize = 1 << 18;
+            let mut batch: Vec<WorldScan> = Vec::new();
+            let mut points = 0;
+            let mut next = rx.recv().ok();
+            while let Some(item) = next {
                 match item {
-                    Item::Scan(s) => acc.scan(s)?,
-                    Item::Unplaced(u) => acc.unplaced(u)?,
+                    Item::Scan(s) => {
+                        points += s.scan.points.len();
+                        batch.push(s);
+                    }
+                    Item::Unplaced(u) => {
+                        acc.scans(std::mem::take(&mut batch))?;
+                        points = 0;
+                        acc.unplaced(u)?;
+                    }
+                }
+                next = if points < BATCH_POINTS {
+                    rx.try_recv().ok()
+                } else {
+                    None
+                };
+                if next.is_none() {
+                    acc.scans(std::mem::take(&mut batch))?;
+                    points = 0;
+                    next = rx.recv().ok();
                 }
             }
             Ok(acc)
@@ -645,12 +733,12 @@ fn run_beside<'p>(
 
 /// Drains `binner` (its tiles loaded, sorted and cut into chunks on a thread of its own) into
 /// `write`, which gets the chunks in order, as many at a time as the thread pool has threads, to
-/// encode them in parallel; the drain runs at most that many chunks ahead. An error of either
-/// side stops both.
+/// encode them in parallel; the drain runs at most twice that many chunks ahead. An error of
+/// either side stops both.
 fn drain_beside(binner: Binner, mut write: impl FnMut(&[SessionMap]) -> Result<()>) -> Result<()> {
     let batch = rayon::current_num_threads().max(1);
     std::thread::scope(|scope| {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<SessionMap>(batch);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<SessionMap>(2 * batch);
         let drain = scope.spawn(move || {
             binner.drain::<IngestError>(|chunk| {
                 tx.send(chunk).map_err(|_| {
@@ -739,7 +827,7 @@ pub fn ingest(
     let spilled_bytes = acc.binner.spilled_bytes;
     let mut writer = lake.points_writer(&opts.site, &opts.session)?;
     drain_beside(acc.binner, |chunks| Ok(writer.write_chunks(chunks)?))?;
-    let pending = writer.finish();
+    let pending = writer.finish()?;
     tracing::debug!(
         seconds = start.elapsed().as_secs_f64(),
         files = pending.files(),
@@ -846,7 +934,7 @@ pub fn restore(
         progress.status("restoring points");
         let mut writer = lake.points_restorer(&opts.site, &opts.session, targets.points.clone())?;
         drain_beside(acc.binner, |chunks| Ok(writer.write_chunks(chunks)?))?;
-        restored.extend(writer.finish().restored);
+        restored.extend(writer.finish()?.restored);
     }
     if !targets.poses.is_empty() {
         restored.extend(lake.restore_poses(

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use crate::error::{LakeError, Result};
 use crate::lake::Lake;
 use crate::schema::POINTS;
-use crate::writer::DataWriter;
+use crate::writer::{DataWriter, EncodedFile};
 
 /// Writes the points of one session as data files that no commit references yet.
 ///
@@ -33,6 +33,9 @@ pub struct PointsWriter<'a> {
     /// Restoring instead of writing: the damaged files (paths in the points table) that chunks
     /// reproducing them bit for bit are written back to (see [`Lake::points_restorer`]).
     restore: Option<Vec<String>>,
+    /// Files encoded by the last [`PointsWriter::write_chunks`], put by the next one (while it
+    /// encodes) or by [`PointsWriter::finish`].
+    unput: Vec<EncodedFile>,
 }
 
 /// Data files written for a session and not yet committed.
@@ -67,6 +70,7 @@ impl<'a> PointsWriter<'a> {
             writer,
             pending: PendingPoints::default(),
             restore: None,
+            unput: Vec::new(),
         })
     }
 
@@ -79,36 +83,63 @@ impl<'a> PointsWriter<'a> {
     /// parallel: the files and their order are those of writing the chunks one by one.
     pub fn write_chunks(&mut self, chunks: &[SessionMap]) -> Result<()> {
         let chunks: Vec<&SessionMap> = chunks.iter().filter(|c| !c.is_empty()).collect();
-        let batches = chunks
-            .par_iter()
-            .map(|c| points_batch(&self.site, &self.session, c))
-            .collect::<Result<Vec<_>>>()?;
-        for chunk in chunks {
+        for chunk in &chunks {
             self.pending.has_intensity |= chunk.intensity.is_some();
             self.pending.rows += chunk.len() as u64;
         }
         if let Some(targets) = &self.restore {
+            let batches = chunks
+                .par_iter()
+                .map(|c| points_batch(&self.site, &self.session, c))
+                .collect::<Result<Vec<_>>>()?;
             for batch in &batches {
                 let restored = self.lake.block_on(self.writer.restore(batch, targets))?;
                 self.pending.restored.extend(restored);
             }
             return Ok(());
         }
-        let adds = self.lake.block_on(self.writer.write_all(&batches))?;
-        self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();
-        self.pending.adds.extend(adds);
+        let schema = self.writer.file_schema().clone();
+        let files = chunks
+            .par_iter()
+            .map(|c| {
+                RecordBatch::try_new(schema.clone(), point_columns(c))
+                    .map_err(|e| LakeError::arrow(POINTS.name, e))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        // The files of the last call are put while these are encoded.
+        let unput = std::mem::take(&mut self.unput);
+        let (encoded, put) = rayon::join(|| self.writer.encode_files(&files), || self.put(unput));
+        self.add(put?);
+        self.unput = encoded?;
         Ok(())
     }
 
-    /// The files written so far, to hand to [`Lake::commit_session`].
-    pub fn finish(mut self) -> PendingPoints {
+    /// Puts `files` of this session in order.
+    fn put(&self, files: Vec<EncodedFile>) -> Result<Vec<Add>> {
+        if files.is_empty() {
+            return Ok(Vec::new());
+        }
+        let values = [self.site.to_string(), self.session.to_string()];
+        self.lake.block_on(self.writer.put_files(&values, files))
+    }
+
+    fn add(&mut self, adds: Vec<Add>) {
+        self.pending.bytes += adds.iter().map(|a| a.size.max(0) as u64).sum::<u64>();
+        self.pending.adds.extend(adds);
+    }
+
+    /// The files written, the last ones put now, to hand to [`Lake::commit_session`].
+    pub fn finish(mut self) -> Result<PendingPoints> {
+        let unput = std::mem::take(&mut self.unput);
+        let adds = self.put(unput)?;
+        self.add(adds);
         crate::files::in_write_order(&mut self.pending.adds);
-        self.pending
+        Ok(self.pending)
     }
 }
 
-fn points_batch(site: &SiteId, session: &SessionId, chunk: &SessionMap) -> Result<RecordBatch> {
-    let n = chunk.len();
+/// The file columns of a chunk: x, y, z, intensity, scan.
+fn point_columns(chunk: &SessionMap) -> Vec<ArrayRef> {
     let col = |k: usize| -> ArrayRef {
         Arc::new(Float32Array::from_iter_values(
             chunk.xyz.iter().map(|p| p[k]),
@@ -116,24 +147,24 @@ fn points_batch(site: &SiteId, session: &SessionId, chunk: &SessionMap) -> Resul
     };
     let intensity: ArrayRef = match &chunk.intensity {
         Some(v) => Arc::new(Float32Array::from(v.clone())),
-        None => Arc::new(Float32Array::new_null(n)),
+        None => Arc::new(Float32Array::new_null(chunk.len())),
     };
     let scan: ArrayRef = Arc::new(Int32Array::from_iter_values(
         chunk.scan.iter().map(|s| *s as i32),
     ));
-    RecordBatch::try_new(
-        POINTS.arrow_schema(),
-        vec![
-            crate::writer::repeated(site.as_str(), n),
-            crate::writer::repeated(session.as_str(), n),
-            col(0),
-            col(1),
-            col(2),
-            intensity,
-            scan,
-        ],
-    )
-    .map_err(|e| LakeError::arrow(POINTS.name, e))
+    vec![col(0), col(1), col(2), intensity, scan]
+}
+
+/// A chunk as a batch of the points table, partition columns included.
+fn points_batch(site: &SiteId, session: &SessionId, chunk: &SessionMap) -> Result<RecordBatch> {
+    let n = chunk.len();
+    let mut columns = vec![
+        crate::writer::repeated(site.as_str(), n),
+        crate::writer::repeated(session.as_str(), n),
+    ];
+    columns.extend(point_columns(chunk));
+    RecordBatch::try_new(POINTS.arrow_schema(), columns)
+        .map_err(|e| LakeError::arrow(POINTS.name, e))
 }
 
 fn f32_column<'b>(batch: &'b RecordBatch, name: &str, file: &str) -> Result<&'b Float32Array> {
@@ -296,7 +327,7 @@ mod tests {
             } else {
                 chunks.iter().for_each(|c| w.write_chunk(c).unwrap());
             }
-            let p = w.finish();
+            let p = w.finish().unwrap();
             let hashes: Vec<String> = p
                 .adds
                 .iter()
@@ -308,5 +339,25 @@ mod tests {
         assert_eq!(one_by_one.0.len(), 3);
         assert_eq!(one_by_one.1, 73_005);
         assert_eq!(files("together", true), one_by_one);
+        // The files are those of the table's own batches (partition columns included) encoded
+        // as every other table's files are.
+        let lake = Lake::open(dir.path().join("full").to_str().unwrap()).unwrap();
+        let table = lake.block_on(lake.load(&POINTS, None)).unwrap();
+        let writer = DataWriter::for_table(&POINTS, &table);
+        let full: Vec<String> = chunks
+            .iter()
+            .filter(|c| !c.is_empty())
+            .map(|c| {
+                let batch = points_batch(&site, &session, c).unwrap();
+                let mut parts = writer.split(&batch).unwrap();
+                assert_eq!(parts.len(), 1);
+                let (_, part) = parts.pop().unwrap();
+                writer
+                    .encode(&part, crate::writer::Encoding::CURRENT)
+                    .unwrap()
+                    .1
+            })
+            .collect();
+        assert_eq!(full, one_by_one.0);
     }
 }

@@ -57,7 +57,7 @@ pub fn commit_points_session(
         local_from_sensor: Pose::translation(sensor[0], sensor[1], sensor[2]),
         points: n as u64,
     };
-    lake.commit_session(record, w.finish(), &[pose], replace)
+    lake.commit_session(record, w.finish()?, &[pose], replace)
 }
 
 /// Damages one byte of a data file in place, on a folder or a bucket alike: XORs the byte at

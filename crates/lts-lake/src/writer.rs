@@ -99,6 +99,9 @@ fn all_rows_are(c: &StringArray, v: &str) -> bool {
             .all(|row| row == v.as_bytes())
 }
 
+/// A data file encoded and not yet put: its bytes, their SHA-256 and its footer.
+pub(crate) type EncodedFile = (Vec<u8>, String, ParquetMetaData);
+
 /// Writes batches of one table as data files that no commit references yet.
 pub(crate) struct DataWriter {
     spec: TableSpec,
@@ -161,6 +164,42 @@ impl DataWriter {
             .collect::<Result<Vec<_>>>()?;
         let mut adds = Vec::with_capacity(parts.len());
         for ((values, _), file) in parts.iter().zip(encoded) {
+            adds.push(self.put_file(values, file).await?);
+        }
+        Ok(adds)
+    }
+
+    /// The schema of the data files: the table's columns less its partition columns.
+    pub(crate) fn file_schema(&self) -> &SchemaRef {
+        &self.file_schema
+    }
+
+    /// Encodes batches of the file columns only ([`DataWriter::file_schema`]) as data files, in
+    /// parallel, for [`DataWriter::put_files`]: the files [`DataWriter::write_all`] writes,
+    /// without building the partition columns to split the rows by and then drop them.
+    pub(crate) fn encode_files(&self, file_batches: &[RecordBatch]) -> Result<Vec<EncodedFile>> {
+        file_batches
+            .par_iter()
+            .map(|b| {
+                let capacity = b.get_array_memory_size();
+                self.encode_file_batches(
+                    std::iter::once(Ok(b.clone())),
+                    Encoding::CURRENT,
+                    capacity,
+                )
+            })
+            .collect()
+    }
+
+    /// Puts `files` ([`DataWriter::encode_files`]) in the partition `values`, in order, and
+    /// returns their add actions.
+    pub(crate) async fn put_files(
+        &self,
+        values: &[String],
+        files: Vec<EncodedFile>,
+    ) -> Result<Vec<Add>> {
+        let mut adds = Vec::with_capacity(files.len());
+        for file in files {
             adds.push(self.put_file(values, file).await?);
         }
         Ok(adds)
@@ -253,8 +292,29 @@ impl DataWriter {
         parts: impl Iterator<Item = Result<RecordBatch>>,
         encoding: Encoding,
     ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
+        let file_batches = parts.map(|batch| {
+            let batch = batch?;
+            let cols = self
+                .file_idx
+                .iter()
+                .map(|&i| batch.column(i).clone())
+                .collect::<Vec<_>>();
+            RecordBatch::try_new(self.file_schema.clone(), cols)
+                .map_err(|e| LakeError::arrow(self.spec.name, e))
+        });
+        self.encode_file_batches(file_batches, encoding, 0)
+    }
+
+    /// [`DataWriter::encode_parts`] of batches of the file columns, into a buffer of `capacity`
+    /// bytes to start with.
+    fn encode_file_batches(
+        &self,
+        file_batches: impl Iterator<Item = Result<RecordBatch>>,
+        encoding: Encoding,
+        capacity: usize,
+    ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
         let name = self.spec.name;
-        let mut buf = Vec::new();
+        let mut buf = Vec::with_capacity(capacity);
         let parquet_err = |e: parquet::errors::ParquetError| LakeError::Corrupt {
             table: name.to_owned(),
             message: format!("encoding a data file: {e}"),
@@ -265,16 +325,8 @@ impl DataWriter {
             Some(writer_properties(&self.file_schema, encoding)),
         )
         .map_err(parquet_err)?;
-        for batch in parts {
-            let batch = batch?;
-            let cols = self
-                .file_idx
-                .iter()
-                .map(|&i| batch.column(i).clone())
-                .collect::<Vec<_>>();
-            let file_batch = RecordBatch::try_new(self.file_schema.clone(), cols)
-                .map_err(|e| LakeError::arrow(name, e))?;
-            w.write(&file_batch).map_err(parquet_err)?;
+        for file_batch in file_batches {
+            w.write(&file_batch?).map_err(parquet_err)?;
         }
         let meta = w.close().map_err(parquet_err)?;
         let sha = crate::hash::sha256(&buf);

@@ -768,8 +768,10 @@ fn bench_ingest(points: u64, per_scan: u64, out: Option<&Path>) -> anyhow::Resul
         );
         rows.push((n, peak));
         drop(lake);
-        let _ = std::fs::remove_dir_all(&lake_dir);
-        let _ = std::fs::remove_file(&file);
+        if out.is_none() {
+            let _ = std::fs::remove_dir_all(&lake_dir);
+            let _ = std::fs::remove_file(&file);
+        }
     }
     if let [(n0, p0), (n1, p1)] = rows.as_slice()
         && *p0 > 0
@@ -779,6 +781,9 @@ fn bench_ingest(points: u64, per_scan: u64, out: Option<&Path>) -> anyhow::Resul
             n1 / n0.max(&1),
             *p1 as f64 / *p0 as f64
         );
+    }
+    if let Some(dir) = out {
+        println!("recordings and lakes kept in {}", dir.display());
     }
     Ok(())
 }

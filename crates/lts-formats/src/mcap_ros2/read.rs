@@ -21,6 +21,8 @@ use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::Read;
 
+use super::ahead::Ahead;
+
 /// The MCAP magic, at the start and at the end of a file.
 pub(crate) const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
@@ -28,7 +30,7 @@ pub(crate) const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 pub(crate) const MAX_CHUNK_BYTES: u64 = 1 << 33;
 
 /// Record opcodes.
-mod op {
+pub(super) mod op {
     pub const FOOTER: u8 = 0x02;
     pub const SCHEMA: u8 = 0x03;
     pub const CHANNEL: u8 = 0x04;
@@ -259,7 +261,7 @@ fn decompress(
 }
 
 /// The records (uncompressed) of the chunk record `body` at file offset `at`.
-fn chunk_records(body: &[u8], at: usize) -> Result<Cow<'_, [u8]>, ReadError> {
+pub(super) fn chunk_records(body: &[u8], at: usize) -> Result<Cow<'_, [u8]>, ReadError> {
     let what = format!("chunk at byte {at}");
     let mut c = Cur::new(body, &what);
     c.u64("message start time")?;
@@ -297,7 +299,7 @@ fn chunk_records(body: &[u8], at: usize) -> Result<Cow<'_, [u8]>, ReadError> {
 
 /// The next record of `buf` at `pos`: (opcode, body range), checked to fit; `what` names `buf`
 /// in errors (only called then).
-fn record_at(
+pub(super) fn record_at(
     buf: &[u8],
     pos: usize,
     what: impl Fn() -> String,
@@ -435,6 +437,8 @@ pub(crate) struct DataReader<'a> {
     chunk: Option<(Cow<'a, [u8]>, usize, usize)>,
     done: bool,
     registry: Registry,
+    /// The next chunks, decompressed on a thread of their own.
+    ahead: Ahead,
 }
 
 impl<'a> DataReader<'a> {
@@ -449,6 +453,7 @@ impl<'a> DataReader<'a> {
             chunk: None,
             done: false,
             registry: Registry::default(),
+            ahead: Ahead::default(),
         })
     }
 
@@ -491,8 +496,12 @@ impl<'a> DataReader<'a> {
             match opcode {
                 op::DATA_END | op::FOOTER => return Ok(None),
                 op::CHUNK => {
-                    let body = self.file.get(start..end).unwrap_or_default();
-                    let records = chunk_records(body, at)?;
+                    // The chunks after this one go to the decompressing thread first.
+                    self.ahead.fill(self.file, at);
+                    let records = match self.ahead.take(at) {
+                        Some(records) => records?,
+                        None => chunk_records(self.file.get(start..end).unwrap_or_default(), at)?,
+                    };
                     self.chunk = Some((records, 0, at));
                 }
                 _ => {

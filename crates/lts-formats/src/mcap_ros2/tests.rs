@@ -493,6 +493,75 @@ fn hostile_files_are_errors() {
     }
 }
 
+/// File offsets of the top-level chunk records of an MCAP file.
+fn chunk_offsets(bytes: &[u8]) -> Vec<usize> {
+    let mut at = read::MAGIC.len();
+    let mut chunks = Vec::new();
+    while let Some(head) = bytes.get(at..at + 9) {
+        if head[0] == 0x06 {
+            chunks.push(at);
+        }
+        if head[0] == 0x0F {
+            break;
+        }
+        at += 9 + u64::from_le_bytes(head[1..9].try_into().unwrap()) as usize;
+    }
+    chunks
+}
+
+#[test]
+fn chunks_decompressed_ahead_give_the_messages_and_errors_in_file_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("many.mcap");
+    let mut w = McapRos2Writer::create(&path).unwrap();
+    let lidar = w.add_channel("/lidar", Ros2Kind::PointCloud2).unwrap();
+    let pose = w.add_channel("/pose", Ros2Kind::PoseStamped).unwrap();
+    let clouds: Vec<_> = (0..12).map(|k| points(k, 40_000 + 500 * k)).collect();
+    for (k, (p, i)) in clouds.iter().enumerate() {
+        let t = T0 + k as i64 * 100 * MS;
+        w.write_pose(pose, t, "map", &yaw([k as f64, 0.0, 0.0], 3.0))
+            .unwrap();
+        w.write_cloud(lidar, t, "velodyne", p, Some(i)).unwrap();
+    }
+    w.finish().unwrap();
+    let bytes = fs::read(&path).unwrap();
+    let chunks = chunk_offsets(&bytes);
+    assert!(chunks.len() >= 6, "{} chunks", chunks.len());
+
+    // Every cloud and pose comes back, in order, through the decompressing threads.
+    let f = McapFile::open(&path).unwrap();
+    let read: Vec<CloudMessage> = f.clouds("/lidar").unwrap().map(|m| m.unwrap()).collect();
+    assert_eq!(read.len(), clouds.len());
+    for (m, (p, _)) in read.iter().zip(&clouds) {
+        let want: Vec<[f64; 3]> = p.iter().map(|q| q.map(f64::from)).collect();
+        assert_eq!(m.scan.points, want);
+    }
+    assert_eq!(f.read_poses("/pose").unwrap().poses.len(), clouds.len());
+
+    // A damaged chunk in the middle: the clouds before it are read, then its error, naming it.
+    let bad = chunks[chunks.len() / 2];
+    let mut damaged = bytes.clone();
+    let mid = bad + 200;
+    for b in &mut damaged[mid..mid + 64] {
+        *b ^= 0x5A;
+    }
+    let p = dir.path().join("damaged.mcap");
+    fs::write(&p, &damaged).unwrap();
+    let f = McapFile::open(&p).unwrap();
+    let got: Vec<Result<CloudMessage>> = f.clouds("/lidar").unwrap().collect();
+    let first_err = got.iter().position(|m| m.is_err()).unwrap();
+    assert!(
+        first_err >= 1,
+        "the clouds before the damaged chunk are read"
+    );
+    for (m, (p, _)) in got[..first_err].iter().zip(&clouds) {
+        assert_eq!(m.as_ref().unwrap().scan.points.len(), p.len());
+    }
+    let e = got[first_err].as_ref().unwrap_err().to_string();
+    assert!(e.contains(&format!("chunk at byte {bad}")), "{e}");
+    assert_eq!(got.len(), first_err + 1, "the reading stops at the error");
+}
+
 #[test]
 fn point_field_constants_match_the_writer() {
     let c = xyzi_cloud(Time::default(), "l", &[[0.0; 3]], Some(&[1.0]));
