@@ -116,8 +116,8 @@ mod tests {
     use super::*;
     use crate::writer::Encoding;
 
-    /// A file written before the float columns were encoded plain is rebuilt in the encoding it
-    /// was written with.
+    /// A file written before the float columns were encoded plain, or before zstd at level 1, is
+    /// rebuilt in the encoding it was written with.
     #[test]
     fn a_file_of_an_older_encoding_is_restored_in_it() {
         let dir = tempfile::tempdir().expect("tmp");
@@ -134,29 +134,33 @@ mod tests {
         };
         lake.write_prepared(&site, &session, &map).expect("write");
         let batch = crate::derived::prepared_batch(&site, &session, &map).expect("batch");
-        let (legacy, current) = lake.block_on(async {
-            let table = lake.load(&PREPARED, None).await.expect("table");
-            let w = DataWriter::for_table(&PREPARED, &table);
-            let (_, part) = w.split(&batch).expect("split").remove(0);
-            (
-                w.encode(&part, Encoding::Defaults).expect("legacy"),
-                w.encode(&part, Encoding::CURRENT).expect("current"),
-            )
-        });
-        assert_ne!(legacy.1, current.1, "the encodings give the same bytes");
+        let encode = |encoding| {
+            lake.block_on(async {
+                let table = lake.load(&PREPARED, None).await.expect("table");
+                let w = DataWriter::for_table(&PREPARED, &table);
+                let (_, part) = w.split(&batch).expect("split").remove(0);
+                w.encode(&part, encoding).expect("encode")
+            })
+        };
+        let current = encode(Encoding::CURRENT);
+        let defaults = encode(Encoding::Defaults);
         assert!(
-            current.0.len() < legacy.0.len(),
+            current.0.len() < defaults.0.len(),
             "plain floats are smaller here"
         );
-        let target = format!(
-            "site=s/session=a/{}",
-            crate::checksum::file_name("0000", &legacy.1)
-        );
-        let restored = lake
-            .restore_prepared(&site, &session, &map, std::slice::from_ref(&target))
-            .expect("restore");
-        assert_eq!(restored, vec![target.clone()]);
-        let on_disk = std::fs::read(dir.path().join("prepared").join(&target)).expect("file");
-        assert_eq!(crate::hash::sha256(&on_disk), legacy.1);
+        for older in [Encoding::PlainFloats, Encoding::Defaults] {
+            let legacy = encode(older);
+            assert_ne!(legacy.1, current.1, "{older:?} gives the same bytes");
+            let target = format!(
+                "site=s/session=a/{}",
+                crate::checksum::file_name("0000", &legacy.1)
+            );
+            let restored = lake
+                .restore_prepared(&site, &session, &map, std::slice::from_ref(&target))
+                .expect("restore");
+            assert_eq!(restored, vec![target.clone()]);
+            let on_disk = std::fs::read(dir.path().join("prepared").join(&target)).expect("file");
+            assert_eq!(crate::hash::sha256(&on_disk), legacy.1);
+        }
     }
 }

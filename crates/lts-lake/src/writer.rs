@@ -38,31 +38,53 @@ pub const ROW_GROUP_ROWS: usize = 64 * 1024;
 /// change of encoding stay repairable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Encoding {
+    /// [`Encoding::PlainFloats`] compressed with zstd at level 1: a tenth less of ingest's time
+    /// than level 3 on a simulated session, for files 0.3 % larger.
+    PlainFloatsZstd1,
     /// Float columns plain (no dictionary: their values are nearly all distinct, and within a
-    /// row group the dictionary never fills up and falls back, so it cost time and space).
+    /// row group the dictionary never fills up and falls back, so it cost time and space);
+    /// zstd at level 3.
     PlainFloats,
-    /// Parquet's defaults for every column (dictionary pages included): files written before
-    /// `PlainFloats`.
+    /// Parquet's defaults for every column (dictionary pages included), zstd at level 3: files
+    /// written before `PlainFloats`.
     Defaults,
 }
 
 impl Encoding {
     /// What new files are written with.
-    pub(crate) const CURRENT: Encoding = Encoding::PlainFloats;
+    pub(crate) const CURRENT: Encoding = Encoding::PlainFloatsZstd1;
     /// Every encoding, newest first.
-    pub(crate) const ALL: [Encoding; 2] = [Encoding::PlainFloats, Encoding::Defaults];
+    pub(crate) const ALL: [Encoding; 3] = [
+        Encoding::PlainFloatsZstd1,
+        Encoding::PlainFloats,
+        Encoding::Defaults,
+    ];
+
+    /// The zstd level of its files.
+    fn zstd_level(self) -> i32 {
+        match self {
+            Encoding::PlainFloatsZstd1 => 1,
+            Encoding::PlainFloats | Encoding::Defaults => 3,
+        }
+    }
+
+    /// Whether its float columns are written without dictionaries.
+    fn plain_floats(self) -> bool {
+        self != Encoding::Defaults
+    }
 }
 
-/// The Parquet settings of every data file of `schema` in `encoding`: zstd level 3, row groups of
-/// [`ROW_GROUP_ROWS`], chunk statistics, `created_by` naming lts (no time or host: a rebuilt file
-/// is the same bytes).
+/// The Parquet settings of every data file of `schema` in `encoding`: zstd at the encoding's
+/// level, row groups of [`ROW_GROUP_ROWS`], chunk statistics, `created_by` naming lts (no time or
+/// host: a rebuilt file is the same bytes).
 pub(crate) fn writer_properties(schema: &Schema, encoding: Encoding) -> WriterProperties {
+    let level = ZstdLevel::try_new(encoding.zstd_level()).unwrap_or_default();
     let mut b = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap_or_default()))
+        .set_compression(Compression::ZSTD(level))
         .set_max_row_group_row_count(Some(ROW_GROUP_ROWS))
         .set_statistics_enabled(EnabledStatistics::Chunk)
         .set_created_by(format!("lts {}", env!("CARGO_PKG_VERSION")));
-    if encoding == Encoding::PlainFloats {
+    if encoding.plain_floats() {
         for f in schema.fields() {
             if matches!(f.data_type(), DataType::Float32 | DataType::Float64) {
                 b = b.set_column_dictionary_enabled(
