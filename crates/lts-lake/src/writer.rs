@@ -38,8 +38,8 @@ pub const ROW_GROUP_ROWS: usize = 64 * 1024;
 /// change of encoding stay repairable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Encoding {
-    /// [`Encoding::PlainFloats`] compressed with zstd at level 1: a tenth less of ingest's time
-    /// than level 3 on a simulated session, for files 0.3 % larger.
+    /// [`Encoding::PlainFloats`] compressed with zstd at level 1: ingest 1.03-1.13x faster than
+    /// at level 3 (medians of alternating runs), for points tables 0.2-0.4 % larger.
     PlainFloatsZstd1,
     /// Float columns plain (no dictionary: their values are nearly all distinct, and within a
     /// row group the dictionary never fills up and falls back, so it cost time and space);
@@ -297,11 +297,7 @@ impl DataWriter {
 
     /// Encodes one partition's rows as the bytes of one Parquet file in `encoding`, with their
     /// SHA-256 and footer.
-    pub(crate) fn encode(
-        &self,
-        batch: &RecordBatch,
-        encoding: Encoding,
-    ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
+    pub(crate) fn encode(&self, batch: &RecordBatch, encoding: Encoding) -> Result<EncodedFile> {
         self.encode_parts(std::iter::once(Ok(batch.clone())), encoding)
     }
 
@@ -313,7 +309,7 @@ impl DataWriter {
         &self,
         parts: impl Iterator<Item = Result<RecordBatch>>,
         encoding: Encoding,
-    ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
+    ) -> Result<EncodedFile> {
         let file_batches = parts.map(|batch| {
             let batch = batch?;
             let cols = self
@@ -334,7 +330,7 @@ impl DataWriter {
         file_batches: impl Iterator<Item = Result<RecordBatch>>,
         encoding: Encoding,
         capacity: usize,
-    ) -> Result<(Vec<u8>, String, ParquetMetaData)> {
+    ) -> Result<EncodedFile> {
         let name = self.spec.name;
         let mut buf = Vec::with_capacity(capacity);
         let parquet_err = |e: parquet::errors::ParquetError| LakeError::Corrupt {
@@ -423,11 +419,7 @@ impl DataWriter {
     }
 
     /// Puts one partition's file as [`DataWriter::encode`] made it and returns its add action.
-    async fn put_file(
-        &self,
-        values: &[String],
-        (buf, sha, meta): (Vec<u8>, String, ParquetMetaData),
-    ) -> Result<Add> {
+    async fn put_file(&self, values: &[String], (buf, sha, meta): EncodedFile) -> Result<Add> {
         let dir: Vec<String> = self
             .spec
             .partition_by
